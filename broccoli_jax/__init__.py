@@ -1,0 +1,28 @@
+"""broccoli_jax: find and follow broccoli heads in organised RGB-D point clouds.
+
+A JAX reimplementation of Montes (2022), "Real-time 3D Detection and Tracking of
+Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the order data
+flows through them: ``io`` -> ``synth`` -> ... -> ``plot`` -> ``cli``.
+"""
+
+from broccoli_jax.io import (
+    PCDError,
+    cloud_from_depth,
+    iter_frames,
+    list_frames,
+    read_depth_image,
+    read_intrinsics_xml,
+    read_pcd,
+    read_pcd_header,
+    write_pcd,
+)
+from broccoli_jax.synth import PRESETS, FieldPreset, get_preset, render_sequence, write_sequence
+from broccoli_jax.types import KINECT_V2, Cloud, Intrinsics
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "KINECT_V2", "PRESETS", "Cloud", "FieldPreset", "Intrinsics", "PCDError", "cloud_from_depth",
+    "get_preset", "iter_frames", "list_frames", "read_depth_image", "read_intrinsics_xml",
+    "read_pcd", "read_pcd_header", "render_sequence", "write_pcd", "write_sequence",
+]

@@ -1,0 +1,18 @@
+"""Stage 1, input/output: organised PCD files, depth images, folders of frames."""
+
+from broccoli_jax.io.depth import DepthError, cloud_from_depth, read_depth_image, read_intrinsics_xml
+from broccoli_jax.io.folder import FrameWarning, iter_frames, list_frames
+from broccoli_jax.io.pcd import (
+    PCDError,
+    PCDHeader,
+    parse_pcd_header,
+    read_pcd,
+    read_pcd_header,
+    write_pcd,
+)
+
+__all__ = [
+    "DepthError", "FrameWarning", "PCDError", "PCDHeader", "cloud_from_depth", "iter_frames",
+    "list_frames", "parse_pcd_header", "read_depth_image", "read_intrinsics_xml", "read_pcd",
+    "read_pcd_header", "write_pcd",
+]

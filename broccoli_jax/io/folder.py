@@ -1,0 +1,56 @@
+"""Folders of frames: list them in order, read them, report and skip the bad ones."""
+
+from __future__ import annotations
+
+import re
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+from broccoli_jax.io.pcd import PCDError, read_pcd
+from broccoli_jax.types import Cloud
+
+__all__ = ["list_frames", "iter_frames", "FrameWarning"]
+
+
+class FrameWarning(UserWarning):
+    """A frame in a folder was skipped because it could not be read."""
+
+
+def _natural_key(path: Path):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
+
+
+def list_frames(folder, *, pattern: str = "*.pcd") -> list[Path]:
+    """The frame files in ``folder``, in natural order (frame2 before frame10).
+
+    Raises FileNotFoundError (naming the folder) when it is missing, not a folder,
+    or holds no file matching ``pattern``.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        raise FileNotFoundError(f"{folder}: no such folder")
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{folder}: not a folder of frames")
+    frames = sorted((p for p in folder.glob(pattern) if p.is_file()), key=_natural_key)
+    if not frames:
+        raise FileNotFoundError(f"{folder}: no frames matching {pattern!r}")
+    return frames
+
+
+def iter_frames(folder, *, pattern: str = "*.pcd", errors: list | None = None,
+                **read_kw) -> Iterator[tuple[Path, Cloud]]:
+    """Yields ``(path, cloud)`` for each readable frame in ``folder``.
+
+    A frame that cannot be read is reported with a FrameWarning, appended to
+    ``errors`` (as the PCDError) when a list is given, and skipped.
+    """
+    for path in list_frames(folder, pattern=pattern):
+        try:
+            cloud = read_pcd(path, **read_kw)
+        except PCDError as err:
+            warnings.warn(f"skipping {err}", FrameWarning, stacklevel=2)
+            if errors is not None:
+                errors.append(err)
+            continue
+        yield path, cloud
