@@ -190,7 +190,21 @@ def read_pcd_header(path) -> PCDHeader:
 def _check_data_size(path: Path, header: PCDHeader) -> None:
     size = path.stat().st_size
     available = size - header.data_offset
-    if header.data == "binary":
+    if header.data == "ascii":
+        # Open3D pads a short ascii file with zeros instead of failing: count the rows.
+        with open(path, "rb") as f:
+            f.seek(header.data_offset)
+            rows = [r for r in f.read().split(b"\n") if r.strip()]
+        if len(rows) != header.points:
+            raise PCDError(path, f"{'truncated: ' if len(rows) < header.points else ''}DATA ascii "
+                                 f"holds {len(rows)} rows, the header promises {header.points} "
+                                 "points")
+        values = sum(header.counts)
+        for i in {0, len(rows) - 1} if rows else ():
+            if len(rows[i].split()) != values:
+                raise PCDError(path, f"DATA ascii row {i + 1} has {len(rows[i].split())} values, "
+                                     f"FIELDS/COUNT need {values}")
+    elif header.data == "binary":
         need = header.points * header.point_bytes
         if available < need:
             raise PCDError(path, f"truncated: DATA binary needs {need} bytes for "
