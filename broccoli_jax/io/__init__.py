@@ -1,6 +1,11 @@
 """Stage 1, input/output: organised PCD files, depth images, folders of frames."""
 
-from broccoli_jax.io.depth import DepthError, cloud_from_depth, read_depth_image, read_intrinsics_xml
+from broccoli_jax.io.depth import (
+    DepthError,
+    cloud_from_depth,
+    read_depth_image,
+    read_intrinsics_xml,
+)
 from broccoli_jax.io.folder import FrameWarning, iter_frames, list_frames
 from broccoli_jax.io.pcd import (
     PCDError,

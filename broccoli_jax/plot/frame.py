@@ -45,8 +45,7 @@ def show_frame(cloud: Cloud, *, title: str | None = None, axes=None, depth_range
         fig = axes[0].figure
     lo, hi = depth_range or (np.nanpercentile(depth, 1), np.nanpercentile(depth, 99)) \
         if valid.any() else (0.0, 1.0)
-    cmap = plt.get_cmap("viridis_r").copy()
-    cmap.set_bad("white")
+    cmap = plt.get_cmap("viridis_r").with_extremes(bad="white")
     im = axes[0].imshow(np.where(valid, depth, np.nan), cmap=cmap, vmin=lo, vmax=hi)
     fig.colorbar(im, ax=axes[0], fraction=0.046, pad=0.02, label="depth z (m)")
     axes[0].set_title(f"depth ({valid.mean():.0%} valid)")

@@ -3,7 +3,12 @@
 from broccoli_jax.synth.field import Field, make_field
 from broccoli_jax.synth.presets import PRESETS, FieldPreset, get_preset
 from broccoli_jax.synth.render import Renderer, camera_pose
-from broccoli_jax.synth.sequence import iter_sequence, render_sequence, scene_metadata, write_sequence
+from broccoli_jax.synth.sequence import (
+    iter_sequence,
+    render_sequence,
+    scene_metadata,
+    write_sequence,
+)
 
 __all__ = [
     "PRESETS", "Field", "FieldPreset", "Renderer", "camera_pose", "get_preset", "iter_sequence",

@@ -6,7 +6,13 @@ import jax
 import numpy as np
 import pytest
 
-from broccoli_jax import Intrinsics, cloud_from_depth, read_depth_image, read_intrinsics_xml, read_pcd
+from broccoli_jax import (
+    Intrinsics,
+    cloud_from_depth,
+    read_depth_image,
+    read_intrinsics_xml,
+    read_pcd,
+)
 from broccoli_jax.io import DepthError
 
 STEM = "frame_20121214T142255.814212"

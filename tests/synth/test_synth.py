@@ -9,7 +9,14 @@ import pytest
 
 from broccoli_jax import read_pcd
 from broccoli_jax.io import list_frames
-from broccoli_jax.synth import PRESETS, Renderer, get_preset, iter_sequence, make_field, write_sequence
+from broccoli_jax.synth import (
+    PRESETS,
+    Renderer,
+    get_preset,
+    iter_sequence,
+    make_field,
+    write_sequence,
+)
 from broccoli_jax.synth.render import sensor_effects
 
 FRAMES = 16

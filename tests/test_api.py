@@ -1,0 +1,40 @@
+"""Conventions of the public API (after dm_pix's api_test)."""
+
+from __future__ import annotations
+
+import inspect
+
+import jax
+import numpy as np
+
+import broccoli_jax
+from broccoli_jax import Cloud
+
+
+def test_all_names_exist():
+    for name in broccoli_jax.__all__:
+        assert hasattr(broccoli_jax, name), name
+    assert len(set(broccoli_jax.__all__)) == len(broccoli_jax.__all__)
+
+
+def test_randomness_comes_first_as_key_and_options_are_keyword_only():
+    from broccoli_jax import synth
+
+    for fn in (synth.make_field, synth.iter_sequence, synth.render_sequence):
+        params = list(inspect.signature(fn).parameters.values())
+        assert params[0].name == "key", fn
+        for p in params[2:]:
+            assert p.kind is p.KEYWORD_ONLY, (fn, p.name)
+    for fn in (broccoli_jax.cloud_from_depth,):
+        params = list(inspect.signature(fn).parameters.values())
+        assert all(p.kind is p.KEYWORD_ONLY for p in params[2:]), fn
+
+
+def test_cloud_is_a_pytree():
+    c = Cloud.from_xyz(np.zeros((2, 3, 4, 3)))
+    leaves = jax.tree_util.tree_leaves(c)
+    assert len(leaves) == 3
+    doubled = jax.tree_util.tree_map(lambda a: a * 2, c)
+    assert isinstance(doubled, Cloud) and doubled.shape == (3, 4)
+    valid = jax.vmap(lambda cl: cl.valid)(c)
+    assert valid.shape == (2, 3, 4)
