@@ -1,0 +1,74 @@
+"""Connected components on the organised grid by hooking and pointer jumping.
+
+One engine for every clustering: a clustering is just a rule that says which
+4-neighbour pairs connect (``right[i, j]``: pixel (i, j) joins (i, j + 1);
+``down[i, j]``: (i, j) joins (i + 1, j)). A plain neighbour-min sweep needs as many
+sweeps as the longest segment is long (hundreds on a 512 x 424 frame); here each sweep
+hooks every tree onto the smallest parent among its connected pairs (a scatter-min)
+and then halves every path twice (pointer jumping), which converges in a handful of
+sweeps (Shiloach-Vishkin style; the design notes measured 7 on a real frame).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["label_components"]
+
+
+@functools.partial(jax.jit, static_argnames=("max_sweeps",))
+def label_components(valid, right, down, *, max_sweeps: int = 64):
+    """Labels the connected components of the grid graph.
+
+    Args:
+      valid: bool[H, W], the pixels that take part (others get label 0).
+      right: bool[H, W], pixel (i, j) connects to (i, j + 1); the last column is ignored.
+      down: bool[H, W], pixel (i, j) connects to (i + 1, j); the last row is ignored.
+        A pair only connects when both of its pixels are valid.
+      max_sweeps: static bound on the sweeps, so the loop stays bounded under ``vmap``.
+
+    Returns:
+      ``(label, sweeps)``: label i32[H, W] with 0 for invalid pixels and 1..K for the
+      components, numbered in raster order of their first pixel; sweeps i32, the
+      number of hook-and-jump sweeps taken (== max_sweeps means it did not converge).
+      Batch with ``jax.vmap``.
+    """
+    valid = jnp.asarray(valid, bool)
+    h, w = valid.shape
+    n = h * w
+    right = jnp.asarray(right, bool) & valid & jnp.pad(valid[:, 1:], ((0, 0), (0, 1)))
+    right = right.at[:, -1].set(False)
+    down = jnp.asarray(down, bool) & valid & jnp.pad(valid[1:], ((0, 1), (0, 0)))
+    down = down.at[-1].set(False)
+    idx = jnp.arange(n, dtype=jnp.int32)
+    a_r, a_d = idx.reshape(h, w)[:, :-1].ravel(), idx.reshape(h, w)[:-1].ravel()
+    edges_a = jnp.concatenate([a_r, a_d])
+    edges_b = jnp.concatenate([a_r + 1, a_d + w])
+    on = jnp.concatenate([right[:, :-1].ravel(), down[:-1].ravel()])
+
+    def sweep(state):
+        parent, _, k = state
+        pa, pb = parent[edges_a], parent[edges_b]
+        lo, hi = jnp.minimum(pa, pb), jnp.maximum(pa, pb)
+        # Hook: the larger parent of every connected pair points to the smaller one.
+        parent = parent.at[jnp.where(on, hi, n)].min(lo, mode="drop")
+        parent = parent[parent]
+        parent = parent[parent]
+        changed = jnp.any(on & (parent[edges_a] != parent[edges_b])) | jnp.any(
+            parent[parent] != parent)
+        return parent, changed, k + 1
+
+    def cond(state):
+        return state[1] & (state[2] < max_sweeps)
+
+    parent, _, sweeps = jax.lax.while_loop(cond, sweep, (idx, jnp.bool_(True), jnp.int32(0)))
+    # Parents only ever decrease, so each component's root is its first pixel in raster
+    # order; number the roots 1..K in that order.
+    flat_valid = valid.ravel()
+    root = flat_valid & (parent == idx)
+    rank = jnp.cumsum(root.astype(jnp.int32))
+    label = jnp.where(flat_valid, rank[parent], 0)
+    return label.reshape(h, w), sweeps

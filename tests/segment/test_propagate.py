@@ -1,0 +1,135 @@
+"""Label propagation: exactly scipy's connected components, in few sweeps, compiled once."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse.csgraph import connected_components
+
+from broccoli_jax.segment import label_components, segment_table
+
+
+def scipy_labels(valid, right, down):
+    """Reference: components of the same grid graph, numbered in raster order (0 = invalid)."""
+    h, w = valid.shape
+    idx = np.arange(h * w).reshape(h, w)
+    r = right[:, :-1] & valid[:, :-1] & valid[:, 1:]
+    d = down[:-1] & valid[:-1] & valid[1:]
+    a = np.concatenate([idx[:, :-1][r], idx[:-1][d]])
+    b = np.concatenate([idx[:, 1:][r], idx[1:][d]])
+    g = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(h * w, h * w))
+    _, comp = connected_components(g, directed=False)
+    out = np.zeros(h * w, np.int32)
+    order = {}
+    for p in np.flatnonzero(valid.ravel()):
+        out[p] = order.setdefault(comp[p], len(order) + 1)
+    return out.reshape(h, w)
+
+
+@st.composite
+def grids(draw):
+    h, w = draw(st.sampled_from([(1, 1), (1, 13), (9, 1), (8, 11), (14, 14)]))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    p = draw(st.floats(0.0, 1.0))
+    return (rng.random((h, w)) < draw(st.floats(0.3, 1.0)), rng.random((h, w)) < p,
+            rng.random((h, w)) < p)
+
+
+@settings(max_examples=150, deadline=None)
+@given(grids())
+def test_same_partition_as_scipy(g):
+    valid, right, down = g
+    label, sweeps = label_components(valid, right, down)
+    np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down))
+    assert int(sweeps) < 64
+
+
+def test_long_serpentine_converges_in_few_sweeps():
+    """A snake through a 424 x 512 frame: one segment ~110k pixels long. A neighbour-min
+    sweep would need ~110k sweeps; hooking + pointer jumping needs a few dozen."""
+    h, w = 424, 512
+    valid = np.ones((h, w), bool)
+    right = np.ones((h, w), bool)
+    down = np.zeros((h, w), bool)
+    down[0::2, -1] = True  # row r joins row r + 1 at alternating ends
+    down[1::2, 0] = True
+    label, sweeps = label_components(valid, right, down)
+    np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down))
+    assert len(np.unique(np.asarray(label))) == 1
+    assert int(sweeps) <= 16, int(sweeps)  # measured: 9
+
+
+def test_real_frame_euclidean_connectivity(test_data):
+    """1 cm Euclidean neighbour rule on a real mOSD frame (what FEC will use)."""
+    from broccoli_jax import read_pcd
+
+    xyz = np.asarray(read_pcd(test_data / "mosd" / "test30.pcd").xyz)
+    valid = np.isfinite(xyz[..., 2])
+    right = np.zeros(valid.shape, bool)
+    down = np.zeros(valid.shape, bool)
+    right[:, :-1] = np.linalg.norm(xyz[:, 1:] - xyz[:, :-1], axis=-1) < 0.01
+    down[:-1] = np.linalg.norm(xyz[1:] - xyz[:-1], axis=-1) < 0.01
+    label, sweeps = label_components(valid, right, down)
+    np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down))
+    assert int(sweeps) <= 10, int(sweeps)  # measured: 5
+
+
+def test_compiles_once_and_vmaps():
+    rng = np.random.default_rng(0)
+    masks = rng.random((3, 3, 20, 30)) < 0.6  # [frame, (valid, right, down), H, W]
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(v, r, d):
+        return label_components(v, r, d)[0]
+
+    chex.clear_trace_counter()
+    per_frame = [np.asarray(run(*m)) for m in masks]
+    batched = np.asarray(jax.vmap(run)(*jnp.moveaxis(jnp.asarray(masks), 1, 0)))
+    for t, m in enumerate(masks):
+        np.testing.assert_array_equal(per_frame[t], scipy_labels(*m))
+        np.testing.assert_array_equal(batched[t], per_frame[t])
+
+
+def test_segment_table_against_numpy():
+    rng = np.random.default_rng(1)
+    h, w = 30, 40
+    xyz = rng.normal(0, 1, (h, w, 3)).astype(np.float32) + np.float32(5.0)
+    valid = rng.random((h, w)) < 0.8
+    label, _ = label_components(valid, rng.random((h, w)) < 0.7, rng.random((h, w)) < 0.7)
+    label = np.asarray(label)
+    sizes = np.bincount(label.ravel())[1:]
+    keep = np.flatnonzero((sizes >= 3) & (sizes <= 200)) + 1  # old ids that pass
+    table = segment_table(label, xyz, capacity=len(keep) + 5, min_size=3, max_size=200)
+    assert int(table.valid.sum()) == len(keep) and int(table.dropped) == 0
+    for row, old in enumerate(keep):
+        m = label == old
+        assert int(table.size[row]) == m.sum()
+        np.testing.assert_allclose(np.asarray(table.centroid[row]),
+                                   xyz[m].astype(np.float64).mean(0), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(table.bbox[row]), [xyz[m].min(0), xyz[m].max(0)])
+        rr, cc = np.nonzero(m)
+        np.testing.assert_array_equal(np.asarray(table.bbox_px[row]),
+                                      [rr.min(), cc.min(), rr.max(), cc.max()])
+        np.testing.assert_array_equal(np.asarray(table.label) == row + 1, m)
+    assert (np.asarray(table.label)[~np.isin(label, keep)] == 0).all()
+    assert np.isnan(np.asarray(table.centroid[len(keep):])).all()
+    small = segment_table(label, xyz, capacity=2, min_size=3, max_size=200)
+    assert int(small.valid.sum()) == 2 and int(small.dropped) == len(keep) - 2
+    assert set(np.unique(np.asarray(small.label))) <= {0, 1, 2}
+
+
+def test_centroid_precision_far_from_origin():
+    """float32 segment sums of 200k points far from the origin keep sub-millimetre means."""
+    h, w = 424, 512
+    rng = np.random.default_rng(2)
+    xyz = (np.float64(100.0) + rng.normal(0, 0.05, (h, w, 3))).astype(np.float32)
+    label = np.ones((h, w), np.int32)
+    table = segment_table(label, xyz, capacity=1)
+    np.testing.assert_allclose(np.asarray(table.centroid[0]),
+                               xyz.astype(np.float64).reshape(-1, 3).mean(0), atol=2e-4)
