@@ -6,12 +6,14 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
 
-from broccoli_jax.segment import label_components, segment_table
+from broccoli_jax import read_pcd
+from broccoli_jax.segment import euclidean_connectivity, label_components, segment_table
 
 
 def scipy_labels(valid, right, down):
@@ -66,14 +68,9 @@ def test_long_serpentine_converges_in_few_sweeps():
 
 def test_real_frame_euclidean_connectivity(test_data):
     """1 cm Euclidean neighbour rule on a real mOSD frame (what FEC will use)."""
-    from broccoli_jax import read_pcd
-
     xyz = np.asarray(read_pcd(test_data / "mosd" / "test30.pcd").xyz)
-    valid = np.isfinite(xyz[..., 2])
-    right = np.zeros(valid.shape, bool)
-    down = np.zeros(valid.shape, bool)
-    right[:, :-1] = np.linalg.norm(xyz[:, 1:] - xyz[:, :-1], axis=-1) < 0.01
-    down[:-1] = np.linalg.norm(xyz[1:] - xyz[:-1], axis=-1) < 0.01
+    valid, right, down = (np.asarray(m) for m in euclidean_connectivity(xyz, threshold=0.01))
+    assert right[:, :-1].sum() > 100_000
     label, sweeps = label_components(valid, right, down)
     np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down))
     assert int(sweeps) <= 10, int(sweeps)  # measured: 5
@@ -133,3 +130,24 @@ def test_centroid_precision_far_from_origin():
     table = segment_table(label, xyz, capacity=1)
     np.testing.assert_allclose(np.asarray(table.centroid[0]),
                                xyz.astype(np.float64).reshape(-1, 3).mean(0), atol=2e-4)
+
+
+@pytest.mark.parametrize("name, frame", [
+    ("test30", "mosd/test/test30.pcd"),
+    ("milk_cartoon_all_small_clorox", "pcl_test/milk_cartoon_all_small_clorox.pcd"),
+])
+def test_fec_matches_pcl(shared_data, name, frame):
+    """PCL's OrganizedConnectedComponentSegmentation + EuclideanClusterComparator (0.01 m):
+    every PCL segment of >= 200 points is exactly one of ours, and the same points are
+    labelled at all."""
+    xyz = np.asarray(read_pcd(shared_data / frame).xyz)
+    label = np.asarray(label_components(*euclidean_connectivity(xyz, threshold=0.01))[0])
+    ref = np.fromfile(shared_data / "pcl_ref" / f"{name}.fec.u32", "<u4").reshape(label.shape)
+    np.testing.assert_array_equal(label > 0, ref != 0xFFFFFFFF)
+    ids, counts = np.unique(ref[ref != 0xFFFFFFFF], return_counts=True)
+    big = ids[counts >= 200]
+    assert len(big) >= 3
+    for k in big:
+        mask = ref == k
+        ours = np.unique(label[mask])
+        assert len(ours) == 1 and (label == ours[0]).sum() == mask.sum(), k
