@@ -5,6 +5,7 @@ Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the orde
 flows through them: ``io`` -> ``synth`` -> ... -> ``plot`` -> ``cli``.
 """
 
+from broccoli_jax.geometry import normals, quadratic_filter
 from broccoli_jax.io import (
     PCDError,
     cloud_from_depth,
@@ -23,6 +24,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "KINECT_V2", "PRESETS", "Cloud", "FieldPreset", "Intrinsics", "PCDError", "cloud_from_depth",
-    "get_preset", "iter_frames", "list_frames", "read_depth_image", "read_intrinsics_xml",
+    "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",
+    "read_intrinsics_xml",
     "read_pcd", "read_pcd_header", "render_sequence", "write_pcd", "write_sequence",
 ]

@@ -1,0 +1,257 @@
+"""Integral-image normals and curvature, as PCL's IntegralImageNormalEstimation.
+
+Thesis §3.1.2.1 (normal estimation on organised clouds, Holzer et al. 2012). For each
+pixel the window is square, ``k = int(min(d, smoothing_size))`` pixels wide, where
+``d`` is the chamfer distance to the nearest depth change; it starts at ``u - k // 2``
+(so it is asymmetric for even ``k``, as in PCL). Pixels with ``k <= 2``, without a
+point, or within ``int(smoothing_size)`` pixels of the image border get NaN (PCL's
+BORDER_POLICY_IGNORE). Normals point toward the sensor at the origin.
+
+Precision: PCL sums in double. float32 summed-area tables lose the covariance to
+cancellation, so the covariance method sums fixed-point coordinates in wrapping int32
+arithmetic, which is exact (see ``_window_covariance``); the tests bound the remaining
+difference to PCL on real frames.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+__all__ = ["Surface", "normals", "depth_change_distance", "smallest_eigenpair"]
+
+COVARIANCE = "covariance"
+GRADIENT = "average_3d_gradient"
+
+
+@struct.dataclass
+class Surface:
+    """Per-pixel surface properties.
+
+    Attributes:
+      normals: f32[..., H, W, 3] unit normals toward the sensor (NaN where undefined).
+      curvature: f32[..., H, W] surface variation ``l0 / (l0 + l1 + l2)`` of the window
+        covariance (COVARIANCE method); NaN for the gradient method, as in PCL.
+    """
+
+    normals: jnp.ndarray
+    curvature: jnp.ndarray
+
+
+def _shift(a, dy, dx, fill):
+    """a shifted so that out[y, x] = a[y + dy, x + dx] (``fill`` outside)."""
+    h, w = a.shape
+    p = jnp.pad(a, ((1, 1), (1, 1)), constant_values=fill)
+    return jax.lax.dynamic_slice(p, (1 + dy, 1 + dx), (h, w))
+
+
+def depth_change_distance(z, *, max_depth_change_factor: float = 0.02, steps: int = 11):
+    """Chamfer distance (pixels; 1 across, 1.4 diagonally) to the nearest depth change.
+
+    A pixel is a depth change when it or its right/lower neighbour is NaN, or their
+    depths differ by more than ``max_depth_change_factor * (|z| + 1) * 2`` (PCL's
+    rule). PCL runs a sequential two-pass chamfer transform; ``steps`` rounds of
+    parallel 3 x 3 relaxation give the same distances up to ``steps`` pixels, which is
+    all the window size (capped at the smoothing size) uses.
+
+    Args:
+      z: f32[H, W] depth in metres (NaN = no return).
+    Returns:
+      f32[H, W] distances, at most ``W + H``.
+    """
+    h, w = z.shape
+    thresh = max_depth_change_factor * (jnp.abs(z) + 1.0) * 2.0
+    fin = jnp.isfinite(z)
+    zr, zd = _shift(z, 0, 1, jnp.nan), _shift(z, 1, 0, jnp.nan)
+    cut_r = ~(jnp.abs(z - zr) <= thresh) | ~fin | ~jnp.isfinite(zr)  # NaN compares False
+    cut_d = ~(jnp.abs(z - zd) <= thresh) | ~fin | ~jnp.isfinite(zd)
+    cut_r = cut_r.at[:, -1].set(False)  # PCL scans ci < W - 1 and ri < H - 1 only
+    cut_d = cut_d.at[-1].set(False)
+    cut_r = cut_r.at[-1].set(False)
+    cut_d = cut_d.at[:, -1].set(False)
+    change = cut_r | cut_d | _shift(cut_r, 0, -1, False) | _shift(cut_d, -1, 0, False)
+    big = jnp.float32(w + h)
+    d = jnp.where(change, jnp.float32(0.0), big)
+    one, diag = jnp.float32(1.0), jnp.float32(1.4)
+
+    def relax(_, d):
+        best = d
+        for dy, dx, step in ((-1, 0, one), (1, 0, one), (0, -1, one), (0, 1, one),
+                             (-1, -1, diag), (-1, 1, diag), (1, -1, diag), (1, 1, diag)):
+            best = jnp.minimum(best, _shift(d, dy, dx, big) + step)
+        return best
+
+    return jax.lax.fori_loop(0, steps, relax, d)
+
+
+def smallest_eigenpair(c):
+    """Smallest eigenvalue and its unit eigenvector of symmetric 3 x 3 matrices.
+
+    Closed form, as PCL's ``eigen33``: the matrix is scaled by its largest entry,
+    the characteristic cubic is solved with the trigonometric method, and the
+    eigenvector is the longest cross product of two rows of ``A - l0 I``.
+
+    Args:
+      c: f32[..., 6] upper triangle ``(xx, xy, xz, yy, yz, zz)``.
+    Returns:
+      (eigenvalue f32[...], eigenvector f32[..., 3]).
+    """
+    scale = jnp.max(jnp.abs(c), axis=-1)
+    s = jnp.where(scale > 0, scale, 1.0)
+    a00, a01, a02, a11, a12, a22 = (c[..., i] / s for i in range(6))
+    c0 = a00 * a11 * a22 + 2 * a01 * a02 * a12 - a00 * a12 * a12 - a11 * a02 * a02 \
+        - a22 * a01 * a01
+    c1 = a00 * a11 - a01 * a01 + a00 * a22 - a02 * a02 + a11 * a22 - a12 * a12
+    c2 = a00 + a11 + a22
+    c2_3 = c2 / 3.0
+    alpha_3 = jnp.minimum((c1 - c2 * c2_3) / 3.0, 0.0)
+    half_b = 0.5 * (c0 + c2_3 * (2.0 * c2_3 * c2_3 - c1))
+    q = jnp.minimum(half_b * half_b + alpha_3 * alpha_3 * alpha_3, 0.0)
+    rho = jnp.sqrt(-alpha_3)
+    theta = jnp.arctan2(jnp.sqrt(-q), half_b) / 3.0
+    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+    sqrt3 = jnp.sqrt(jnp.float32(3.0))
+    roots = jnp.stack([c2_3 + 2.0 * rho * cos_t,
+                       c2_3 - rho * (cos_t + sqrt3 * sin_t),
+                       c2_3 - rho * (cos_t - sqrt3 * sin_t)], -1)
+    lam = jnp.min(roots, axis=-1)
+    r0 = jnp.stack([a00 - lam, a01, a02], -1)
+    r1 = jnp.stack([a01, a11 - lam, a12], -1)
+    r2 = jnp.stack([a02, a12, a22 - lam], -1)
+    crosses = jnp.stack([jnp.cross(r0, r1), jnp.cross(r0, r2), jnp.cross(r1, r2)], -2)
+    lens = jnp.sum(crosses * crosses, -1)
+    best = jnp.argmax(lens, axis=-1)
+    vec = jnp.take_along_axis(crosses, best[..., None, None], axis=-2)[..., 0, :]
+    vec = vec / jnp.sqrt(jnp.max(lens, axis=-1))[..., None]
+    return lam * scale, vec
+
+
+QUANTUM = 2.0 ** -13  # metres per fixed-point unit (0.12 mm) in the covariance sums
+
+
+def _window_covariance(xyz, finite, y0, x0, y1, x1):
+    """``n * sum (q - mean)(q - mean)^T`` over each pixel's window, and the point count.
+
+    Summed-area tables in float32 lose the covariance to cancellation (the sums reach
+    10^5 while a window's covariance is ~10^-4 m^2). So points are taken to fixed point
+    (QUANTUM metres, relative to the frame's mean) and summed in int32: integer
+    addition and multiplication wrap modulo 2^32, so every window sum, and
+    ``n * S2 - S1 S1^T``, is exact modulo 2^32, and the result itself is small enough
+    to be exact. Returns (f32[H, W, 6] in QUANTUM^2 units, f32[H, W]).
+    """
+    mean = jnp.sum(jnp.where(finite[..., None], xyz, 0.0), (0, 1)) / jnp.maximum(
+        jnp.sum(finite), 1)
+    q = jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0).astype(jnp.int32)
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    chans = jnp.concatenate([finite[..., None].astype(jnp.int32), q,
+                             jnp.stack([q[..., i] * q[..., j] for i, j in pairs], -1)], -1)
+    sums = _box(_sat(chans), y0, x0, y1, x1)
+    n, s1, s2 = sums[..., :1], sums[..., 1:4], sums[..., 4:10]
+    i, j = (jnp.array(t) for t in zip(*pairs, strict=True))
+    m = n * s2 - s1[..., i] * s1[..., j]
+    n = n[..., 0]
+    return m.astype(jnp.float32), n.astype(jnp.float32)
+
+
+def _cumsum0(x):
+    # A scan over rows: XLA's CPU cumsum is several times slower at this size.
+    def step(carry, row):
+        carry = carry + row
+        return carry, carry
+
+    return jax.lax.scan(step, jnp.zeros_like(x[0]), x)[1]
+
+
+def _sat(x):
+    """Summed-area table with a zero first row and column: [H + 1, W + 1, C]."""
+    s = jnp.moveaxis(_cumsum0(jnp.moveaxis(_cumsum0(x), 1, 0)), 0, 1)
+    return jnp.pad(s, ((1, 0), (1, 0), (0, 0)))
+
+
+def _box(sat, y0, x0, y1, x1):
+    """Sums over [y0, y1) x [x0, x1) per pixel from a summed-area table: [H, W, C]."""
+    w1 = sat.shape[1]
+    flat = sat.reshape(-1, sat.shape[-1])
+
+    def at(y, x):
+        return flat[(y * w1 + x).ravel()].reshape(y.shape + (sat.shape[-1],))
+
+    return at(y1, x1) - at(y0, x1) - at(y1, x0) + at(y0, x0)
+
+
+@functools.partial(jax.jit, static_argnames=("method", "max_depth_change_factor", "smoothing_size"))
+def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0.02,
+            smoothing_size: float = 10.0) -> Surface:
+    """Normals and curvature of an organised cloud from summed-area tables.
+
+    Args:
+      xyz: f32[H, W, 3] points in the sensor frame, metres (NaN = no return). Batch
+        with ``jax.vmap``.
+      method: ``"covariance"`` (PCL's COVARIANCE_MATRIX: smallest eigenvector of the
+        window's covariance; also gives curvature) or ``"average_3d_gradient"``
+        (PCL's AVERAGE_3D_GRADIENT: cross product of the window-summed central
+        differences along y and x; curvature NaN).
+      max_depth_change_factor: depth-change threshold factor (PCL default 0.02).
+      smoothing_size: largest window width in pixels (PCL default 10); also the width
+        of the NaN border.
+
+    Returns:
+      Surface with normals f32[H, W, 3] and curvature f32[H, W].
+    """
+    if method not in (COVARIANCE, GRADIENT):
+        raise ValueError(f"method must be {COVARIANCE!r} or {GRADIENT!r}, got {method!r}")
+    xyz = jnp.asarray(xyz, jnp.float32)
+    h, w, _ = xyz.shape
+    z = xyz[..., 2]
+    dist = depth_change_distance(z, max_depth_change_factor=max_depth_change_factor)
+    smooth = jnp.minimum(dist, jnp.float32(smoothing_size))
+    k = smooth.astype(jnp.int32)
+    border = int(smoothing_size)
+    rows = jnp.arange(h)[:, None]
+    cols = jnp.arange(w)[None, :]
+    inside = (rows >= border) & (rows < h - border) & (cols >= border) & (cols < w - border)
+    ok = inside & jnp.isfinite(z) & (smooth > 2.0)
+    kk = jnp.where(ok, k, 3)
+    x0 = jnp.clip(cols - kk // 2, 0, w)
+    y0 = jnp.clip(rows - kk // 2, 0, h)
+    x1, y1 = jnp.clip(x0 + kk, 0, w), jnp.clip(y0 + kk, 0, h)
+    finite = jnp.isfinite(xyz).all(-1)
+
+    if method == COVARIANCE:
+        cov, count = _window_covariance(xyz, finite, y0, x0, y1, x1)
+        lam, vec = smallest_eigenpair(cov)
+        trace = cov[..., 0] + cov[..., 3] + cov[..., 5]
+        curv = jnp.where(lam > 0, jnp.abs(lam / trace), 0.0)
+        # A negative diagonal means the fixed-point sums overflowed (a window whose
+        # points spread over more than ~5 cm standard deviation): no normal there.
+        ok = ok & (count > 0) & (cov[..., 0] >= 0) & (cov[..., 3] >= 0) & (cov[..., 5] >= 0)
+    else:
+        left, right = _shift_xyz(xyz, 0, -1), _shift_xyz(xyz, 0, 1)
+        up, down = _shift_xyz(xyz, -1, 0), _shift_xyz(xyz, 1, 0)
+        interior = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1)
+        dx = jnp.where(interior[..., None], right - left, 0.0)  # PCL leaves the rim at 0
+        dy = jnp.where(interior[..., None], down - up, 0.0)
+        fdx, fdy = jnp.isfinite(dx).all(-1), jnp.isfinite(dy).all(-1)
+        chans = jnp.concatenate([fdx[..., None].astype(jnp.float32), jnp.where(fdx[..., None], dx, 0.0),
+                                 fdy[..., None].astype(jnp.float32), jnp.where(fdy[..., None], dy, 0.0)],
+                                -1)
+        sums = _box(_sat(chans), y0, x0, y1, x1)
+        vec = jnp.cross(sums[..., 5:8], sums[..., 1:4])  # gradient_y x gradient_x
+        length = jnp.sum(vec * vec, -1)
+        ok = ok & (sums[..., 0] > 0) & (sums[..., 4] > 0) & (length > 0)
+        vec = vec / jnp.sqrt(jnp.where(length > 0, length, 1.0))[..., None]
+        curv = jnp.full((h, w), jnp.nan, jnp.float32)
+
+    # Turn toward the sensor at the origin: (0 - p) . n must be >= 0.
+    flip = jnp.sum(xyz * vec, -1) > 0
+    vec = jnp.where(flip[..., None], -vec, vec)
+    vec = jnp.where(ok[..., None], vec, jnp.nan)
+    curv = jnp.where(ok, curv, jnp.nan)
+    return Surface(normals=vec, curvature=curv)
+
+
+def _shift_xyz(xyz, dy, dx):
+    return jnp.stack([_shift(xyz[..., i], dy, dx, jnp.nan) for i in range(3)], -1)
