@@ -20,7 +20,8 @@ __all__ = ["label_components"]
 
 
 @functools.partial(jax.jit, static_argnames=("max_sweeps",))
-def label_components(valid, right, down, *, max_sweeps: int = 64):
+def label_components(valid, right, down, *, down_right=None, down_left=None,
+                     max_sweeps: int = 64):
     """Labels the connected components of the grid graph.
 
     Args:
@@ -28,6 +29,8 @@ def label_components(valid, right, down, *, max_sweeps: int = 64):
       right: bool[H, W], pixel (i, j) connects to (i, j + 1); the last column is ignored.
       down: bool[H, W], pixel (i, j) connects to (i + 1, j); the last row is ignored.
         A pair only connects when both of its pixels are valid.
+      down_right, down_left: optional bool[H, W] diagonal pairs, (i, j) with (i + 1, j + 1)
+        and with (i + 1, j - 1), for 8-connectivity.
       max_sweeps: static bound on the sweeps, so the loop stays bounded under ``vmap``.
 
     Returns:
@@ -44,10 +47,22 @@ def label_components(valid, right, down, *, max_sweeps: int = 64):
     down = jnp.asarray(down, bool) & valid & jnp.pad(valid[1:], ((0, 1), (0, 0)))
     down = down.at[-1].set(False)
     idx = jnp.arange(n, dtype=jnp.int32)
-    a_r, a_d = idx.reshape(h, w)[:, :-1].ravel(), idx.reshape(h, w)[:-1].ravel()
-    edges_a = jnp.concatenate([a_r, a_d])
-    edges_b = jnp.concatenate([a_r + 1, a_d + w])
-    on = jnp.concatenate([right[:, :-1].ravel(), down[:-1].ravel()])
+    grid = idx.reshape(h, w)
+    a_r, a_d = grid[:, :-1].ravel(), grid[:-1].ravel()
+    pairs_a, pairs_b = [a_r, a_d], [a_r + 1, a_d + w]
+    masks = [right[:, :-1].ravel(), down[:-1].ravel()]
+    if down_right is not None:
+        dr = jnp.asarray(down_right, bool)[:-1, :-1] & valid[:-1, :-1] & valid[1:, 1:]
+        pairs_a.append(grid[:-1, :-1].ravel())
+        pairs_b.append(grid[:-1, :-1].ravel() + w + 1)
+        masks.append(dr.ravel())
+    if down_left is not None:
+        dl = jnp.asarray(down_left, bool)[:-1, 1:] & valid[:-1, 1:] & valid[1:, :-1]
+        pairs_a.append(grid[:-1, 1:].ravel())
+        pairs_b.append(grid[:-1, 1:].ravel() + w - 1)
+        masks.append(dl.ravel())
+    edges_a, edges_b = jnp.concatenate(pairs_a), jnp.concatenate(pairs_b)
+    on = jnp.concatenate(masks)
 
     def sweep(state):
         parent, _, k = state

@@ -1,0 +1,108 @@
+"""The thesis's four organised clusterings (§3.1.2.2) on one label-propagation engine."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from broccoli_jax.segment.edges import organized_edges
+from broccoli_jax.segment.propagate import label_components
+from broccoli_jax.segment.rules import (
+    _normal_cos,
+    edge_bounded_connectivity,
+    euclidean_angle_connectivity,
+    euclidean_connectivity,
+    pair_values,
+)
+from broccoli_jax.segment.table import Segments, segment_table
+
+__all__ = ["ClusterConfig", "METHODS", "cluster_labels", "cluster", "region_growing_labels"]
+
+METHODS = ("fec", "eac", "orgs", "oes")
+
+
+@dataclasses.dataclass(frozen=True)
+class ClusterConfig:
+    """Clustering parameters (static). Distances in metres, angles in degrees.
+
+    The thesis does not print its EAC/ORGS thresholds; ``angle_deg`` and ``curvature``
+    default to values that separate domes from leaves on the synthetic fields, and the
+    FEC/OES distances to those of ../shared/data's PCL reference runs.
+    """
+
+    method: str = "oes"
+    fec_distance: float = 0.01
+    oes_distance: float = 0.05
+    angle_deg: float = 15.0
+    curvature: float = 0.05
+    min_size: int = 200
+    max_size: int | None = None
+    capacity: int = 64
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+
+
+def region_growing_labels(normals, curvature, *, angle_deg: float, curvature_threshold: float):
+    """ORGS: regions grow between neighbours whose normals agree within ``angle_deg``,
+    but only through points of curvature below ``curvature_threshold``; a high-curvature
+    point joins an adjacent region without spreading it (its smallest qualifying label).
+    """
+    normals = jnp.asarray(normals, jnp.float32)
+    has_normal = jnp.isfinite(normals).all(-1)
+    smooth = has_normal & (curvature < curvature_threshold)
+    cos_r, cos_d = _normal_cos(normals)
+    c = jnp.cos(jnp.deg2rad(jnp.float32(angle_deg)))
+    ok_r, ok_d = cos_r >= c, cos_d >= c
+    label, _ = label_components(smooth, ok_r, ok_d)
+    # Attach rough points to a smooth neighbour with a similar normal.
+    big = jnp.int32(2**30)
+    lab_r, lab_d = pair_values(jnp.where(smooth, label, 0), 0)
+    lab_l = jnp.pad(jnp.where(smooth, label, 0), ((0, 0), (1, 0)))[:, :-1]
+    lab_u = jnp.pad(jnp.where(smooth, label, 0), ((1, 0), (0, 0)))[:-1]
+    ok_l = jnp.pad(ok_r, ((0, 0), (1, 0)))[:, :-1]
+    ok_u = jnp.pad(ok_d, ((1, 0), (0, 0)))[:-1]
+    cands = jnp.stack([jnp.where(ok_r & (lab_r > 0), lab_r, big),
+                       jnp.where(ok_d & (lab_d > 0), lab_d, big),
+                       jnp.where(ok_l & (lab_l > 0), lab_l, big),
+                       jnp.where(ok_u & (lab_u > 0), lab_u, big)])
+    join = jnp.min(cands, 0)
+    rough = has_normal & ~smooth & (join < big)
+    return jnp.where(smooth, label, jnp.where(rough, join, 0))
+
+
+def cluster_labels(xyz, normals=None, curvature=None, edges=None, *, config: ClusterConfig):
+    """Label map i32[H, W] (0 = no cluster) of one of the four clusterings.
+
+    FEC needs ``xyz``; EAC also ``normals``; ORGS ``normals`` and ``curvature``; OES
+    ``edges`` (computed from ``normals`` when not given).
+    """
+    m = config.method
+    if m == "fec":
+        return label_components(*euclidean_connectivity(xyz, threshold=config.fec_distance))[0]
+    if m == "eac":
+        return label_components(*euclidean_angle_connectivity(
+            xyz, normals, threshold=config.fec_distance, angle_deg=config.angle_deg))[0]
+    if m == "orgs":
+        return region_growing_labels(normals, curvature, angle_deg=config.angle_deg,
+                                     curvature_threshold=config.curvature)
+    if edges is None:
+        edges = organized_edges(xyz, normals)
+    return label_components(*edge_bounded_connectivity(xyz, edges,
+                                                       threshold=config.oes_distance))[0]
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def cluster(xyz, normals=None, curvature=None, edges=None, *,
+            config: ClusterConfig = ClusterConfig()) -> Segments:
+    """Clusters an organised cloud and tabulates the clusters within the size limits.
+
+    Returns Segments with capacity ``config.capacity``.
+    """
+    label = cluster_labels(xyz, normals, curvature, edges, config=config)
+    return segment_table(label, jnp.asarray(xyz, jnp.float32), capacity=config.capacity,
+                         min_size=config.min_size, max_size=config.max_size)

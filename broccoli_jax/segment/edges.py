@@ -1,0 +1,156 @@
+"""Organised edges, as PCL's OrganizedEdgeFromNormals: the boundaries OES grows within.
+
+They live in segment/ because their hysteresis is a connected-components pass.
+
+Label bits per pixel: 1 NaN boundary, 2 occluding, 4 occluded, 8 high curvature.
+
+Depth edges (PCL's OrganizedEdgeBase): for a point whose 8 neighbours all have depth,
+the neighbour difference ``|z| - |z_k|`` of largest magnitude is a discontinuity when
+it exceeds ``depth_discontinuity * |z|``: positive means the point lies behind its
+neighbour (occluded), negative in front (occluding). When some neighbours are NaN, PCL
+walks from the point away from the mean direction of the NaN neighbours, up to
+``max_search_neighbors - 1`` steps, for the first point with depth: found, the same
+test applies against it; not found (or the walk leaves the image), the point is a NaN
+boundary. The outermost rows and columns are never labelled.
+
+High-curvature edges (PCL's ``Edge::canny`` on the normals' x and y images): 3 x 3
+Gaussian (sigma 1), Sobel x on n_x and Sobel y on n_y, non-maximum suppression along
+the gradient direction quantised to 0/45/90/135 degrees, and hysteresis between
+``canny_low`` and ``canny_high`` with 8-connected tracing.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from broccoli_jax.geometry.normals import _shift
+from broccoli_jax.segment.propagate import label_components
+
+__all__ = ["organized_edges", "NAN_BOUNDARY", "OCCLUDING", "OCCLUDED", "HIGH_CURVATURE"]
+
+NAN_BOUNDARY, OCCLUDING, OCCLUDED, HIGH_CURVATURE = 1, 2, 4, 8
+# PCL's neighbour order: (dx, dy) = W, NW, N, NE, E, SE, S, SW.
+_DIRS = ((-1, 0), (-1, -1), (0, -1), (1, -1), (1, 0), (1, 1), (0, 1), (-1, 1))
+
+
+def _depth_edges(z, depth_discontinuity, max_search_neighbors):
+    h, w = z.shape
+    fin = jnp.isfinite(z)
+    absz = jnp.abs(z)
+    nb = jnp.stack([_shift(z, dy, dx, jnp.nan) for dx, dy in _DIRS])
+    nb_fin = jnp.isfinite(nb)
+    rows = jnp.arange(h)[:, None]
+    cols = jnp.arange(w)[None, :]
+    inner = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1) & fin
+
+    # All neighbours valid: the dominant depth difference.
+    diff = absz[None] - jnp.abs(nb)
+    dmin, dmax = jnp.min(diff, 0), jnp.max(diff, 0)
+    dominant = jnp.where(jnp.abs(dmin) > jnp.abs(dmax), dmin, dmax)
+
+    # Some neighbours NaN: walk away from them for a corresponding point.
+    invalid = ~nb_fin
+    count = jnp.sum(invalid, 0)
+    ddx = jnp.array([d[0] for d in _DIRS], jnp.int32)[:, None, None]
+    ddy = jnp.array([d[1] for d in _DIRS], jnp.int32)[:, None, None]
+    fdx = jnp.sum(jnp.where(invalid, ddx, 0), 0) / jnp.maximum(count, 1).astype(jnp.float32)
+    fdy = jnp.sum(jnp.where(invalid, ddy, 0), 0) / jnp.maximum(count, 1).astype(jnp.float32)
+    need = inner & (count > 0)
+
+    def step(state):
+        s, corr, active = state
+        sf = s.astype(jnp.float32)
+        r = rows + jnp.floor(fdy * sf).astype(jnp.int32)
+        c = cols + jnp.floor(fdx * sf).astype(jnp.int32)
+        out = (r < 0) | (r >= h) | (c < 0) | (c >= w)
+        zz = z[jnp.clip(r, 0, h - 1), jnp.clip(c, 0, w - 1)]
+        hit = active & ~out & jnp.isfinite(zz)
+        corr = jnp.where(hit, jnp.abs(zz), corr)
+        active = active & ~out & ~hit
+        return s + 1, corr, active
+
+    def cond(state):
+        return (state[0] < max_search_neighbors) & jnp.any(state[2])
+
+    _, corr, _ = jax.lax.while_loop(
+        cond, step, (jnp.int32(1), jnp.full((h, w), jnp.nan, jnp.float32), need))
+    found = jnp.isfinite(corr)
+    dist = jnp.where(count > 0, absz - corr, dominant)
+    usable = inner & ((count == 0) | found)
+    jump = usable & (jnp.abs(dist) > depth_discontinuity * absz)
+    label = jnp.where(jump & (dist > 0), OCCLUDED, 0) | jnp.where(jump & (dist <= 0), OCCLUDING, 0)
+    label = label | jnp.where(inner & (count > 0) & ~found, NAN_BOUNDARY, 0)
+    return label.astype(jnp.int32)
+
+
+def _conv3(a, k):
+    """3 x 3 correlation, edge-clamped borders (NaN propagates, as in PCL)."""
+    p = jnp.pad(a, 1, mode="edge")
+    h, w = a.shape
+    out = jnp.zeros_like(a)
+    for i in range(3):
+        for j in range(3):
+            if k[i][j] != 0:
+                out = out + jnp.float32(k[i][j]) * p[i:i + h, j:j + w]
+    return out
+
+
+_G = np.exp(-(np.arange(-1, 2)[:, None] ** 2 + np.arange(-1, 2)[None] ** 2) / 2.0)
+_GAUSS = (_G / _G.sum()).tolist()
+_SOBEL_X = [[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]]
+_SOBEL_Y = [[-1, -2, -1], [0, 0, 0], [1, 2, 1]]
+
+
+def _curvature_edges(normals, low, high):
+    nx, ny = normals[..., 0], normals[..., 1]
+    h, w = nx.shape
+    mx = _conv3(_conv3(nx, _GAUSS), _SOBEL_X)
+    my = _conv3(_conv3(ny, _GAUSS), _SOBEL_Y)
+    mag = jnp.sqrt(mx * mx + my * my)
+    ang = jnp.degrees(jnp.arctan2(my, mx))
+    d0 = ((ang <= 22.5) & (ang >= -22.5)) | (ang >= 157.5) | (ang <= -157.5)
+    d45 = ((ang > 22.5) & (ang < 67.5)) | ((ang < -112.5) & (ang > -157.5))
+    d90 = ((ang >= 67.5) & (ang <= 112.5)) | ((ang <= -67.5) & (ang >= -112.5))
+    d135 = ((ang > 112.5) & (ang < 157.5)) | ((ang < -22.5) & (ang > -67.5))
+
+    def nbr(dy, dx):
+        return _shift(mag, dy, dx, jnp.nan)
+
+    keep = (d0 & (mag >= nbr(0, -1)) & (mag >= nbr(0, 1))) \
+        | (d45 & (mag >= nbr(-1, -1)) & (mag >= nbr(1, 1))) \
+        | (d90 & (mag >= nbr(-1, 0)) & (mag >= nbr(1, 0))) \
+        | (d135 & (mag >= nbr(-1, 1)) & (mag >= nbr(1, -1)))
+    rows = jnp.arange(h)[:, None]
+    cols = jnp.arange(w)[None, :]
+    inner = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1)
+    maxima = jnp.where(inner & keep & (mag >= low), mag, 0.0)
+    cand = maxima > 0
+    ones = jnp.ones((h, w), bool)
+    comp, _ = label_components(cand, ones, ones, down_right=ones, down_left=ones)
+    seed = jnp.zeros(h * w + 1, bool).at[comp.ravel()].max((maxima >= high).ravel())
+    return jnp.where(cand & seed[comp], HIGH_CURVATURE, 0).astype(jnp.int32)
+
+
+@functools.partial(jax.jit, static_argnames=("depth_discontinuity", "max_search_neighbors",
+                                             "canny_low", "canny_high"))
+def organized_edges(xyz, normals=None, *, depth_discontinuity: float = 0.02,
+                    max_search_neighbors: int = 50, canny_low: float = 0.4,
+                    canny_high: float = 1.1):
+    """Edge labels of an organised cloud (bits: 1 NaN boundary, 2 occluding, 4 occluded,
+    8 high curvature; PCL's defaults).
+
+    Args:
+      xyz: f32[H, W, 3] (NaN = no return).
+      normals: optional f32[H, W, 3]; with it, high-curvature edges are found too.
+    Returns:
+      i32[H, W] label bits.
+    """
+    xyz = jnp.asarray(xyz, jnp.float32)
+    label = _depth_edges(xyz[..., 2], depth_discontinuity, max_search_neighbors)
+    if normals is not None:
+        label = label | _curvature_edges(jnp.asarray(normals, jnp.float32), canny_low, canny_high)
+    return label
