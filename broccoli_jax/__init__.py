@@ -5,6 +5,7 @@ Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the orde
 flows through them: ``io`` -> ``synth`` -> ... -> ``plot`` -> ``cli``.
 """
 
+from broccoli_jax.describe import chi_square, vfh
 from broccoli_jax.geometry import normals, quadratic_filter
 from broccoli_jax.io import (
     PCDError,
@@ -17,13 +18,15 @@ from broccoli_jax.io import (
     read_pcd_header,
     write_pcd,
 )
+from broccoli_jax.segment import ClusterConfig, cluster, organized_edges
 from broccoli_jax.synth import PRESETS, FieldPreset, get_preset, render_sequence, write_sequence
 from broccoli_jax.types import KINECT_V2, Cloud, Intrinsics
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "KINECT_V2", "PRESETS", "Cloud", "FieldPreset", "Intrinsics", "PCDError", "cloud_from_depth",
+    "KINECT_V2", "PRESETS", "Cloud", "ClusterConfig", "FieldPreset", "Intrinsics", "PCDError",
+    "chi_square", "cloud_from_depth", "cluster", "organized_edges", "vfh",
     "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",
     "read_intrinsics_xml",
     "read_pcd", "read_pcd_header", "render_sequence", "write_pcd", "write_sequence",

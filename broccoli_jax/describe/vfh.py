@@ -1,0 +1,126 @@
+"""Viewpoint Feature Histograms for every segment at once (thesis §3.1.2.3), and the
+chi-square histogram distance (thesis eq. 5.11).
+
+Layout (PCL's VFHSignature308): bins 0-44 f1 (the angle of the point normal in the
+Darboux frame), 45-89 f2, 90-134 f3, 135-179 the distance f4 (empty unless
+``size_component``, PCL's default and the thesis's 263 used bins), 180-307 the
+viewpoint component. Each pair is (segment centroid with the mean of the segment's
+normals, unnormalised as in PCL) and one point of the segment; f-blocks add
+100 / (n - 1) per point, the viewpoint block 100 / n (PCL's bin normalisation).
+
+f2 and f3 are cosines in [-1, 1] and are binned as ``floor(45 (f + 1) / 2)``, as in
+PCL <= 1.10.0 (the version family the thesis used). PCL >= 1.10.1 bins them with the f1
+formula, so only bins 15-29 of those blocks fill; ``pcl_regression=True`` reproduces
+that, for cross-checks against new PCL builds.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["vfh", "chi_square", "VFH_SIZE", "BLOCKS"]
+
+VFH_SIZE = 308
+BLOCKS = {"f1": slice(0, 45), "f2": slice(45, 90), "f3": slice(90, 135), "f4": slice(135, 180),
+          "viewpoint": slice(180, 308)}
+
+
+def _pair_features(c, nc, p, n):
+    """PCL's computePairFeatures between (c, nc) and (p, n); all f32[..., 3].
+
+    Returns (f1, f2, f3, f4, ok) where ok is False where PCL skips the pair.
+    """
+    dp = p - c
+    f4 = jnp.linalg.norm(dp, axis=-1)
+    safe4 = jnp.where(f4 > 0, f4, 1.0)
+    angle1 = jnp.sum(nc * dp, -1) / safe4
+    angle2 = jnp.sum(n * dp, -1) / safe4
+    # Use as the frame's origin the one whose normal is more aligned with the line.
+    swap = jnp.arccos(jnp.clip(jnp.abs(angle1), 0, 1)) > jnp.arccos(jnp.clip(jnp.abs(angle2), 0, 1))
+    u = jnp.where(swap[..., None], n, nc)
+    other = jnp.where(swap[..., None], nc, n)
+    dp = jnp.where(swap[..., None], -dp, dp)
+    f3 = jnp.where(swap, -angle2, angle1)
+    v = jnp.cross(dp, u)
+    v_norm = jnp.linalg.norm(v, axis=-1)
+    v = v / jnp.where(v_norm > 0, v_norm, 1.0)[..., None]
+    w = jnp.cross(u, v)
+    f2 = jnp.sum(v * other, -1)
+    f1 = jnp.arctan2(jnp.sum(w * other, -1), jnp.sum(u * other, -1))
+    return f1, f2, f3, f4, (f4 > 0) & (v_norm > 0)
+
+
+def _bin(x, bins):
+    return jnp.clip(jnp.floor(x * bins).astype(jnp.int32), 0, bins - 1)
+
+
+@functools.partial(jax.jit, static_argnames=("capacity", "pcl_regression", "pcl_viewpoint"))
+def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
+        pcl_regression: bool = False, pcl_viewpoint: bool = True):
+    """VFH signatures of segments 1..capacity of ``label``, all at once (segment sums).
+
+    Only points with a finite normal count (as PCL is given them). Rows of segments
+    with fewer than two such points are zero.
+
+    Args:
+      xyz: f32[H, W, 3] points (metres).
+      normals: f32[H, W, 3] unit normals (NaN where undefined).
+      label: i32[H, W], 0 = none, k = segment k (as in a Segments table).
+      capacity: static number of segments K.
+      viewpoint: sensor position (metres).
+      pcl_regression: bin f2/f3 as PCL >= 1.10.1 does (see the module docstring).
+      pcl_viewpoint: as every PCL version, normalise the centroid-to-viewpoint direction
+        as the homogeneous 4-vector (v - c, -1), which shortens it by |v - c| /
+        sqrt(|v - c|^2 + 1) and squeezes the viewpoint block toward its middle. On by
+        default: the thesis's SVM was trained on such features. False uses the unit
+        direction.
+
+    Returns:
+      f32[K, 308].
+    """
+    xyz = jnp.asarray(xyz, jnp.float32).reshape(-1, 3)
+    nrm = jnp.asarray(normals, jnp.float32).reshape(-1, 3)
+    lab = jnp.asarray(label, jnp.int32).ravel()
+    use = (lab > 0) & (lab <= capacity) & jnp.isfinite(nrm).all(-1) & jnp.isfinite(xyz).all(-1)
+    seg = jnp.where(use, lab - 1, capacity)  # row `capacity` collects the unused points
+    k1 = capacity + 1
+    n = jax.ops.segment_sum(use.astype(jnp.float32), seg, num_segments=k1)
+    p0 = jnp.where(use[:, None], xyz, 0.0)
+    n0 = jnp.where(use[:, None], nrm, 0.0)
+    centroid = jax.ops.segment_sum(p0, seg, num_segments=k1) / jnp.maximum(n, 1)[:, None]
+    mean_normal = jax.ops.segment_sum(n0, seg, num_segments=k1) / jnp.maximum(n, 1)[:, None]
+
+    c, nc = centroid[seg], mean_normal[seg]
+    f1, f2, f3, _, ok = _pair_features(c, nc, p0, n0)
+    ok = ok & use
+    b1 = _bin((f1 + jnp.pi) / (2 * jnp.pi), 45)
+    if pcl_regression:
+        b2, b3 = _bin((f2 + jnp.pi) / (2 * jnp.pi), 45), _bin((f3 + jnp.pi) / (2 * jnp.pi), 45)
+    else:
+        b2, b3 = _bin((f2 + 1.0) * 0.5, 45), _bin((f3 + 1.0) * 0.5, 45)
+    vp = jnp.asarray(viewpoint, jnp.float32) - centroid
+    norm2 = jnp.sum(vp * vp, -1, keepdims=True) + (1.0 if pcl_viewpoint else 0.0)
+    vp = vp / jnp.sqrt(jnp.maximum(norm2, 1e-24))
+    alpha = (jnp.sum(n0 * vp[seg], -1) + 1.0) * 0.5
+    bv = _bin(alpha, 128)
+
+    incr_f = jnp.where(n > 1, 100.0 / jnp.maximum(n - 1, 1), 0.0)[seg]
+    incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)[seg]
+    hist = jnp.zeros((k1, VFH_SIZE), jnp.float32)
+    rows = seg
+    hist = hist.at[rows, b1].add(jnp.where(ok, incr_f, 0.0))
+    hist = hist.at[rows, 45 + b2].add(jnp.where(ok, incr_f, 0.0))
+    hist = hist.at[rows, 90 + b3].add(jnp.where(ok, incr_f, 0.0))
+    hist = hist.at[rows, 180 + bv].add(jnp.where(use, incr_v, 0.0))
+    return hist[:capacity]
+
+
+def chi_square(a, b):
+    """Chi-square distance between histograms (thesis eq. 5.11): sum (a - b)^2 / (a + b),
+    over bins where a + b > 0. Broadcasts over leading axes; f32[..., B] -> f32[...]."""
+    a, b = jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)
+    s = a + b
+    return jnp.sum(jnp.where(s > 0, (a - b) ** 2 / jnp.where(s > 0, s, 1.0), 0.0), -1)
