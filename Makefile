@@ -21,7 +21,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check broccoli_jax tests
 
 bench: $(STAMP)
-	$(BIN)/broccoli-jax bench
+	$(BIN)/broccoli-jax bench --render --io --json results/bench.json
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

@@ -2,7 +2,8 @@
 
 A JAX reimplementation of Montes (2022), "Real-time 3D Detection and Tracking of
 Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the order data
-flows through them: ``io`` -> ``synth`` -> ... -> ``plot`` -> ``cli``.
+flows through them: ``io`` -> ``synth`` -> ``geometry`` -> ``segment`` -> ``describe``
+-> ... -> ``plot`` -> ``cli``.
 """
 
 from broccoli_jax.describe import chi_square, vfh

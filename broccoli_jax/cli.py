@@ -121,9 +121,7 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def cmd_bench(args) -> int:
-    """Medians of warm runs: rendering whole presets, PCD write and read."""
-    from broccoli_jax.io import read_pcd, write_pcd
+def _bench_render(args) -> list[dict]:
     from broccoli_jax.synth import get_preset, iter_sequence, make_field
 
     rows = []
@@ -131,22 +129,27 @@ def cmd_bench(args) -> int:
         preset = get_preset(name)
         list(iter_sequence(args.seed + 1, preset, frames=3))  # warm up (JIT compile)
         times = []
-        for r in range(args.repeats):
+        for r in range(args.render_repeats):
             t0 = time.perf_counter()
-            field = make_field(args.seed + r, preset, frames=args.frames)
+            field = make_field(args.seed + r, preset, frames=args.render_frames)
             for _ in iter_sequence(args.seed + r, preset, field=field, progress=not args.quiet):
                 pass
             times.append(time.perf_counter() - t0)
-        rows.append({"preset": name, "frames": args.frames,
+        rows.append({"preset": name, "frames": args.render_frames,
                      "render median s": statistics.median(times),
-                     "per frame ms": 1e3 * statistics.median(times) / args.frames,
-                     "repeats": args.repeats})
-    print(_table(rows, title=f"synthetic field rendering ({_machine()}, {time.strftime('%Y-%m-%d')})"))
+                     "per frame ms": 1e3 * statistics.median(times) / args.render_frames,
+                     "repeats": args.render_repeats})
+    return rows
 
+
+def _bench_io(args) -> list[dict]:
     import tempfile
 
+    from broccoli_jax.io import read_pcd, write_pcd
+    from broccoli_jax.synth import get_preset, iter_sequence
+
     cloud = next(iter_sequence(args.seed, get_preset("uk1"), frames=1))
-    io_rows = []
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for data in ("binary_compressed", "binary", "ascii"):
             path = Path(tmp) / f"f_{data}.pcd"
@@ -158,11 +161,63 @@ def cmd_bench(args) -> int:
                 t0 = time.perf_counter()
                 read_pcd(path)
                 tr.append(time.perf_counter() - t0)
-            io_rows.append({"DATA": data, "write ms": 1e3 * statistics.median(tw),
-                            "read ms": 1e3 * statistics.median(tr),
-                            "file MB": path.stat().st_size / 1e6})
-    print()
-    print(_table(io_rows, title="PCD I/O, one 512x424 frame, median of 5"))
+            rows.append({"DATA": data, "write ms": 1e3 * statistics.median(tw),
+                         "read ms": 1e3 * statistics.median(tr),
+                         "file MB": path.stat().st_size / 1e6})
+    return rows
+
+
+def _bench_frames(args) -> list[tuple[str, object]]:
+    """(name, xyz) of the frames to time: the given files, else a synthetic 512x424
+    frame and the real 640x480 mOSD frame shipped with the tests."""
+    from broccoli_jax.io import read_pcd
+    from broccoli_jax.synth import get_preset, iter_sequence
+
+    if args.frames:
+        return [(Path(f).name, read_pcd(f).xyz) for f in args.frames]
+    out = [("synthetic uk1 512x424", next(iter_sequence(args.seed, get_preset("uk1"),
+                                                         frames=1)).xyz)]
+    real = Path(__file__).resolve().parents[1] / "tests" / "data" / "mosd" / "test30.pcd"
+    if real.is_file():
+        out.append(("mOSD test30 640x480", read_pcd(real).xyz))
+    return out
+
+
+def cmd_bench(args) -> int:
+    """Medians of warm, compiled runs of every stage; optional rendering and PCD I/O."""
+    import jax
+    import jax.numpy as jnp
+
+    from broccoli_jax.evaluate.timing import kernel_stages, median_ms, stage_times
+
+    when = f"{_machine()}, {time.strftime('%Y-%m-%d')}"
+    report: dict = {}
+    rows = []
+    for name, xyz in _bench_frames(args):
+        times = stage_times(xyz, repeats=args.repeats)
+        h, w = np.asarray(xyz).shape[:2]
+        batch = jnp.stack([jnp.asarray(xyz)] * args.batch)
+        chain = jax.jit(jax.vmap(kernel_stages()["chain"]))
+        ms = median_ms(chain, batch, repeats=max(3, args.repeats // 2))
+        times["chain_vmap_fps"] = 1e3 * args.batch / ms
+        report[f"{w}x{h}"] = report.get(f"{w}x{h}", {}) | {k: round(v, 3) for k, v in
+                                                           times.items()}
+        rows.append({"frame": name, **{k: v for k, v in times.items()}})
+    stages = [k for k in rows[0] if k != "frame"]
+    print(f"chapter-3 stages, median ms of {args.repeats} warm compiled runs ({when}); "
+          f"chain = filter+normals+edges+OES+VFH, chain_vmap_fps = frames/s of "
+          f"vmap(chain) over {args.batch} frames")
+    print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.json}")
+    if args.render:
+        print()
+        print(_table(_bench_render(args), title=f"synthetic field rendering ({when})"))
+    if args.io:
+        print()
+        print(_table(_bench_io(args), title="PCD I/O, one 512x424 frame, median of 5"))
     return 0
 
 
@@ -195,10 +250,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("bench", help="time the stages (medians of warm runs)")
+    s = sub.add_parser("bench", help="time the stages (medians of warm, compiled runs)")
+    s.add_argument("frames", nargs="*", help="organised PCD files (default: a synthetic "
+                   "512x424 frame and the real mOSD frame in tests/data)")
+    s.add_argument("--json", default=None, help="write {frame size: {stage: ms}} here")
+    s.add_argument("--repeats", type=int, default=7)
+    s.add_argument("--batch", type=int, default=4, help="frames per vmap batch")
+    s.add_argument("--render", action="store_true", help="also time whole synthetic presets")
     s.add_argument("--presets", nargs="+", default=["uk1", "uk2", "spain"])
-    s.add_argument("--frames", type=int, default=300)
-    s.add_argument("--repeats", type=int, default=3)
+    s.add_argument("--render-frames", type=int, default=300)
+    s.add_argument("--render-repeats", type=int, default=3)
+    s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)

@@ -1,0 +1,1 @@
+"""Stage: evaluation and timing."""
