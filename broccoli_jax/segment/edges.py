@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from broccoli_jax.geometry.normals import _shift
+from broccoli_jax.geometry.surface import _shift
 from broccoli_jax.segment.propagate import label_components
 
 __all__ = ["organized_edges", "NAN_BOUNDARY", "OCCLUDING", "OCCLUDED", "HIGH_CURVATURE"]
@@ -61,23 +61,40 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     fdy = jnp.sum(jnp.where(invalid, ddy, 0), 0) / jnp.maximum(count, 1).astype(jnp.float32)
     need = inner & (count > 0)
 
-    def step(state):
-        s, corr, active = state
-        sf = s.astype(jnp.float32)
-        r = rows + jnp.floor(fdy * sf).astype(jnp.int32)
-        c = cols + jnp.floor(fdx * sf).astype(jnp.int32)
-        out = (r < 0) | (r >= h) | (c < 0) | (c >= w)
-        zz = z[jnp.clip(r, 0, h - 1), jnp.clip(c, 0, w - 1)]
-        hit = active & ~out & jnp.isfinite(zz)
-        corr = jnp.where(hit, jnp.abs(zz), corr)
-        active = active & ~out & ~hit
-        return s + 1, corr, active
+    # The walk only concerns points next to a NaN (a few percent of a frame): walk
+    # a compacted list of them, or the whole grid when there are too many.
+    cap = max(h * w // 16, 1)
 
-    def cond(state):
-        return (state[0] < max_search_neighbors) & jnp.any(state[2])
+    def walk(r0, c0, dx, dy, active):
+        def step(state):
+            s, corr, active = state
+            sf = s.astype(jnp.float32)
+            r = r0 + jnp.floor(dy * sf).astype(jnp.int32)
+            c = c0 + jnp.floor(dx * sf).astype(jnp.int32)
+            out = (r < 0) | (r >= h) | (c < 0) | (c >= w)
+            zz = z[jnp.clip(r, 0, h - 1), jnp.clip(c, 0, w - 1)]
+            hit = active & ~out & jnp.isfinite(zz)
+            corr = jnp.where(hit, jnp.abs(zz), corr)
+            return s + 1, corr, active & ~out & ~hit
 
-    _, corr, _ = jax.lax.while_loop(
-        cond, step, (jnp.int32(1), jnp.full((h, w), jnp.nan, jnp.float32), need))
+        def cond(state):
+            return (state[0] < max_search_neighbors) & jnp.any(state[2])
+
+        init = (jnp.int32(1), jnp.full(active.shape, jnp.nan, jnp.float32), active)
+        return jax.lax.while_loop(cond, step, init)[1]
+
+    def compact(_):
+        flat = jnp.nonzero(need.ravel(), size=cap, fill_value=0)[0]
+        ok = jnp.arange(cap) < jnp.sum(need)
+        r0, c0 = flat // w, flat % w
+        got = walk(r0, c0, fdx.ravel()[flat], fdy.ravel()[flat], ok)
+        return jnp.full((h * w,), jnp.nan, jnp.float32).at[jnp.where(ok, flat, h * w)].set(
+            got, mode="drop").reshape(h, w)
+
+    def full(_):
+        return walk(rows + 0 * cols, cols + 0 * rows, fdx, fdy, need)
+
+    corr = jax.lax.cond(jnp.sum(need) <= cap, compact, full, None)
     found = jnp.isfinite(corr)
     dist = jnp.where(count > 0, absz - corr, dominant)
     usable = inner & ((count == 0) | found)

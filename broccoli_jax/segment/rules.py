@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from broccoli_jax.geometry.normals import _shift
+from broccoli_jax.geometry.surface import _shift
 
 __all__ = ["euclidean_connectivity", "euclidean_angle_connectivity", "edge_bounded_connectivity",
            "pair_values"]

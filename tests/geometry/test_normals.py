@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from broccoli_jax import read_pcd
-from broccoli_jax.geometry.normals import depth_change_distance, normals, smallest_eigenpair
+from broccoli_jax.geometry.surface import depth_change_distance, normals, smallest_eigenpair
 
 FRAMES = [("test30", "mosd/test/test30.pcd"),
           ("milk_cartoon_all_small_clorox", "pcl_test/milk_cartoon_all_small_clorox.pcd")]

@@ -118,14 +118,22 @@ def smallest_eigenpair(c):
                        c2_3 - rho * (cos_t + sqrt3 * sin_t),
                        c2_3 - rho * (cos_t - sqrt3 * sin_t)], -1)
     lam = jnp.min(roots, axis=-1)
-    r0 = jnp.stack([a00 - lam, a01, a02], -1)
-    r1 = jnp.stack([a01, a11 - lam, a12], -1)
-    r2 = jnp.stack([a02, a12, a22 - lam], -1)
-    crosses = jnp.stack([jnp.cross(r0, r1), jnp.cross(r0, r2), jnp.cross(r1, r2)], -2)
-    lens = jnp.sum(crosses * crosses, -1)
-    best = jnp.argmax(lens, axis=-1)
-    vec = jnp.take_along_axis(crosses, best[..., None, None], axis=-2)[..., 0, :]
-    vec = vec / jnp.sqrt(jnp.max(lens, axis=-1))[..., None]
+    # Materialise the eigenvalue: otherwise XLA re-runs the trigonometry inside each
+    # of its consumers below.
+    lam, a00, a01, a02, a11, a12, a22 = jax.lax.optimization_barrier(
+        (lam, a00, a01, a02, a11, a12, a22))
+    b00, b11, b22 = a00 - lam, a11 - lam, a22 - lam
+    # Cross products of the rows of A - lam I: r0 x r1, r0 x r2, r1 x r2.
+    c01 = (a01 * a12 - a02 * b11, a02 * a01 - b00 * a12, b00 * b11 - a01 * a01)
+    c02 = (a01 * b22 - a02 * a12, a02 * a02 - b00 * b22, b00 * a12 - a01 * a02)
+    c12 = (b11 * b22 - a12 * a12, a12 * a02 - a01 * b22, a01 * a12 - b11 * a02)
+    l01, l02, l12 = (sum(t * t for t in c) for c in (c01, c02, c12))
+    pick01 = (l01 >= l02) & (l01 >= l12)
+    pick02 = ~pick01 & (l02 >= l12)
+    vec = jnp.stack([jnp.where(pick01, c01[i], jnp.where(pick02, c02[i], c12[i]))
+                     for i in range(3)], -1)
+    length = jnp.where(pick01, l01, jnp.where(pick02, l02, l12))
+    vec = vec * jax.lax.rsqrt(jnp.where(length > 0, length, 1.0))[..., None]
     return lam * scale, vec
 
 
@@ -221,7 +229,10 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     finite = jnp.isfinite(xyz).all(-1)
 
     if method == COVARIANCE:
-        cov, count = _window_covariance(xyz, finite, y0, x0, y1, x1)
+        # The barrier stops XLA from fusing the window gathers into the eigen-solver's
+        # many consumers (which re-runs them: measured 2x slower without it).
+        cov, count = jax.lax.optimization_barrier(
+            _window_covariance(xyz, finite, y0, x0, y1, x1))
         lam, vec = smallest_eigenpair(cov)
         trace = cov[..., 0] + cov[..., 3] + cov[..., 5]
         curv = jnp.where(lam > 0, jnp.abs(lam / trace), 0.0)
