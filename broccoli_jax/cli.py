@@ -26,8 +26,9 @@ def _table(rows: list[dict], *, title: str | None = None) -> str:
     if title:
         lines.append(title)
     for n, row in enumerate(cells):
-        lines.append("  ".join(c.rjust(w) if n else c.ljust(w) for c, w in zip(row, widths,
-                                                                                strict=True)))
+        lines.append("  ".join(
+            c.ljust(w) if n == 0 or not isinstance(rows[n - 1][k], (int, float)) else c.rjust(w)
+            for c, w, k in zip(row, widths, keys, strict=True)))
         if n == 0:
             lines.append("  ".join("-" * w for w in widths))
     return "\n".join(lines)
@@ -74,7 +75,12 @@ def cmd_show(args) -> int:
 
     cloud = read_pcd(args.frame, require_organized=True)
     out = Path(args.out) if args.out else Path(args.frame).with_suffix(".png")
-    save_frame_png(cloud, out, title=args.title or Path(args.frame).name)
+    if args.stages:
+        from broccoli_jax.plot import save_stages_png
+
+        save_stages_png(cloud, out, title=args.title or Path(args.frame).name)
+    else:
+        save_frame_png(cloud, out, title=args.title or Path(args.frame).name)
     stats = _frame_stats(cloud)
     print(f"{args.frame}: {cloud.shape[1]}x{cloud.shape[0]}, {stats['valid %']:.1f}% valid, "
           f"{len(np.unique(np.asarray(cloud.label)))} distinct labels -> {out}")
@@ -240,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("frame", help="an organised .pcd file")
     s.add_argument("--out", default=None, help="PNG path (default: beside the frame)")
     s.add_argument("--title", default=None)
+    s.add_argument("--stages", action="store_true",
+                   help="draw normals, curvature, edges and the four clusterings instead")
     s.set_defaults(func=cmd_show)
 
     s = sub.add_parser("demo", help="the quick-start demo on the embedded synthetic data")

@@ -6,7 +6,8 @@ One engine for every clustering: a clustering is just a rule that says which
 sweeps as the longest segment is long (hundreds on a 512 x 424 frame); here each sweep
 hooks every tree onto the smallest parent among its connected pairs (a scatter-min)
 and then halves every path twice (pointer jumping), which converges in a handful of
-sweeps (Shiloach-Vishkin style; the design notes measured 7 on a real frame).
+sweeps (Shiloach-Vishkin style). Rows are joined before the first sweep by a running
+maximum of run starts, so the sweeps only hook the vertical (and diagonal) pairs.
 """
 
 from __future__ import annotations
@@ -48,9 +49,14 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     down = down.at[-1].set(False)
     idx = jnp.arange(n, dtype=jnp.int32)
     grid = idx.reshape(h, w)
-    a_r, a_d = grid[:, :-1].ravel(), grid[:-1].ravel()
-    pairs_a, pairs_b = [a_r, a_d], [a_r + 1, a_d + w]
-    masks = [right[:, :-1].ravel(), down[:-1].ravel()]
+    # Rows first: every run of right-connected pixels points at its first pixel (a
+    # running max of run starts), so only the other pairs need hooking.
+    joined_left = jnp.pad(right[:, :-1], ((0, 0), (1, 0)))
+    start = jnp.where(joined_left, -1, jnp.arange(w, dtype=jnp.int32)[None, :])
+    run = jax.lax.cummax(start, axis=1)
+    parent0 = (jnp.arange(h, dtype=jnp.int32)[:, None] * w + run).ravel()
+    pairs_a, pairs_b = [grid[:-1].ravel()], [grid[:-1].ravel() + w]
+    masks = [down[:-1].ravel()]
     if down_right is not None:
         dr = jnp.asarray(down_right, bool)[:-1, :-1] & valid[:-1, :-1] & valid[1:, 1:]
         pairs_a.append(grid[:-1, :-1].ravel())
@@ -63,23 +69,28 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
         masks.append(dl.ravel())
     edges_a, edges_b = jnp.concatenate(pairs_a), jnp.concatenate(pairs_b)
     on = jnp.concatenate(masks)
+    # Only pairs that connect take part; the rest are pointed at a dump slot.
+    edges_a = jnp.where(on, edges_a, n)
+    edges_b = jnp.where(on, edges_b, n)
 
     def sweep(state):
         parent, _, k = state
-        pa, pb = parent[edges_a], parent[edges_b]
+        ext = jnp.append(parent, n)  # slot n: the dump, its own parent
+        pa, pb = ext[edges_a], ext[edges_b]
         lo, hi = jnp.minimum(pa, pb), jnp.maximum(pa, pb)
         # Hook: the larger parent of every connected pair points to the smaller one.
-        parent = parent.at[jnp.where(on, hi, n)].min(lo, mode="drop")
-        parent = parent[parent]
-        parent = parent[parent]
-        changed = jnp.any(on & (parent[edges_a] != parent[edges_b])) | jnp.any(
-            parent[parent] != parent)
-        return parent, changed, k + 1
+        new = parent.at[hi].min(lo, mode="drop")
+        new = new[new]
+        new = new[new]
+        # A sweep that changes nothing has converged: trees are flat, and a pair with
+        # two different roots would have been hooked.
+        return new, jnp.any(new != parent), k + 1
 
     def cond(state):
         return state[1] & (state[2] < max_sweeps)
 
-    parent, _, sweeps = jax.lax.while_loop(cond, sweep, (idx, jnp.bool_(True), jnp.int32(0)))
+    parent, _, sweeps = jax.lax.while_loop(cond, sweep,
+                                           (parent0, jnp.bool_(True), jnp.int32(0)))
     # Parents only ever decrease, so each component's root is its first pixel in raster
     # order; number the roots 1..K in that order.
     flat_valid = valid.ravel()
