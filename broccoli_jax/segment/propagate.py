@@ -3,11 +3,18 @@
 One engine for every clustering: a clustering is just a rule that says which
 4-neighbour pairs connect (``right[i, j]``: pixel (i, j) joins (i, j + 1);
 ``down[i, j]``: (i, j) joins (i + 1, j)). A plain neighbour-min sweep needs as many
-sweeps as the longest segment is long (hundreds on a 512 x 424 frame); here each sweep
-hooks every tree onto the smallest parent among its connected pairs (a scatter-min)
-and then halves every path twice (pointer jumping), which converges in a handful of
-sweeps (Shiloach-Vishkin style). Rows are joined before the first sweep by a running
-maximum of run starts, so the sweeps only hook the vertical (and diagonal) pairs.
+sweeps as the longest segment is long (hundreds on a 512 x 424 frame). Here:
+
+1. rows are joined first: every run of right-connected pixels is one node, found by a
+   running maximum of run starts (no iteration);
+2. of the vertical (and diagonal) pairs, only those that link two runs for the first
+   time along them are kept, and compacted into a short list;
+3. Shiloach-Vishkin style sweeps on the runs: each hooks every tree onto the smaller
+   parent of every kept pair (a scatter-min) and halves every path twice (pointer
+   jumping), until a sweep changes nothing. A handful of sweeps suffice.
+
+When a frame has more runs or pairs than the compact lists hold (noise-like masks), the
+same sweeps run on every pixel and pair instead: slower, same result.
 """
 
 from __future__ import annotations
@@ -18,6 +25,29 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["label_components"]
+
+
+def _hook_and_jump(parent, ea, eb, max_sweeps):
+    """Union-find sweeps over ``parent`` i32[m] for pairs ``(ea, eb)`` (m = dump slot)."""
+    m = parent.shape[0]
+
+    def sweep(state):
+        par, _, k = state
+        ext = jnp.append(par, m)  # the dump slot is its own parent
+        pa, pb = ext[ea], ext[eb]
+        lo, hi = jnp.minimum(pa, pb), jnp.maximum(pa, pb)
+        new = par.at[hi].min(lo, mode="drop")  # hook the larger parent onto the smaller
+        new = new[new]
+        new = new[new]
+        # A sweep that changes nothing has converged: trees are flat, and a pair with
+        # two different roots would have been hooked.
+        return new, jnp.any(new != par), k + 1
+
+    def cond(state):
+        return state[1] & (state[2] < max_sweeps)
+
+    par, _, k = jax.lax.while_loop(cond, sweep, (parent, jnp.bool_(True), jnp.int32(0)))
+    return par, k
 
 
 @functools.partial(jax.jit, static_argnames=("max_sweeps",))
@@ -43,58 +73,59 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     valid = jnp.asarray(valid, bool)
     h, w = valid.shape
     n = h * w
-    right = jnp.asarray(right, bool) & valid & jnp.pad(valid[:, 1:], ((0, 0), (0, 1)))
+    pad_r = ((0, 0), (0, 1))
+    right = jnp.asarray(right, bool) & valid & jnp.pad(valid[:, 1:], pad_r)
     right = right.at[:, -1].set(False)
     down = jnp.asarray(down, bool) & valid & jnp.pad(valid[1:], ((0, 1), (0, 0)))
     down = down.at[-1].set(False)
-    idx = jnp.arange(n, dtype=jnp.int32)
-    grid = idx.reshape(h, w)
-    # Rows first: every run of right-connected pixels points at its first pixel (a
-    # running max of run starts), so only the other pairs need hooking.
+    grid = jnp.arange(n, dtype=jnp.int32).reshape(h, w)
+
+    # 1. Runs: each pixel points at the first pixel of its run.
     joined_left = jnp.pad(right[:, :-1], ((0, 0), (1, 0)))
     start = jnp.where(joined_left, -1, jnp.arange(w, dtype=jnp.int32)[None, :])
-    run = jax.lax.cummax(start, axis=1)
-    parent0 = (jnp.arange(h, dtype=jnp.int32)[:, None] * w + run).ravel()
-    pairs_a, pairs_b = [grid[:-1].ravel()], [grid[:-1].ravel() + w]
-    masks = [down[:-1].ravel()]
+    head = (jnp.arange(h, dtype=jnp.int32)[:, None] * w
+            + jax.lax.cummax(start, axis=1)).ravel()
+
+    # 2. The pairs between rows; a vertical pair is dropped when the pair to its left
+    # also connects and both of its pixels continue those runs.
+    v_on = down[:-1]
+    again = jnp.pad(v_on[:, :-1] & right[:-1, :-1] & right[1:, :-1], ((0, 0), (1, 0)))
+    pairs = [(grid[:-1], grid[1:], v_on & ~again)]
     if down_right is not None:
         dr = jnp.asarray(down_right, bool)[:-1, :-1] & valid[:-1, :-1] & valid[1:, 1:]
-        pairs_a.append(grid[:-1, :-1].ravel())
-        pairs_b.append(grid[:-1, :-1].ravel() + w + 1)
-        masks.append(dr.ravel())
+        pairs.append((grid[:-1, :-1], grid[1:, 1:], dr))
     if down_left is not None:
         dl = jnp.asarray(down_left, bool)[:-1, 1:] & valid[:-1, 1:] & valid[1:, :-1]
-        pairs_a.append(grid[:-1, 1:].ravel())
-        pairs_b.append(grid[:-1, 1:].ravel() + w - 1)
-        masks.append(dl.ravel())
-    edges_a, edges_b = jnp.concatenate(pairs_a), jnp.concatenate(pairs_b)
-    on = jnp.concatenate(masks)
-    # Only pairs that connect take part; the rest are pointed at a dump slot.
-    edges_a = jnp.where(on, edges_a, n)
-    edges_b = jnp.where(on, edges_b, n)
+        pairs.append((grid[:-1, 1:], grid[1:, :-1], dl))
+    a = jnp.concatenate([p[0].ravel() for p in pairs])
+    b = jnp.concatenate([p[1].ravel() for p in pairs])
+    on = jnp.concatenate([p[2].ravel() for p in pairs])
 
-    def sweep(state):
-        parent, _, k = state
-        ext = jnp.append(parent, n)  # slot n: the dump, its own parent
-        pa, pb = ext[edges_a], ext[edges_b]
-        lo, hi = jnp.minimum(pa, pb), jnp.maximum(pa, pb)
-        # Hook: the larger parent of every connected pair points to the smaller one.
-        new = parent.at[hi].min(lo, mode="drop")
-        new = new[new]
-        new = new[new]
-        # A sweep that changes nothing has converged: trees are flat, and a pair with
-        # two different roots would have been hooked.
-        return new, jnp.any(new != parent), k + 1
-
-    def cond(state):
-        return state[1] & (state[2] < max_sweeps)
-
-    parent, _, sweeps = jax.lax.while_loop(cond, sweep,
-                                           (parent0, jnp.bool_(True), jnp.int32(0)))
-    # Parents only ever decrease, so each component's root is its first pixel in raster
-    # order; number the roots 1..K in that order.
     flat_valid = valid.ravel()
-    root = flat_valid & (parent == idx)
-    rank = jnp.cumsum(root.astype(jnp.int32))
-    label = jnp.where(flat_valid, rank[parent], 0)
-    return label.reshape(h, w), sweeps
+    is_start = flat_valid & (head == jnp.arange(n, dtype=jnp.int32))
+    run_id = jnp.cumsum(is_start.astype(jnp.int32)) - 1  # at run starts: 0..R-1
+    n_runs = jnp.sum(is_start)
+    n_pairs = jnp.sum(on)
+    cap_runs, cap_pairs = max(n // 4, 1), max(n // 16, 1)
+
+    def on_runs(_):
+        keep = jnp.nonzero(on, size=cap_pairs, fill_value=0)[0] if on.shape[0] else keep0
+        live = jnp.arange(cap_pairs) < n_pairs
+        ra = jnp.where(live, run_id[head[a[keep]]], cap_runs) if on.shape[0] else keep0
+        rb = jnp.where(live, run_id[head[b[keep]]], cap_runs) if on.shape[0] else keep0
+        par, k = _hook_and_jump(jnp.arange(cap_runs, dtype=jnp.int32), ra, rb, max_sweeps)
+        # Roots are the smallest run of each component: number them in raster order.
+        root = (par == jnp.arange(cap_runs)) & (jnp.arange(cap_runs) < n_runs)
+        rank = jnp.cumsum(root.astype(jnp.int32))
+        return rank[par[jnp.clip(run_id[head], 0, cap_runs - 1)]], k
+
+    def on_pixels(_):
+        par, k = _hook_and_jump(head, jnp.where(on, a, n), jnp.where(on, b, n), max_sweeps)
+        root = flat_valid & (par == jnp.arange(n, dtype=jnp.int32))
+        rank = jnp.cumsum(root.astype(jnp.int32))
+        return rank[par], k
+
+    keep0 = jnp.full((cap_pairs,), cap_runs, jnp.int32)
+    label, sweeps = jax.lax.cond((n_runs <= cap_runs) & (n_pairs <= cap_pairs), on_runs,
+                                 on_pixels, None)
+    return jnp.where(flat_valid, label, 0).reshape(h, w), sweeps
