@@ -78,10 +78,11 @@ def depth_change_distance(z, *, max_depth_change_factor: float = 0.02, steps: in
     one, diag = jnp.float32(1.0), jnp.float32(1.4)
 
     def relax(_, d):
+        p = jnp.pad(d, 1, constant_values=big)
         best = d
         for dy, dx, step in ((-1, 0, one), (1, 0, one), (0, -1, one), (0, 1, one),
                              (-1, -1, diag), (-1, 1, diag), (1, -1, diag), (1, 1, diag)):
-            best = jnp.minimum(best, _shift(d, dy, dx, big) + step)
+            best = jnp.minimum(best, p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] + step)
         return best
 
     return jax.lax.fori_loop(0, steps, relax, d)
@@ -164,13 +165,20 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     return m.astype(jnp.float32), n.astype(jnp.float32)
 
 
-def _cumsum0(x):
-    # A scan over rows: XLA's CPU cumsum is several times slower at this size.
-    def step(carry, row):
-        carry = carry + row
-        return carry, carry
+def _cumsum0(x, block: int = 4):
+    """Cumulative sum along axis 0: ``block`` rows at a time in a scan (XLA's CPU cumsum
+    is several times slower at this size, and a row-by-row scan pays per step)."""
+    h = x.shape[0]
+    nb = -(-h // block)
+    xb = jnp.pad(x, ((0, nb * block - h),) + ((0, 0),) * (x.ndim - 1))
+    xb = xb.reshape((nb, block) + x.shape[1:])
+    inner = jnp.cumsum(xb, axis=1)
 
-    return jax.lax.scan(step, jnp.zeros_like(x[0]), x)[1]
+    def step(carry, total):
+        return carry + total, carry
+
+    _, offset = jax.lax.scan(step, jnp.zeros_like(inner[0, 0]), inner[:, -1])
+    return (inner + offset[:, None]).reshape((nb * block,) + x.shape[1:])[:h]
 
 
 def _sat(x):

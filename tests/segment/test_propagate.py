@@ -151,3 +151,45 @@ def test_fec_matches_pcl(shared_data, name, frame):
         mask = ref == k
         ours = np.unique(label[mask])
         assert len(ours) == 1 and (label == ours[0]).sum() == mask.sum(), k
+
+
+@pytest.mark.parametrize("kind", ["noise", "blobs"])
+def test_both_paths_match_scipy(kind):
+    """Noise-like masks (more runs than the compact lists hold: the pixel-level path) and
+    blob-like ones (few runs: the run-level path) give scipy's partition."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    h, w = 96, 128
+    if kind == "noise":
+        density = 0.5
+        valid = rng.random((h, w)) < 0.9
+        right, down = rng.random((h, w)) < density, rng.random((h, w)) < density
+    else:
+        density = 0.02
+        valid = ndimage.gaussian_filter(rng.normal(size=(h, w)), 6) > 0
+        right = np.ones((h, w), bool)
+        right[:, rng.choice(w, 6)] = False  # cut lines
+        down = np.ones((h, w), bool)
+        down[rng.choice(h, 5)] = False
+        runs = (valid & ~np.pad(right[:, :-1] & valid[:, :-1] & valid[:, 1:], ((0, 0), (1, 0)))).sum()
+        assert runs < h * w // 4
+    label, _ = label_components(valid, right, down)
+    np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down))
+    # 8-connectivity too, against scipy on the graph with the diagonal pairs.
+    dr, dl = rng.random((h, w)) < density, rng.random((h, w)) < density
+    label8, _ = label_components(valid, right, down, down_right=dr, down_left=dl)
+    idx = np.arange(h * w).reshape(h, w)
+    r = right[:, :-1] & valid[:, :-1] & valid[:, 1:]
+    d = down[:-1] & valid[:-1] & valid[1:]
+    e1 = dr[:-1, :-1] & valid[:-1, :-1] & valid[1:, 1:]
+    e2 = dl[:-1, 1:] & valid[:-1, 1:] & valid[1:, :-1]
+    a = np.concatenate([idx[:, :-1][r], idx[:-1][d], idx[:-1, :-1][e1], idx[:-1, 1:][e2]])
+    b = np.concatenate([idx[:, 1:][r], idx[1:][d], idx[1:, 1:][e1], idx[1:, :-1][e2]])
+    _, comp = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(h * w,) * 2),
+                                   directed=False)
+    ours = np.asarray(label8).ravel()
+    v = valid.ravel()
+    # Same partition: a bijection between our labels and scipy's components on valid pixels.
+    pairs = set(zip(ours[v].tolist(), comp[v].tolist(), strict=True))
+    assert len(pairs) == len(set(ours[v].tolist())) == len(set(comp[v].tolist()))
