@@ -157,12 +157,12 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
     chans = jnp.concatenate([finite[..., None].astype(jnp.int32), q,
                              jnp.stack([q[..., i] * q[..., j] for i, j in pairs], -1)], -1)
-    sums = _box(_sat(chans), y0, x0, y1, x1)
-    n, s1, s2 = sums[..., :1], sums[..., 1:4], sums[..., 4:10]
-    i, j = (jnp.array(t) for t in zip(*pairs, strict=True))
-    m = n * s2 - s1[..., i] * s1[..., j]
-    n = n[..., 0]
-    return m.astype(jnp.float32), n.astype(jnp.float32)
+    # Barriers keep XLA from fusing the gathers into every consumer (which re-runs them).
+    sums = jax.lax.optimization_barrier(_box(_sat(chans), y0, x0, y1, x1))
+    n, s1, s2 = sums[..., 0], sums[..., 1:4], sums[..., 4:10]
+    m = jnp.stack([n * s2[..., k] - s1[..., i] * s1[..., j] for k, (i, j) in enumerate(pairs)],
+                  -1)
+    return jax.lax.optimization_barrier((m.astype(jnp.float32), n.astype(jnp.float32)))
 
 
 def _cumsum0(x, block: int = 4):
@@ -237,11 +237,8 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     finite = jnp.isfinite(xyz).all(-1)
 
     if method == COVARIANCE:
-        # The barrier stops XLA from fusing the window gathers into the eigen-solver's
-        # many consumers (which re-runs them: measured 2x slower without it).
-        cov, count = jax.lax.optimization_barrier(
-            _window_covariance(xyz, finite, y0, x0, y1, x1))
-        lam, vec = smallest_eigenpair(cov)
+        cov, count = _window_covariance(xyz, finite, y0, x0, y1, x1)
+        lam, vec = jax.lax.optimization_barrier(smallest_eigenpair(cov))
         trace = cov[..., 0] + cov[..., 3] + cov[..., 5]
         curv = jnp.where(lam > 0, jnp.abs(lam / trace), 0.0)
         # A negative diagonal means the fixed-point sums overflowed (a window whose
