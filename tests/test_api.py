@@ -38,3 +38,16 @@ def test_cloud_is_a_pytree():
     assert isinstance(doubled, Cloud) and doubled.shape == (3, 4)
     valid = jax.vmap(lambda cl: cl.valid)(c)
     assert valid.shape == (2, 3, 4)
+
+
+def test_kernel_options_are_keyword_only():
+    from broccoli_jax.describe import vfh
+    from broccoli_jax.geometry import normals, quadratic_filter
+    from broccoli_jax.segment import cluster, label_components, organized_edges, segment_table
+
+    data_args = {normals: 1, organized_edges: 2, vfh: 3, cluster: 4, label_components: 3,
+                 segment_table: 2, quadratic_filter: 4}
+    for fn, n_data in data_args.items():
+        params = list(inspect.signature(fn).parameters.values())
+        assert all(p.kind is p.POSITIONAL_OR_KEYWORD for p in params[:n_data]), fn
+        assert all(p.kind is p.KEYWORD_ONLY for p in params[n_data:]), fn

@@ -57,3 +57,25 @@ def test_console_script_installed():
         pytest.skip("not running from the project's .venv")
     res = subprocess.run([str(exe), "--help"], capture_output=True, text=True, check=True)
     assert "synth" in res.stdout and "show" in res.stdout and "demo" in res.stdout
+
+
+def test_bench_small_frame(tmp_path, test_data, capsys):
+    import json
+
+    from broccoli_jax import Cloud, write_pcd
+
+    full = read_pcd(test_data / "mosd" / "test30.pcd")
+    crop = Cloud.from_xyz(np.asarray(full.xyz)[200:296, 240:368],
+                          np.asarray(full.rgb)[200:296, 240:368])
+    path = write_pcd(tmp_path / "crop.pcd", crop)
+    out = tmp_path / "bench.json"
+    assert main(["bench", str(path), "--repeats", "1", "--batch", "2", "--json", str(out),
+                 "--render", "--render-frames", "2", "--render-repeats", "1", "--presets",
+                 "uk2", "--io", "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    stages = report["128x96"]
+    for key in ("filter", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
+                "vfh_all_clusters", "chain", "chain_vmap_fps"):
+        assert stages[key] > 0, key
+    text = capsys.readouterr().out
+    assert "synthetic field rendering" in text and "binary_compressed" in text
