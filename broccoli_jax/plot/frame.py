@@ -65,8 +65,8 @@ def show_frame(cloud: Cloud, *, title: str | None = None, axes=None, depth_range
     return fig
 
 
-def save_frame_png(cloud: Cloud, path, *, title: str | None = None, dpi: int = 110) -> Path:
-    """Writes ``show_frame``'s picture to ``path`` (PNG)."""
+def save_png(draw, path, *, dpi: int) -> Path:
+    """Writes the figure ``draw()`` returns to ``path`` (PNG, off-screen) and closes it."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -74,7 +74,12 @@ def save_frame_png(cloud: Cloud, path, *, title: str | None = None, dpi: int = 1
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig = show_frame(cloud, title=title)
+    fig = draw()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def save_frame_png(cloud: Cloud, path, *, title: str | None = None, dpi: int = 110) -> Path:
+    """Writes ``show_frame``'s picture to ``path`` (PNG)."""
+    return save_png(lambda: show_frame(cloud, title=title), path, dpi=dpi)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broccoli_jax.plot.frame import label_colours
+from broccoli_jax.plot.frame import label_colours, save_png
 from broccoli_jax.types import Cloud
 
 __all__ = ["normal_map", "edge_map", "stage_arrays", "show_stages", "save_stages_png"]
@@ -77,14 +77,5 @@ def show_stages(cloud: Cloud, *, title: str | None = None, arrays: dict | None =
 
 
 def save_stages_png(cloud: Cloud, path, *, title: str | None = None, dpi: int = 90) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig = show_stages(cloud, title=title)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    """Writes ``show_stages``'s picture to ``path`` (PNG)."""
+    return save_png(lambda: show_stages(cloud, title=title), path, dpi=dpi)

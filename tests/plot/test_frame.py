@@ -20,3 +20,21 @@ def test_save_frame_png_all_nan(tmp_path):
     c = Cloud.from_xyz(np.full((8, 10, 3), np.nan))
     path = save_frame_png(c, tmp_path / "nan.png")
     assert path.stat().st_size > 1000
+
+
+def test_stage_pictures(tmp_path, test_data):
+    from broccoli_jax import read_pcd
+    from broccoli_jax.plot import edge_map, normal_map, save_stages_png, stage_arrays
+
+    full = read_pcd(test_data / "mosd" / "test30.pcd")
+    crop = Cloud.from_xyz(np.asarray(full.xyz)[180:340, 200:420],
+                          np.asarray(full.rgb)[180:340, 200:420])
+    arrays = stage_arrays(crop, min_size=50)
+    assert {"normals", "curvature", "edges", "fec", "eac", "orgs", "oes"} <= set(arrays)
+    nm = normal_map(arrays["normals"])
+    assert nm.shape == (160, 220, 3) and 0 <= nm.min() and nm.max() <= 1
+    em = edge_map(np.array([[0, 1, 2], [4, 8, 6]]))
+    assert (em[0, 0] == 1).all() and (em[0, 2] == (0.9, 0.1, 0.1)).all()
+    assert int(arrays["oes"].max()) >= 1
+    path = save_stages_png(crop, tmp_path / "stages.png", title="crop")
+    assert path.stat().st_size > 20_000
