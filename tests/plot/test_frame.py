@@ -34,7 +34,7 @@ def test_stage_pictures(tmp_path, test_data):
     nm = normal_map(arrays["normals"])
     assert nm.shape == (160, 220, 3) and 0 <= nm.min() and nm.max() <= 1
     em = edge_map(np.array([[0, 1, 2], [4, 8, 6]]))
-    assert (em[0, 0] == 1).all() and (em[0, 2] == (0.9, 0.1, 0.1)).all()
+    assert (em[0, 0] == 1).all() and np.allclose(em[0, 2], (0.9, 0.1, 0.1))
     assert int(arrays["oes"].max()) >= 1
     path = save_stages_png(crop, tmp_path / "stages.png", title="crop")
     assert path.stat().st_size > 20_000
