@@ -107,9 +107,10 @@ def cmd_demo(args) -> int:
         clouds.append(cloud)
         rows.append({"frame": path.stem, **_frame_stats(cloud)})
     t_read = time.perf_counter() - t0
+    t_kernels = _demo_kernels(clouds, rows)
     print()
     step = max(1, len(rows) // 8)
-    print(_table(rows[::step], title=f"every {step}th frame, read back from {seq}"))
+    print(_table(rows[::step], title=f"one frame in {step}, read back from {seq}"))
     meta = json.loads((seq / "scene.json").read_text())
     seen = sorted({int(i) for c in clouds for i in np.unique(np.asarray(c.label)) if i > 0})
     print()
@@ -117,14 +118,54 @@ def cmd_demo(args) -> int:
         {"stage": "synth + write PCD", "total s": t_render, "per frame ms":
          1e3 * t_render / len(rows)},
         {"stage": "read PCD", "total s": t_read, "per frame ms": 1e3 * t_read / len(rows)},
-    ], title="stages (first run includes JIT compilation)"))
+        {"stage": "filter+normals+edges+OES+VFH", "total s": t_kernels,
+         "per frame ms": 1e3 * t_kernels / len(rows)},
+    ], title="stages (the first frame includes JIT compilation)"))
     print(f"\n{len(seen)} distinct heads seen (ids {seen[:12]}{' ...' if len(seen) > 12 else ''}) "
           f"of {len(meta['heads'])} in the field")
     best = int(np.argmax([r["head px"] for r in rows]))
     png = save_frame_png(clouds[best], out / "frame.png",
                          title=f"synthetic {preset.name}, {rows[best]['frame']}")
     print(f"picture of the frame with most head pixels: {png}")
+    from broccoli_jax.plot import save_stages_png
+
+    png = save_stages_png(clouds[best], out / "stages.png",
+                          title=f"chapter-3 stages, synthetic {preset.name}, {rows[best]['frame']}")
+    print(f"its normals, curvature, edges and four clusterings: {png}")
     return 0
+
+
+def _demo_kernels(clouds, rows) -> float:
+    """Runs the chapter-3 chain on every frame; adds OES segment counts to ``rows``.
+
+    A segment "covers a head" when at least half of its points are labelled head.
+    """
+    import jax
+
+    from broccoli_jax.describe import vfh
+    from broccoli_jax.geometry import normals, sphere_filter
+    from broccoli_jax.segment import ClusterConfig, cluster
+
+    cfg = ClusterConfig(method="oes", capacity=64)
+
+    @jax.jit
+    def chain(xyz):
+        xyz = sphere_filter(xyz, 1.5)
+        surf = normals(xyz)
+        seg = cluster(xyz, surf.normals, surf.curvature, config=cfg)
+        return seg.label, seg.valid, vfh(xyz, surf.normals, seg.label, capacity=cfg.capacity)
+
+    t0 = time.perf_counter()
+    for cloud, row in zip(clouds, rows, strict=True):
+        label, valid, _ = jax.block_until_ready(chain(cloud.xyz))
+        label = np.asarray(label)
+        head = np.asarray(cloud.label) > 0
+        n_seg = int(np.asarray(valid).sum())
+        covering = sum(1 for k in range(1, n_seg + 1)
+                       if head[label == k].mean() >= 0.5) if n_seg else 0
+        row["OES segments"] = n_seg
+        row["covering a head"] = covering
+    return time.perf_counter() - t0
 
 
 def _bench_render(args) -> list[dict]:
