@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-__all__ = ["Surface", "normals", "depth_change_distance", "smallest_eigenpair"]
+__all__ = ["Surface", "normals", "depth_change_distance", "smallest_eigenpair", "shift"]
 
 COVARIANCE = "covariance"
 GRADIENT = "average_3d_gradient"
@@ -41,8 +41,9 @@ class Surface:
     curvature: jnp.ndarray
 
 
-def _shift(a, dy, dx, fill):
-    """a shifted so that out[y, x] = a[y + dy, x + dx] (``fill`` outside)."""
+def shift(a, dy, dx, fill):
+    """``a`` [H, W] shifted by at most one pixel: out[y, x] = a[y + dy, x + dx], ``fill``
+    off the grid. The organised-grid neighbour access every stage uses."""
     h, w = a.shape
     p = jnp.pad(a, ((1, 1), (1, 1)), constant_values=fill)
     return jax.lax.dynamic_slice(p, (1 + dy, 1 + dx), (h, w))
@@ -65,14 +66,14 @@ def depth_change_distance(z, *, max_depth_change_factor: float = 0.02, steps: in
     h, w = z.shape
     thresh = max_depth_change_factor * (jnp.abs(z) + 1.0) * 2.0
     fin = jnp.isfinite(z)
-    zr, zd = _shift(z, 0, 1, jnp.nan), _shift(z, 1, 0, jnp.nan)
+    zr, zd = shift(z, 0, 1, jnp.nan), shift(z, 1, 0, jnp.nan)
     cut_r = ~(jnp.abs(z - zr) <= thresh) | ~fin | ~jnp.isfinite(zr)  # NaN compares False
     cut_d = ~(jnp.abs(z - zd) <= thresh) | ~fin | ~jnp.isfinite(zd)
     cut_r = cut_r.at[:, -1].set(False)  # PCL scans ci < W - 1 and ri < H - 1 only
     cut_d = cut_d.at[-1].set(False)
     cut_r = cut_r.at[-1].set(False)
     cut_d = cut_d.at[:, -1].set(False)
-    change = cut_r | cut_d | _shift(cut_r, 0, -1, False) | _shift(cut_d, -1, 0, False)
+    change = cut_r | cut_d | shift(cut_r, 0, -1, False) | shift(cut_d, -1, 0, False)
     big = jnp.float32(w + h)
     d = jnp.where(change, jnp.float32(0.0), big)
     one, diag = jnp.float32(1.0), jnp.float32(1.4)
@@ -270,4 +271,4 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
 
 
 def _shift_xyz(xyz, dy, dx):
-    return jnp.stack([_shift(xyz[..., i], dy, dx, jnp.nan) for i in range(3)], -1)
+    return jnp.stack([shift(xyz[..., i], dy, dx, jnp.nan) for i in range(3)], -1)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from broccoli_jax.geometry.surface import _shift
+from broccoli_jax.geometry.surface import shift
 from broccoli_jax.segment.propagate import label_components
 
 __all__ = ["organized_edges", "NAN_BOUNDARY", "OCCLUDING", "OCCLUDED", "HIGH_CURVATURE"]
@@ -41,7 +41,7 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     h, w = z.shape
     fin = jnp.isfinite(z)
     absz = jnp.abs(z)
-    nb = jnp.stack([_shift(z, dy, dx, jnp.nan) for dx, dy in _DIRS])
+    nb = jnp.stack([shift(z, dy, dx, jnp.nan) for dx, dy in _DIRS])
     nb_fin = jnp.isfinite(nb)
     rows = jnp.arange(h)[:, None]
     cols = jnp.arange(w)[None, :]
@@ -135,7 +135,7 @@ def _curvature_edges(normals, low, high):
     d135 = ((ang > 112.5) & (ang < 157.5)) | ((ang < -22.5) & (ang > -67.5))
 
     def nbr(dy, dx):
-        return _shift(mag, dy, dx, jnp.nan)
+        return shift(mag, dy, dx, jnp.nan)
 
     keep = (d0 & (mag >= nbr(0, -1)) & (mag >= nbr(0, 1))) \
         | (d45 & (mag >= nbr(-1, -1)) & (mag >= nbr(1, 1))) \
