@@ -32,3 +32,22 @@ def test_thesis_sphere():
     out = np.asarray(sphere_filter(xyz, 0.8))
     np.testing.assert_array_equal(out[0, 0], xyz[0, 0])
     assert np.isnan(out[0, 1:]).all()  # |p| = 0.85 > 0.8, and NaN stays NaN
+
+
+def test_compiles_once_and_vmaps():
+    import chex
+    import jax
+
+    rng = np.random.default_rng(0)
+    batch = rng.normal(0, 1, (3, 12, 16, 3)).astype(np.float32)
+    chex.clear_trace_counter()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(x):
+        return sphere_filter(x, 1.2)
+
+    one = [np.asarray(run(x)) for x in batch]
+    both = np.asarray(jax.vmap(run)(batch))
+    for a, b in zip(one, both, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -193,3 +193,22 @@ def test_both_paths_match_scipy(kind):
     # Same partition: a bijection between our labels and scipy's components on valid pixels.
     pairs = set(zip(ours[v].tolist(), comp[v].tolist(), strict=True))
     assert len(pairs) == len(set(ours[v].tolist())) == len(set(comp[v].tolist()))
+
+
+def test_segment_table_compiles_once_and_vmaps():
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(0, 1, (2, 20, 24, 3)).astype(np.float32)
+    labels = rng.integers(0, 5, (2, 20, 24)).astype(np.int32)
+    chex.clear_trace_counter()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(la, x):
+        t = segment_table(la, x, capacity=6, min_size=2)
+        return t.size, t.centroid
+
+    one = [run(labels[i], xyz[i]) for i in range(2)]
+    both = jax.vmap(run)(labels, xyz)
+    for i in range(2):
+        np.testing.assert_array_equal(np.asarray(one[i][0]), np.asarray(both[0][i]))
+        np.testing.assert_allclose(np.asarray(one[i][1]), np.asarray(both[1][i]), atol=1e-6)
