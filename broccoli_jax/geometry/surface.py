@@ -156,8 +156,8 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
         jnp.sum(finite), 1)
     q = jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0).astype(jnp.int32)
     pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    chans = jnp.concatenate([finite[..., None].astype(jnp.int32), q,
-                             jnp.stack([q[..., i] * q[..., j] for i, j in pairs], -1)], -1)
+    chans = jnp.stack([finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]]
+                      + [q[..., i] * q[..., j] for i, j in pairs], 1)
     # Barriers keep XLA from fusing the gathers into every consumer (which re-runs them).
     sums = jax.lax.optimization_barrier(_box(_sat(chans), y0, x0, y1, x1))
     n, s1, s2 = sums[..., 0], sums[..., 1:4], sums[..., 4:10]
@@ -183,9 +183,12 @@ def _cumsum0(x, block: int = 4):
 
 
 def _sat(x):
-    """Summed-area table with a zero first row and column: [H + 1, W + 1, C]."""
-    s = jnp.moveaxis(_cumsum0(jnp.moveaxis(_cumsum0(x), 1, 0)), 0, 1)
-    return jnp.pad(s, ((1, 0), (1, 0), (0, 0)))
+    """Summed-area table of channels ``x`` [H, C, W]: [H + 1, W + 1, C], zero first row
+    and column. Channels sit on axis 1 so the running sum along the image rows is an
+    associative scan over the contiguous axis (several times faster on CPU than over a
+    strided one); the corner gathers then want [..., C] last."""
+    s = jax.lax.associative_scan(jnp.add, _cumsum0(x), axis=2)
+    return jnp.pad(jnp.transpose(s, (0, 2, 1)), ((1, 0), (1, 0), (0, 0)))
 
 
 def _box(sat, y0, x0, y1, x1):
@@ -252,9 +255,9 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
         dx = jnp.where(interior[..., None], right - left, 0.0)  # PCL leaves the rim at 0
         dy = jnp.where(interior[..., None], down - up, 0.0)
         fdx, fdy = jnp.isfinite(dx).all(-1), jnp.isfinite(dy).all(-1)
-        chans = jnp.concatenate([fdx[..., None].astype(jnp.float32), jnp.where(fdx[..., None], dx, 0.0),
-                                 fdy[..., None].astype(jnp.float32), jnp.where(fdy[..., None], dy, 0.0)],
-                                -1)
+        dx0, dy0 = jnp.where(fdx[..., None], dx, 0.0), jnp.where(fdy[..., None], dy, 0.0)
+        chans = jnp.stack([fdx.astype(jnp.float32), dx0[..., 0], dx0[..., 1], dx0[..., 2],
+                           fdy.astype(jnp.float32), dy0[..., 0], dy0[..., 1], dy0[..., 2]], 1)
         sums = _box(_sat(chans), y0, x0, y1, x1)
         vec = jnp.cross(sums[..., 5:8], sums[..., 1:4])  # gradient_y x gradient_x
         length = jnp.sum(vec * vec, -1)

@@ -50,6 +50,13 @@ def _hook_and_jump(parent, ea, eb, max_sweeps):
     return par, k
 
 
+def _flat_cumsum(mask):
+    """Raster-order running count of a bool[H, W] mask, flattened: i32[H * W]."""
+    rows = jax.lax.associative_scan(jnp.add, mask.astype(jnp.int32), axis=1)
+    totals = rows[:, -1]
+    return (rows + (jnp.cumsum(totals) - totals)[:, None]).ravel()
+
+
 @functools.partial(jax.jit, static_argnames=("max_sweeps",))
 def label_components(valid, right, down, *, down_right=None, down_left=None,
                      max_sweeps: int = 64):
@@ -83,8 +90,9 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     # 1. Runs: each pixel points at the first pixel of its run.
     joined_left = jnp.pad(right[:, :-1], ((0, 0), (1, 0)))
     start = jnp.where(joined_left, -1, jnp.arange(w, dtype=jnp.int32)[None, :])
+    # (An associative scan along the contiguous axis: 4x faster than lax.cummax on CPU.)
     head = (jnp.arange(h, dtype=jnp.int32)[:, None] * w
-            + jax.lax.cummax(start, axis=1)).ravel()
+            + jax.lax.associative_scan(jnp.maximum, start, axis=1)).ravel()
 
     # 2. The pairs between rows; a vertical pair is dropped when the pair to its left
     # also connects and both of its pixels continue those runs.
@@ -103,7 +111,7 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
 
     flat_valid = valid.ravel()
     is_start = flat_valid & (head == jnp.arange(n, dtype=jnp.int32))
-    run_id = jnp.cumsum(is_start.astype(jnp.int32)) - 1  # at run starts: 0..R-1
+    run_id = _flat_cumsum(is_start.reshape(h, w)) - 1  # at run starts: 0..R-1
     n_runs = jnp.sum(is_start)
     n_pairs = jnp.sum(on)
     cap_runs, cap_pairs = max(n // 4, 1), max(n // 16, 1)
