@@ -18,7 +18,6 @@ from broccoli_jax.synth.presets import FieldPreset
 __all__ = ["Field", "make_field", "SOIL_CELL"]
 
 SOIL_CELL = 0.0025  # soil height/colour grid spacing (m); a pixel covers ~2.5 mm at 0.9 m
-_GOLDEN = np.pi * (3.0 - np.sqrt(5.0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,14 +59,6 @@ class Field:
         h = self.soil_height
         return ((h[iy, ix] * (1 - fx) + h[iy, ix + 1] * fx) * (1 - fy)
                 + (h[iy + 1, ix] * (1 - fx) + h[iy + 1, ix + 1] * fx) * fy)
-
-    def soil_colour_at(self, x, y):
-        gx = (np.asarray(x) - self.soil_origin[0]) / SOIL_CELL
-        gy = (np.asarray(y) - self.soil_origin[1]) / SOIL_CELL
-        ny, nx = self.soil_height.shape
-        ix = np.clip(np.rint(gx).astype(np.int64), 0, nx - 1)
-        iy = np.clip(np.rint(gy).astype(np.int64), 0, ny - 1)
-        return self.soil_rgb[iy, ix]
 
     def head_table(self) -> list[dict]:
         """One JSON-ready record per head: id, centre, diameter, top height, maturity."""
