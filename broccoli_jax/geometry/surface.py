@@ -42,11 +42,12 @@ class Surface:
 
 
 def shift(a, dy, dx, fill):
-    """``a`` [H, W] shifted by at most one pixel: out[y, x] = a[y + dy, x + dx], ``fill``
-    off the grid. The organised-grid neighbour access every stage uses."""
-    h, w = a.shape
-    p = jnp.pad(a, ((1, 1), (1, 1)), constant_values=fill)
-    return jax.lax.dynamic_slice(p, (1 + dy, 1 + dx), (h, w))
+    """``a`` [H, W, ...] shifted by at most one pixel: out[y, x] = a[y + dy, x + dx],
+    ``fill`` off the grid. The organised-grid neighbour access every stage uses."""
+    h, w = a.shape[:2]
+    rest = a.shape[2:]
+    p = jnp.pad(a, ((1, 1), (1, 1)) + ((0, 0),) * len(rest), constant_values=fill)
+    return jax.lax.dynamic_slice(p, (1 + dy, 1 + dx) + (0,) * len(rest), (h, w) + rest)
 
 
 def depth_change_distance(z, *, max_depth_change_factor: float = 0.02, steps: int = 11):
@@ -249,8 +250,8 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
         # points spread over more than ~5 cm standard deviation): no normal there.
         ok = ok & (count > 0) & (cov[..., 0] >= 0) & (cov[..., 3] >= 0) & (cov[..., 5] >= 0)
     else:
-        left, right = _shift_xyz(xyz, 0, -1), _shift_xyz(xyz, 0, 1)
-        up, down = _shift_xyz(xyz, -1, 0), _shift_xyz(xyz, 1, 0)
+        left, right = shift(xyz, 0, -1, jnp.nan), shift(xyz, 0, 1, jnp.nan)
+        up, down = shift(xyz, -1, 0, jnp.nan), shift(xyz, 1, 0, jnp.nan)
         interior = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1)
         dx = jnp.where(interior[..., None], right - left, 0.0)  # PCL leaves the rim at 0
         dy = jnp.where(interior[..., None], down - up, 0.0)
@@ -271,7 +272,3 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     vec = jnp.where(ok[..., None], vec, jnp.nan)
     curv = jnp.where(ok, curv, jnp.nan)
     return Surface(normals=vec, curvature=curv)
-
-
-def _shift_xyz(xyz, dy, dx):
-    return jnp.stack([shift(xyz[..., i], dy, dx, jnp.nan) for i in range(3)], -1)

@@ -8,6 +8,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from broccoli_jax.geometry.surface import shift
 from broccoli_jax.segment.edges import organized_edges
 from broccoli_jax.segment.propagate import label_components
 from broccoli_jax.segment.rules import (
@@ -61,11 +62,10 @@ def region_growing_labels(normals, curvature, *, angle_deg: float, curvature_thr
     label, _ = label_components(smooth, ok_r, ok_d)
     # Attach rough points to a smooth neighbour with a similar normal.
     big = jnp.int32(2**30)
-    lab_r, lab_d = pair_values(jnp.where(smooth, label, 0), 0)
-    lab_l = jnp.pad(jnp.where(smooth, label, 0), ((0, 0), (1, 0)))[:, :-1]
-    lab_u = jnp.pad(jnp.where(smooth, label, 0), ((1, 0), (0, 0)))[:-1]
-    ok_l = jnp.pad(ok_r, ((0, 0), (1, 0)))[:, :-1]
-    ok_u = jnp.pad(ok_d, ((1, 0), (0, 0)))[:-1]
+    smooth_label = jnp.where(smooth, label, 0)
+    lab_r, lab_d = pair_values(smooth_label, 0)
+    lab_l, lab_u = shift(smooth_label, 0, -1, 0), shift(smooth_label, -1, 0, 0)
+    ok_l, ok_u = shift(ok_r, 0, -1, False), shift(ok_d, -1, 0, False)
     cands = jnp.stack([jnp.where(ok_r & (lab_r > 0), lab_r, big),
                        jnp.where(ok_d & (lab_d > 0), lab_d, big),
                        jnp.where(ok_l & (lab_l > 0), lab_l, big),

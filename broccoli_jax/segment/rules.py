@@ -17,10 +17,7 @@ __all__ = ["euclidean_connectivity", "euclidean_angle_connectivity", "edge_bound
 
 def pair_values(a, fill):
     """(a's right neighbour, a's lower neighbour) for every pixel, ``fill`` off the grid."""
-    if a.ndim == 2:
-        return shift(a, 0, 1, fill), shift(a, 1, 0, fill)
-    return (jnp.stack([shift(a[..., i], 0, 1, fill) for i in range(a.shape[-1])], -1),
-            jnp.stack([shift(a[..., i], 1, 0, fill) for i in range(a.shape[-1])], -1))
+    return shift(a, 0, 1, fill), shift(a, 1, 0, fill)
 
 
 def _pair_distance(xyz):
