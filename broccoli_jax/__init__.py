@@ -3,10 +3,22 @@
 A JAX reimplementation of Montes (2022), "Real-time 3D Detection and Tracking of
 Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the order data
 flows through them: ``io`` -> ``synth`` -> ``geometry`` -> ``segment`` -> ``describe``
--> ... -> ``plot`` -> ``cli``.
+-> ``classify`` -> ``detect`` -> ... -> ``evaluate`` -> ``plot`` -> ``cli``.
 """
 
+from broccoli_jax._version import __version__
+from broccoli_jax.classify import SVMModel, fit_svm, load_model, save_model
 from broccoli_jax.describe import chi_square, vfh
+from broccoli_jax.detect import (
+    Detections,
+    DetectorConfig,
+    default_model,
+    detect,
+    detector_config_for,
+    train_detector,
+)
+from broccoli_jax.evaluate.detection import evaluate_frames
+from broccoli_jax.evaluate.metrics import summary
 from broccoli_jax.geometry import normals, quadratic_filter
 from broccoli_jax.io import (
     PCDError,
@@ -20,13 +32,15 @@ from broccoli_jax.io import (
     write_pcd,
 )
 from broccoli_jax.segment import ClusterConfig, cluster, organized_edges
+from broccoli_jax.segment.overlap import MOSD, InstanceScheme
 from broccoli_jax.synth import PRESETS, FieldPreset, get_preset, render_sequence, write_sequence
 from broccoli_jax.types import KINECT_V2, Cloud, Intrinsics
 
-__version__ = "0.1.0"
-
 __all__ = [
-    "KINECT_V2", "PRESETS", "Cloud", "ClusterConfig", "FieldPreset", "Intrinsics", "PCDError",
+    "DetectorConfig", "Detections", "InstanceScheme", "MOSD", "SVMModel", "default_model",
+    "detect", "detector_config_for", "evaluate_frames", "fit_svm", "load_model", "save_model",
+    "summary", "train_detector",
+    "__version__", "KINECT_V2", "PRESETS", "Cloud", "ClusterConfig", "FieldPreset", "Intrinsics", "PCDError",
     "chi_square", "cloud_from_depth", "cluster", "organized_edges", "vfh",
     "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",
     "read_intrinsics_xml",

@@ -79,3 +79,62 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
         assert stages[key] > 0, key
     text = capsys.readouterr().out
     assert "synthetic field rendering" in text and "binary_compressed" in text
+
+
+@pytest.fixture(scope="module")
+def labelled_folder(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "uk1"
+    assert main(["synth", "--preset", "uk1", "--frames", "6", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
+    import json
+
+    frames = sorted(labelled_folder.glob("*.pcd"))
+    # A bad frame among the good ones is reported by name, skipped and counted.
+    bad = tmp_path / "in"
+    bad.mkdir()
+    for f in frames:
+        (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "frame_000002.pcd").write_bytes(frames[2].read_bytes()[:3000])
+    model = tmp_path / "m.npz"
+    assert main(["train", str(bad), "--out", str(model), "--quiet"]) == 0
+    out = capsys.readouterr()
+    assert "frame_000002.pcd" in out.err and "5 frames read, 1 unreadable and skipped" in out.out
+    assert model.is_file()
+
+    det_dir = tmp_path / "det"
+    assert main(["detect", str(bad), "--model", str(model), "--out", str(det_dir),
+                 "--quiet"]) == 0
+    out = capsys.readouterr()
+    assert "1 unreadable and skipped" in out.out and "frame_000002.pcd" in out.err
+    lines = [json.loads(x) for x in (det_dir / "detections.jsonl").read_text().splitlines()]
+    assert {"frame", "id", "score", "centroid", "diameter_m", "points", "bbox"} <= set(lines[0])
+    labels = sorted(det_dir.glob("*.labels.npy"))
+    assert [p.name.split(".")[0] for p in labels] == [f.stem for f in frames if f.stem != "frame_000002"]
+    for p in labels:
+        lab = np.load(p, allow_pickle=False)
+        assert lab.dtype == np.int32 and lab.shape == (424, 512)
+        mine = [x for x in lines if x["frame"] == p.name.split(".")[0]]
+        assert lab.max() == len(mine) and [x["id"] for x in mine] == list(range(1, len(mine) + 1))
+        for x in mine:
+            r0, c0, r1, c1 = x["bbox"]
+            rows, cols = np.nonzero(lab == x["id"])
+            assert (rows.min(), cols.min(), rows.max(), cols.max()) == (r0, c0, r1, c1)
+            assert len(rows) == x["points"] and 0 <= x["score"] <= 1
+    assert not list(det_dir.glob(".*.tmp"))
+
+    js = tmp_path / "eval.json"
+    assert main(["evaluate", str(labelled_folder), "--model", str(model), "--json", str(js),
+                 "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "AP@0.5" in out and "mAP" in out
+    figures = json.loads(js.read_text())
+    assert 0 <= figures["precision"] <= 1 and figures["n_gt"] > 0
+
+
+def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, capsys):
+    assert main(["detect", str(labelled_folder), "--method", "fec", "--model",
+                 str(labelled_folder / "nothing.npz"), "--out", str(tmp_path / "o")]) == 2
+    assert "nothing.npz: no such model file" in capsys.readouterr().err

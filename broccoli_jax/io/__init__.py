@@ -6,7 +6,7 @@ from broccoli_jax.io.depth import (
     read_depth_image,
     read_intrinsics_xml,
 )
-from broccoli_jax.io.folder import FrameWarning, iter_frames, list_frames
+from broccoli_jax.io.folder import FrameWarning, iter_frames, iter_inputs, list_frames, list_inputs
 from broccoli_jax.io.pcd import (
     PCDError,
     PCDHeader,
@@ -18,6 +18,6 @@ from broccoli_jax.io.pcd import (
 
 __all__ = [
     "DepthError", "FrameWarning", "PCDError", "PCDHeader", "cloud_from_depth", "iter_frames",
-    "list_frames", "parse_pcd_header", "read_depth_image", "read_intrinsics_xml", "read_pcd",
-    "read_pcd_header", "write_pcd",
+    "iter_inputs", "list_frames", "list_inputs", "parse_pcd_header", "read_depth_image",
+    "read_intrinsics_xml", "read_pcd", "read_pcd_header", "write_pcd",
 ]

@@ -10,7 +10,7 @@ from pathlib import Path
 from broccoli_jax.io.pcd import PCDError, read_pcd
 from broccoli_jax.types import Cloud
 
-__all__ = ["list_frames", "iter_frames", "FrameWarning"]
+__all__ = ["list_frames", "iter_frames", "list_inputs", "iter_inputs", "FrameWarning"]
 
 
 class FrameWarning(UserWarning):
@@ -46,6 +46,44 @@ def iter_frames(folder, *, pattern: str = "*.pcd", errors: list | None = None,
     ``errors`` (as the PCDError) when a list is given, and skipped.
     """
     for path in list_frames(folder, pattern=pattern):
+        try:
+            cloud = read_pcd(path, **read_kw)
+        except PCDError as err:
+            warnings.warn(f"skipping {err}", FrameWarning, stacklevel=2)
+            if errors is not None:
+                errors.append(err)
+            continue
+        yield path, cloud
+
+
+def list_inputs(inputs, *, pattern: str = "*.pcd") -> list[Path]:
+    """PCD files named directly, and the frames of named folders, in the order given
+    (each folder's frames in natural order).
+
+    Raises FileNotFoundError naming the first input that is neither a file nor a
+    folder of frames.
+    """
+    if isinstance(inputs, (str, Path)):
+        inputs = [inputs]
+    paths: list[Path] = []
+    for item in inputs:
+        item = Path(item)
+        if item.is_dir():
+            paths.extend(list_frames(item, pattern=pattern))
+        elif item.is_file():
+            paths.append(item)
+        else:
+            raise FileNotFoundError(f"{item}: no such file or folder")
+    if not paths:
+        raise FileNotFoundError("no input frames")
+    return paths
+
+
+def iter_inputs(inputs, *, pattern: str = "*.pcd", errors: list | None = None,
+                **read_kw) -> Iterator[tuple[Path, Cloud]]:
+    """As ``iter_frames``, over files and folders (see ``list_inputs``): an unreadable
+    frame is reported with a FrameWarning, appended to ``errors`` and skipped."""
+    for path in list_inputs(inputs, pattern=pattern):
         try:
             cloud = read_pcd(path, **read_kw)
         except PCDError as err:

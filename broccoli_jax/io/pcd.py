@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
 import struct as _struct
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from broccoli_jax.io.atomic import atomic_path
 from broccoli_jax.types import Cloud
 
 __all__ = ["PCDError", "PCDHeader", "parse_pcd_header", "read_pcd_header", "read_pcd", "write_pcd"]
@@ -311,19 +310,12 @@ def write_pcd(path, cloud: Cloud, *, data: str = "binary_compressed",
         pc.point["positions"] = o3d.core.Tensor(xyz.reshape(-1, 3))
         pc.point["colors"] = o3d.core.Tensor(np.asarray(cloud.rgb, np.uint8).reshape(-1, 3))
         pc.point["label"] = o3d.core.Tensor(label.astype(np.uint32).reshape(-1, 1))
-        fd, tmp = tempfile.mkstemp(suffix=".pcd", prefix=f".{path.stem}.", dir=path.parent)
-        os.close(fd)
-        try:
+        with atomic_path(path, suffix=".pcd") as tmp:  # Open3D picks the format by suffix
             ok = o3d.t.io.write_point_cloud(tmp, pc, write_ascii=data == "ascii",
                                             compressed=data == "binary_compressed")
             if not ok:
                 raise OSError(f"{path}: Open3D failed to write the file")
             _organise_header(tmp, width, height, viewpoint)
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
     return path
 
 

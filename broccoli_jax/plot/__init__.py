@@ -1,7 +1,15 @@
-"""Pictures (matplotlib): frames with their annotations, the chapter-3 stages."""
+"""Pictures (matplotlib): frames with their annotations, the chapter-3 stages,
+detections, PR curves and stage times."""
 
+from broccoli_jax.plot.detections import (
+    plot_pr_curves,
+    plot_stage_times,
+    save_detections_png,
+    show_detections,
+)
 from broccoli_jax.plot.frame import label_colours, save_frame_png, show_frame
 from broccoli_jax.plot.stages import edge_map, normal_map, save_stages_png, show_stages, stage_arrays
 
-__all__ = ["edge_map", "label_colours", "normal_map", "save_frame_png", "save_stages_png",
+__all__ = ["plot_pr_curves", "plot_stage_times", "save_detections_png", "show_detections",
+           "edge_map", "label_colours", "normal_map", "save_frame_png", "save_stages_png",
            "show_frame", "show_stages", "stage_arrays"]

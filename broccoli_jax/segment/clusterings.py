@@ -20,7 +20,8 @@ from broccoli_jax.segment.rules import (
 )
 from broccoli_jax.segment.table import Segments, segment_table
 
-__all__ = ["ClusterConfig", "METHODS", "cluster_labels", "cluster", "region_growing_labels"]
+__all__ = ["ClusterConfig", "METHODS", "absorb_unlabelled", "cluster_labels", "cluster",
+           "region_growing_labels"]
 
 METHODS = ("fec", "eac", "orgs", "oes")
 
@@ -42,10 +43,34 @@ class ClusterConfig:
     min_size: int = 200
     max_size: int | None = None
     capacity: int = 64
+    absorb_passes: int = 0
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.absorb_passes < 0:
+            raise ValueError(f"absorb_passes must be >= 0, got {self.absorb_passes}")
+
+
+def absorb_unlabelled(label, xyz, *, threshold: float, passes: int):
+    """Gives unlabelled finite points (OES's edge points) to a 4-neighbour's cluster.
+
+    Each pass, a point with label 0 takes the smallest label among its 4-neighbours
+    closer than ``threshold`` metres, so ``passes`` rings of edge points around a
+    cluster rejoin it (the edges still decided where clusters split). Not in PCL.
+    """
+    xyz = jnp.asarray(xyz, jnp.float32)
+    finite = jnp.isfinite(xyz).all(-1)
+    big = jnp.int32(2**30)
+    dists = []
+    for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+        dists.append(jnp.linalg.norm(shift(xyz, dy, dx, jnp.nan) - xyz, axis=-1) < threshold)
+    for _ in range(passes):
+        cands = [jnp.where(ok & (lab > 0), lab, big) for ok, lab in zip(
+            dists, (shift(label, dy, dx, 0) for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0))), strict=True)]
+        join = jnp.min(jnp.stack(cands), 0)
+        label = jnp.where((label == 0) & finite & (join < big), join, label)
+    return label
 
 
 def region_growing_labels(normals, curvature, *, angle_deg: float, curvature_threshold: float):
@@ -92,8 +117,12 @@ def cluster_labels(xyz, normals=None, curvature=None, edges=None, *, config: Clu
                                      curvature_threshold=config.curvature)
     if edges is None:
         edges = organized_edges(xyz, normals)
-    return label_components(*edge_bounded_connectivity(xyz, edges,
-                                                       threshold=config.oes_distance))[0]
+    label = label_components(*edge_bounded_connectivity(xyz, edges,
+                                                        threshold=config.oes_distance))[0]
+    if config.absorb_passes:
+        label = absorb_unlabelled(label, xyz, threshold=config.oes_distance,
+                                  passes=config.absorb_passes)
+    return label
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

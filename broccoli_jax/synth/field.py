@@ -114,11 +114,11 @@ def make_field(key, preset: FieldPreset, *, frames: int | None = None) -> Field:
     heads = {k: [] for k in ("id", "x", "y", "top", "radius", "dome", "florets", "immature",
                              "seed")}
     leaves = {k: [] for k in ("x", "y", "z", "azimuth", "length", "width", "rise", "droop",
-                              "arch", "bend", "tint", "head", "seed")}
+                              "arch", "bend", "tint", "head", "over", "seed")}
 
-    def add_leaf(x, y, z, azimuth, length, width, rise, droop, arch, bend, tint, head):
+    def add_leaf(x, y, z, azimuth, length, width, rise, droop, arch, bend, tint, head, over=False):
         for k, v in zip(leaves, (x, y, z, azimuth, length, width, rise, droop, arch, bend, tint,
-                                 head, int(rng.integers(0, 2**31 - 1))), strict=True):
+                                 head, over, int(rng.integers(0, 2**31 - 1))), strict=True):
             leaves[k].append(v)
 
     for row_x in preset.rows:
@@ -147,7 +147,7 @@ def make_field(key, preset: FieldPreset, *, frames: int | None = None) -> Field:
             az0 = rng.uniform(0, 2 * np.pi)
             for j in range(n):
                 az = az0 + 2 * np.pi * j / n + rng.normal(0, 0.25)
-                r0 = radius * rng.uniform(1.0, 1.25)
+                r0 = radius * rng.uniform(0.5, 0.85)  # from under the head: its rim occludes the leaf
                 length = rng.uniform(*preset.leaf_length)
                 rise = rng.uniform(*preset.leaf_rise)
                 add_leaf(px + r0 * np.cos(az), py + r0 * np.sin(az),
@@ -160,11 +160,11 @@ def make_field(key, preset: FieldPreset, *, frames: int | None = None) -> Field:
                 for _ in range(int(rng.poisson(preset.over_head_leaves))):
                     beta = rng.uniform(0, 2 * np.pi)
                     add_leaf(px + 1.05 * radius * np.cos(beta), py + 1.05 * radius * np.sin(beta),
-                             top * 0.8, beta + np.pi + rng.normal(0, 0.45),
+                             top + 0.01, beta + np.pi + rng.normal(0, 0.45),
                              2 * radius * rng.uniform(0.9, 2.2), rng.uniform(*preset.leaf_width),
                              rng.uniform(0.25, 0.6), rng.uniform(0.3, 0.9),
                              rng.uniform(0.0, 0.8), rng.normal(0, 0.3), rng.uniform(0, 1),
-                             head_index)
+                             head_index, over=True)
 
     heads_np = {k: np.asarray(v) for k, v in heads.items()}
     leaves_np = {k: np.asarray(v) for k, v in leaves.items()}

@@ -43,10 +43,11 @@ class FieldPreset:
     leaf_length: tuple[float, float] = (0.22, 0.40)
     leaf_width: tuple[float, float] = (0.09, 0.16)
     leaf_rise: tuple[float, float] = (0.5, 1.3)  # initial slope of the midrib
-    over_head_leaves: float = 0.8  # mean number of leaves arching over each head
+    over_head_leaves: float = 0.35  # mean number of leaves arching over each head (UK: few)
     missing_head_fraction: float = 0.08  # plants with no head (bolted, harvested, hidden)
     depth_noise: float = 0.0015  # axial noise (1 sigma) at 0.75 m; grows with range^2
-    flying_fraction: float = 0.6  # share of depth-jump pixels that become mixed pixels
+    flying_fraction: float = 0.35  # share of far-side depth-jump pixels that become mixed
+    flying_blanked: float = 0.4  # share the sensor's flying-pixel filter blanks (NaN)
     dropout_blobs: float = 6.0  # mean number of elliptical no-return holes per frame
     band_rows: int = 32  # rows with depth but no colour at the top and at the bottom
     intrinsics: Intrinsics = KINECT_V2

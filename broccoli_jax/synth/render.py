@@ -230,8 +230,12 @@ def sensor_effects(rng: np.random.Generator, depth, rgb, label, preset):
     jump = nb - depth[None]
     far = np.argmax(np.abs(jump), axis=0)
     biggest = np.take_along_axis(jump, far[None], 0)[0]
-    edge = np.abs(biggest) > 0.02 * depth
-    fly = edge & (rng.random((h, w)) < preset.flying_fraction)
+    # The straddling pixel is the one on the far side; the sensor's own flying-pixel
+    # filter blanks some of them (the NaN rings round objects in real Kinect v2 frames).
+    edge = biggest < -0.02 * depth
+    u = rng.random((h, w))
+    fly = edge & (u < preset.flying_fraction)
+    blanked = edge & ~fly & (u < preset.flying_fraction + preset.flying_blanked)
     alpha = rng.uniform(0.15, 0.85, (h, w)).astype(np.float32)
     depth = np.where(fly, depth + alpha * biggest, depth)
     label = np.where(fly, 0, label)
@@ -239,7 +243,7 @@ def sensor_effects(rng: np.random.Generator, depth, rgb, label, preset):
     # Surfaces seen at grazing angles return nothing.
     gy, gx = np.gradient(depth)
     slope = np.hypot(gx, gy) * intr.fx / depth  # tan of the angle to the image plane
-    drop = (slope > 3.5) & ~fly & (rng.random((h, w)) < 0.7)
+    drop = ((slope > 3.5) & ~fly & (rng.random((h, w)) < 0.7)) | blanked
     # Random holes (dark or specular patches) and scattered single-pixel dropouts.
     yy, xx = np.mgrid[0:h, 0:w]
     for _ in range(int(rng.poisson(preset.dropout_blobs))):

@@ -58,6 +58,43 @@ def head_samples(heads: dict, i: int, spacing: float):
     return pts.astype(np.float32), np.clip(rgb, 0, 255).astype(np.uint8)
 
 
+RIM_MARGIN = 0.015  # m beyond a head's rim where a leaf keeps its depth step
+
+
+def _clear_heads(x, y, z, heads: dict, *, own: int, over: bool, seed: int):
+    """Keeps a leaf off every head it passes: above it by 2.5-4.5 cm, or 2 cm under it.
+
+    Leaves never pierce heads, and where one crosses a head, or passes within
+    RIM_MARGIN of its rim, there is a depth step larger than the 2% edge threshold
+    (1.5 cm at 0.75 m): the thesis's heads were separable by their depth edges. A
+    wrapper leaf (``over``) crosses its own head; any other leaf passes under its own
+    head and over or under a neighbour's, whichever its mean height there is nearer.
+    """
+    if heads["x"].size == 0:
+        return z
+    reach = heads["radius"] + RIM_MARGIN
+    near = np.flatnonzero((heads["x"] + reach > x.min()) & (heads["x"] - reach < x.max())
+                          & (heads["y"] + reach > y.min()) & (heads["y"] - reach < y.max()))
+    clearance = 0.025 + 0.02 * ((seed % 1009) / 1009.0)
+    for i in near:
+        r = heads["radius"][i]
+        rho = np.hypot(x - heads["x"][i], y - heads["y"][i])
+        inside = rho < r + RIM_MARGIN
+        if not inside.any():
+            continue
+        rim = heads["top"][i] - heads["dome"][i]
+        surface = np.where(rho < r, head_surface(heads, i, x, y), rim)
+        if i == own:
+            above = over
+        else:
+            above = np.mean(z[inside] - surface[inside]) > 0
+        if above:
+            z = np.where(inside, np.maximum(z, surface + clearance), z)
+        else:
+            z = np.where(inside, np.minimum(z, surface - 0.02), z)
+    return z
+
+
 def leaf_samples(leaves: dict, j: int, spacing: float, *, soil_at, heads: dict):
     """A leaf: petiole then a lobed, arched blade whose midrib rises and droops.
 
@@ -90,9 +127,8 @@ def leaf_samples(leaves: dict, j: int, spacing: float, *, soil_at, heads: dict):
          - arch * lateral * lateral / max(width, 1e-6)
          + 0.004 * value_noise(x, y, 0.03, seed)
          + 0.0025 * np.clip(1 - np.abs(lateral) / 0.005, 0, None))  # the midrib stands up
-    h = int(leaves["head"][j])
-    if h >= 0:
-        z = np.maximum(z, head_surface(heads, h, x, y) + 0.012)
+    z = _clear_heads(x, y, z, heads, own=int(leaves["head"][j]), over=bool(leaves["over"][j]),
+                     seed=seed)
     z = np.maximum(z, soil_at(x, y) + 0.004)
     pts = np.stack([x, y, z], axis=-1)
 

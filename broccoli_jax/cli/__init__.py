@@ -1,10 +1,9 @@
-"""The ``broccoli-jax`` command: synth, show, demo, bench."""
+"""The ``broccoli-jax`` command: synth, show, demo, bench, train, detect, evaluate."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import sys
 import time
@@ -12,38 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from broccoli_jax.cli._format import _fmt, _machine, _table  # noqa: F401
+
 __all__ = ["main"]
-
-
-def _table(rows: list[dict], *, title: str | None = None) -> str:
-    """A plain-text table (right-aligned numbers) of a list of same-keyed dicts."""
-    if not rows:
-        return ""
-    keys = list(rows[0])
-    cells = [[k for k in keys]] + [[_fmt(r[k]) for k in keys] for r in rows]
-    widths = [max(len(row[i]) for row in cells) for i in range(len(keys))]
-    lines = []
-    if title:
-        lines.append(title)
-    for n, row in enumerate(cells):
-        lines.append("  ".join(
-            c.ljust(w) if n == 0 or not isinstance(rows[n - 1][k], (int, float)) else c.rjust(w)
-            for c, w, k in zip(row, widths, keys, strict=True)))
-        if n == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
-    return str(v)
-
-
-def _machine() -> str:
-    import os
-
-    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def _frame_stats(cloud) -> dict:
@@ -107,7 +77,7 @@ def cmd_demo(args) -> int:
         clouds.append(cloud)
         rows.append({"frame": path.stem, **_frame_stats(cloud)})
     t_read = time.perf_counter() - t0
-    t_kernels = _demo_kernels(clouds, rows)
+    t_detect, dets, scores = _demo_detect(clouds, rows, preset.name)
     print()
     step = max(1, len(rows) // 8)
     print(_table(rows[::step], title=f"one frame in {step}, read back from {seq}"))
@@ -118,8 +88,8 @@ def cmd_demo(args) -> int:
         {"stage": "synth + write PCD", "total s": t_render, "per frame ms":
          1e3 * t_render / len(rows)},
         {"stage": "read PCD", "total s": t_read, "per frame ms": 1e3 * t_read / len(rows)},
-        {"stage": "filter+normals+edges+OES+VFH", "total s": t_kernels,
-         "per frame ms": 1e3 * t_kernels / len(rows)},
+        {"stage": "detect (OES + SVM)", "total s": t_detect,
+         "per frame ms": 1e3 * t_detect / len(rows)},
     ], title="stages (the first frame includes JIT compilation)"))
     print(f"\n{len(seen)} distinct heads seen (ids {seen[:12]}{' ...' if len(seen) > 12 else ''}) "
           f"of {len(meta['heads'])} in the field")
@@ -132,40 +102,44 @@ def cmd_demo(args) -> int:
     png = save_stages_png(clouds[best], out / "stages.png",
                           title=f"chapter-3 stages, synthetic {preset.name}, {rows[best]['frame']}")
     print(f"its normals, curvature, edges and four clusterings: {png}")
+    from broccoli_jax.plot import save_detections_png
+
+    png = save_detections_png(clouds[best], dets[best], out / "detections.png",
+                              label=clouds[best].label,
+                              title=f"default OES detector, {rows[best]['frame']} (green: on a "
+                                    "head, red: off, yellow: missed head points)")
+    print(f"its detections: {png}")
+    print(f"\ndefault OES model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
+          f"score 0.5): precision {scores['precision']:.3f}, recall {scores['recall']:.3f}, "
+          f"F1 {scores['f1']:.3f}, AP@0.5 {scores['ap50']:.3f} over {scores['n_gt']} heads")
     return 0
 
 
-def _demo_kernels(clouds, rows) -> float:
-    """Runs the chapter-3 chain on every frame; adds OES segment counts to ``rows``.
+def _demo_detect(clouds, rows, preset):
+    """Runs the default OES detector on every frame; adds per-frame counts to ``rows``.
 
-    A segment "covers a head" when at least half of its points are labelled head.
+    Returns (seconds, the detections of each frame, the evaluation summary).
     """
     import jax
 
-    from broccoli_jax.describe import vfh
-    from broccoli_jax.geometry import normals, sphere_filter
-    from broccoli_jax.segment import ClusterConfig, cluster
+    from broccoli_jax.detect import default_model, detect, detector_config_for
+    from broccoli_jax.evaluate import evaluate_frames, summary
 
-    cfg = ClusterConfig(method="oes", capacity=64)
-
-    @jax.jit
-    def chain(xyz):
-        xyz = sphere_filter(xyz, 1.5)
-        surf = normals(xyz)
-        seg = cluster(xyz, surf.normals, surf.curvature, config=cfg)
-        return seg.label, seg.valid, vfh(xyz, surf.normals, seg.label, capacity=cfg.capacity)
-
+    model, _ = default_model("oes")
+    config = detector_config_for(preset, method="oes")
+    dets = []
     t0 = time.perf_counter()
     for cloud, row in zip(clouds, rows, strict=True):
-        label, valid, _ = jax.block_until_ready(chain(cloud.xyz))
-        label = np.asarray(label)
+        det = jax.device_get(detect(cloud, model, config))
+        dets.append(det)
         head = np.asarray(cloud.label) > 0
-        n_seg = int(np.asarray(valid).sum())
-        covering = sum(1 for k in range(1, n_seg + 1)
-                       if head[label == k].mean() >= 0.5) if n_seg else 0
-        row["OES segments"] = n_seg
-        row["covering a head"] = covering
-    return time.perf_counter() - t0
+        pos = np.flatnonzero(det.positive)
+        row["segments"] = int(det.valid.sum())
+        row["detections"] = len(pos)
+        row["on a head"] = sum(int(head[det.segments == k + 1].mean() > 0.5) for k in pos)
+    seconds = time.perf_counter() - t0
+    rec = evaluate_frames(clouds, model, config=config, min_gt_points=200)
+    return seconds, dets, summary(rec, score_threshold=config.score_threshold)
 
 
 def _bench_render(args) -> list[dict]:
@@ -313,6 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)
+
+    from broccoli_jax.cli.detector import add_commands
+
+    add_commands(sub)
     return p
 
 

@@ -1,0 +1,203 @@
+"""RBF support vector machine (thesis §3.1.2.4, §3.2.1): fitted with scikit-learn,
+evaluated in pure JAX, saved as arrays plus JSON (never a pickle).
+
+The score a detection carries is the SVM decision value passed through a Platt
+sigmoid, ``1 / (1 + exp(A f + B))``, whose A and B are fitted by logistic regression on
+5-fold cross-validated decision values of the training set (so they are not fitted on
+the same decisions the SVM was trained to separate). 0.5 is then the operating point.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from broccoli_jax.io.atomic import atomic_write
+
+__all__ = ["SVMModel", "ModelError", "fit_svm", "decision_function", "svm_score",
+           "save_model", "load_model", "MODEL_FORMAT", "MODEL_VERSION", "THESIS_C",
+           "THESIS_GAMMA"]
+
+THESIS_C = 0.57665  # thesis §3.2.1
+THESIS_GAMMA = 0.410847
+MODEL_FORMAT = "broccoli-jax/svm"
+MODEL_VERSION = 1
+
+
+class ModelError(ValueError):
+    """A model file that cannot be used: not ours, another version, or another method."""
+
+
+@struct.dataclass
+class SVMModel:
+    """A fitted binary RBF SVM with its Platt calibration.
+
+    Attributes:
+      support: f32[S, F] support vectors.
+      dual: f32[S] dual coefficients (y_i alpha_i; positive class = broccoli).
+      intercept: f32[] bias.
+      gamma: f32[] RBF scale: K(x, x') = exp(-gamma |x - x'|^2).
+      platt: f32[2] (A, B) of the score sigmoid.
+      info: static metadata as a JSON string (method, detector config, feature
+        layout, ...); hashable, so a model can be a jit argument. Read it as ``meta``.
+    """
+
+    support: jnp.ndarray
+    dual: jnp.ndarray
+    intercept: jnp.ndarray
+    gamma: jnp.ndarray
+    platt: jnp.ndarray
+    info: str = struct.field(pytree_node=False, default="{}")
+
+    @property
+    def meta(self) -> dict:
+        return json.loads(self.info)
+
+    @property
+    def n_features(self) -> int:
+        return int(self.support.shape[1])
+
+
+def decision_function(model: SVMModel, x):
+    """sum_i dual_i exp(-gamma |x - sv_i|^2) + b, as sklearn's ``decision_function``.
+
+    Args:
+      x: f32[..., F] features.
+    Returns:
+      f32[...]; > 0 means broccoli.
+    """
+    x = jnp.asarray(x, jnp.float32)
+    sv = model.support
+    # |x - s|^2 = |x|^2 + |s|^2 - 2 x.s: one matmul instead of an [N, S, F] difference.
+    d2 = (jnp.sum(x * x, -1)[..., None] + jnp.sum(sv * sv, -1)
+          - 2.0 * jnp.einsum("...f,sf->...s", x, sv))
+    k = jnp.exp(-model.gamma * jnp.maximum(d2, 0.0))
+    return k @ model.dual + model.intercept
+
+
+def svm_score(model: SVMModel, x):
+    """Calibrated broccoli probability in [0, 1] (Platt sigmoid of the decision)."""
+    f = decision_function(model, x)
+    return jax.nn.sigmoid(-(model.platt[0] * f + model.platt[1]))
+
+
+def fit_svm(x, y, *, C: float = THESIS_C, gamma: float = THESIS_GAMMA,
+            grid_search: bool = False, cv: int = 5, seed: int = 0,
+            meta: dict | None = None) -> SVMModel:
+    """Fits the thesis's SVM: RBF kernel, class weights n / (c n_j) ("balanced").
+
+    Args:
+      x: f[N, F] features; y: [N] labels (1 = broccoli, 0 = background).
+      C, gamma: the thesis's values by default.
+      grid_search: pick C and gamma by ``cv``-fold cross-validated grid search
+        (accuracy, as the thesis) around the given values instead.
+      seed: seeds the cross-validation folds.
+      meta: extra metadata stored with the model.
+    """
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.model_selection import GridSearchCV, StratifiedKFold, cross_val_predict
+    from sklearn.svm import SVC
+
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y).astype(int)
+    if x.ndim != 2 or len(x) != len(y):
+        raise ValueError(f"x must be [N, F] and y [N]; got {x.shape} and {y.shape}")
+    counts = np.bincount(y, minlength=2)
+    if set(np.unique(y)) - {0, 1} or counts.min() < 2:
+        raise ValueError(f"need labels 0 and 1 with >= 2 examples each; got counts {counts.tolist()}")
+    folds = min(cv, int(counts.min()))
+    kfold = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
+    svc = SVC(kernel="rbf", C=C, gamma=gamma, class_weight="balanced")
+    search = None
+    if grid_search:
+        grid = {"C": [C * f for f in (0.1, 0.3, 1.0, 3.0, 10.0)],
+                "gamma": [gamma * f for f in (0.1, 0.3, 1.0, 3.0, 10.0)]}
+        search = GridSearchCV(svc, grid, cv=kfold, scoring="accuracy").fit(x, y)
+        svc = search.best_estimator_
+        C, gamma = float(svc.C), float(svc.gamma)
+    else:
+        svc.fit(x, y)
+    cv_dec = cross_val_predict(SVC(kernel="rbf", C=C, gamma=gamma, class_weight="balanced"),
+                               x, y, cv=kfold, method="decision_function")
+    lr = LogisticRegression(C=1e6).fit(cv_dec[:, None], y)
+    # sigmoid(w f + c) = 1 / (1 + exp(A f + B)) with A = -w, B = -c.
+    platt = np.array([-lr.coef_[0, 0], -lr.intercept_[0]], np.float32)
+    info = dict(meta or {})
+    info.update({"C": C, "gamma": gamma, "class_weight": "balanced", "n_train": int(len(y)),
+                 "n_positive": int(counts[1]), "n_support": int(len(svc.support_)),
+                 "cv_folds": folds, "grid_search": bool(grid_search),
+                 "calibration": "platt on cross-validated decision values"})
+    if search is not None:
+        info["grid_best_accuracy"] = float(search.best_score_)
+    # sklearn's binary decision is positive for classes_[1] == 1.
+    return SVMModel(support=jnp.asarray(svc.support_vectors_, jnp.float32),
+                    dual=jnp.asarray(svc.dual_coef_[0], jnp.float32),
+                    intercept=jnp.asarray(svc.intercept_[0], jnp.float32),
+                    gamma=jnp.asarray(gamma, jnp.float32), platt=jnp.asarray(platt),
+                    info=_dumps(info))
+
+
+def _dumps(meta: dict) -> str:
+    return json.dumps(meta, sort_keys=True)
+
+
+_ARRAYS = ("support", "dual", "intercept", "gamma", "platt")
+
+
+def save_model(path, model: SVMModel) -> Path:
+    """Writes ``model`` as one ``.npz`` of plain arrays plus a JSON metadata entry.
+
+    The write is atomic: a crash leaves either the old file or none.
+    """
+    path = Path(path)
+    meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **model.meta}
+    blob = np.frombuffer(_dumps(meta).encode(), np.uint8)
+    arrays = {k: np.asarray(getattr(model, k)) for k in _ARRAYS}
+    with atomic_write(path) as f:
+        np.savez(f, meta_json=blob, **arrays)
+    return path
+
+
+def load_model(path, *, method: str | None = None) -> SVMModel:
+    """Reads a model written by ``save_model``; never unpickles anything.
+
+    Raises:
+      ModelError: naming the file, when it is not such a model, comes from another
+        format version, or (given ``method``) was trained for another clustering.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such model file") from None
+    except (ValueError, OSError) as e:
+        raise ModelError(f"{path}: not a broccoli-jax model file ({e})") from None
+    missing = [k for k in ("meta_json", *_ARRAYS) if k not in data]
+    if missing:
+        raise ModelError(f"{path}: not a broccoli-jax model file (missing {missing})")
+    try:
+        meta = json.loads(bytes(data["meta_json"]).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ModelError(f"{path}: unreadable metadata ({e})") from None
+    if meta.get("format") != MODEL_FORMAT:
+        raise ModelError(f"{path}: format {meta.get('format')!r}, expected {MODEL_FORMAT!r}")
+    if meta.get("version") != MODEL_VERSION:
+        raise ModelError(f"{path}: model format version {meta.get('version')!r}; this "
+                         f"broccoli-jax reads version {MODEL_VERSION}: retrain it")
+    if method is not None and meta.get("method") != method:
+        raise ModelError(f"{path}: trained for clustering {meta.get('method')!r}, "
+                         f"not {method!r}")
+    sv, dual = data["support"], data["dual"]
+    if sv.ndim != 2 or dual.shape != (sv.shape[0],) or data["platt"].shape != (2,):
+        raise ModelError(f"{path}: inconsistent array shapes {sv.shape}, {dual.shape}")
+    meta = {k: v for k, v in meta.items() if k not in ("format", "version")}
+    return SVMModel(support=jnp.asarray(sv, jnp.float32), dual=jnp.asarray(dual, jnp.float32),
+                    intercept=jnp.asarray(data["intercept"], jnp.float32).reshape(()),
+                    gamma=jnp.asarray(data["gamma"], jnp.float32).reshape(()),
+                    platt=jnp.asarray(data["platt"], jnp.float32), info=_dumps(meta))

@@ -1,0 +1,29 @@
+"""Stage 7, detection: the chapter-3 pipeline composed, its training and its shipped
+default models."""
+
+from broccoli_jax.detect.config import METHOD_DEFAULTS, DetectorConfig, detector_config_for
+from broccoli_jax.detect.pipeline import (
+    FEATURE_LAYOUT,
+    FEATURES,
+    Candidates,
+    Detections,
+    candidates,
+    detect,
+    score_candidates,
+    vfh_features,
+)
+from broccoli_jax.detect.size import fibonacci_directions, segment_sizes
+from broccoli_jax.detect.training import (
+    DEFAULT_MODELS,
+    default_model,
+    segment_samples,
+    train_detector,
+    training_set,
+)
+
+__all__ = [
+    "DEFAULT_MODELS", "FEATURES", "FEATURE_LAYOUT", "METHOD_DEFAULTS", "Candidates",
+    "DetectorConfig", "Detections", "candidates", "default_model", "detect",
+    "detector_config_for", "fibonacci_directions", "score_candidates", "segment_samples",
+    "segment_sizes", "train_detector", "training_set", "vfh_features",
+]

@@ -1,0 +1,84 @@
+"""Detector configuration: one frozen, hashable dataclass passed as a static argument."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from broccoli_jax.segment.clusterings import METHODS, ClusterConfig
+
+__all__ = ["DetectorConfig", "METHOD_DEFAULTS", "detector_config_for"]
+
+# Per-clustering parameters tuned on the synthetic fields (the thesis prints none but
+# FEC's). FEC and OES use 7 mm between neighbours rather than PCL's 1 cm / 5 cm: at
+# 0.75 m neighbours lie 2-4 mm apart, and mixed pixels at a head's rim bridge 1 cm.
+# OES gives its edge rings back to the cluster they bound (``absorb_passes``), so a head
+# is not eaten by its own 2-3 pixel edge ring.
+METHOD_DEFAULTS = {
+    "fec": ClusterConfig(method="fec", fec_distance=0.007, capacity=96),
+    "eac": ClusterConfig(method="eac", fec_distance=0.007, angle_deg=50.0, capacity=96),
+    "orgs": ClusterConfig(method="orgs", angle_deg=45.0, curvature=0.3, capacity=96),
+    "oes": ClusterConfig(method="oes", oes_distance=0.007, absorb_passes=2, capacity=96),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectorConfig:
+    """Parameters of the chapter-3 detector (lengths in metres).
+
+    Attributes:
+      filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
+        points farther than this from the sensor become NaN. Set it just short of the
+        soil (the synthetic presets: soil depth - 2 cm); ``None`` keeps every point.
+      normals_method, max_depth_change_factor, smoothing_size: integral-image normals.
+      cluster: the clustering and its size limits; its ``capacity`` is the number of
+        candidate rows K in Detections.
+      score_threshold: calibrated score at or above which a segment is a detection.
+      hull_directions: support directions for the convex-hull size estimate.
+      viewpoint: sensor position for VFH (metres).
+    """
+
+    filter_radius: float | None = 0.84
+    normals_method: str = "covariance"
+    max_depth_change_factor: float = 0.02
+    smoothing_size: float = 10.0
+    cluster: ClusterConfig = METHOD_DEFAULTS["oes"]
+    score_threshold: float = 0.5
+    hull_directions: int = 64
+    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def method(self) -> str:
+        return self.cluster.method
+
+    def with_method(self, method: str) -> DetectorConfig:
+        """The same detector with another clustering, at that clustering's defaults."""
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        return dataclasses.replace(self, cluster=METHOD_DEFAULTS[method])
+
+    def replace(self, **changes) -> DetectorConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DetectorConfig:
+        d = dict(d)
+        d["cluster"] = ClusterConfig(**d["cluster"])
+        d["viewpoint"] = tuple(d.get("viewpoint", (0.0, 0.0, 0.0)))
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown detector settings {sorted(unknown)}")
+        return cls(**d)
+
+
+def detector_config_for(preset, *, method: str = "oes") -> DetectorConfig:
+    """The detector for a synthetic preset (or its name): the sphere filter set 2 cm
+    short of the preset's soil, as the thesis sets its filter per dataset."""
+    from broccoli_jax.synth.presets import get_preset
+
+    if isinstance(preset, str):
+        preset = get_preset(preset)
+    return DetectorConfig(filter_radius=round(preset.soil_depth - 0.02, 3)).with_method(method)

@@ -1,0 +1,155 @@
+"""The chapter-3 detector composed (thesis Fig. 3.4): sphere filter -> integral-image
+normals -> clustering -> VFH -> SVM -> broccoli heads, one compiled function.
+
+Every segment the clustering keeps (up to the config's capacity K) is a candidate
+row of ``Detections`` with its score; rows scoring at least ``score_threshold`` are the
+detections (``positive``). Keeping the candidates is what precision-recall curves need,
+and what the tracker's appearance model reads (``features``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from broccoli_jax.classify.svm import SVMModel, decision_function
+from broccoli_jax.describe.vfh import BLOCKS, vfh
+from broccoli_jax.detect.config import DetectorConfig
+from broccoli_jax.detect.size import segment_sizes
+from broccoli_jax.geometry.filter import sphere_filter
+from broccoli_jax.geometry.surface import normals
+from broccoli_jax.segment.clusterings import cluster_labels
+from broccoli_jax.segment.edges import organized_edges
+from broccoli_jax.segment.table import Segments, segment_table
+from broccoli_jax.types import Cloud
+
+__all__ = ["Detections", "Candidates", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
+           "candidates", "detect", "score_candidates"]
+
+# The thesis's 263 used VFH bins (f1, f2, f3, viewpoint; the distance block is off),
+# each block divided by 100 so it sums to 1 (PCL fills each block to 100).
+_USED = ("f1", "f2", "f3", "viewpoint")
+FEATURES = sum(BLOCKS[b].stop - BLOCKS[b].start for b in _USED)
+FEATURE_LAYOUT = "vfh308 blocks f1,f2,f3,viewpoint / 100 (263)"
+
+
+def vfh_features(signatures):
+    """f32[..., 308] VFH signatures -> f32[..., 263] SVM features."""
+    s = jnp.asarray(signatures, jnp.float32)
+    return jnp.concatenate([s[..., BLOCKS[b]] for b in _USED], -1) / 100.0
+
+
+@struct.dataclass
+class Candidates:
+    """What the detector computes before the classifier: per-frame stages and, per
+    candidate segment (capacity K), its VFH features."""
+
+    xyz: jnp.ndarray  # f32[H, W, 3] after the sphere filter
+    normals: jnp.ndarray  # f32[H, W, 3]
+    curvature: jnp.ndarray  # f32[H, W]
+    segments: Segments
+    features: jnp.ndarray  # f32[K, 263]
+
+
+@struct.dataclass
+class Detections:
+    """Candidate segments of one frame and which are broccoli heads (capacity K).
+
+    Attributes:
+      segments: i32[H, W] candidate label map, 0 = none, k = row k - 1.
+      valid: bool[K] the row holds a segment.
+      positive: bool[K] valid and score >= the config's threshold: a detection.
+      score: f32[K] calibrated broccoli probability in [0, 1] (Platt; NaN if not valid).
+      decision: f32[K] raw SVM decision value.
+      centroid: f32[K, 3] mean of the segment's points, sensor frame, metres.
+      diameter_bbox: f32[K] extent along the sensor's x axis, metres.
+      diameter_hull: f32[K] twice the mean distance of the points to the convex
+        hull's centroid, metres.
+      size: i32[K] points.
+      bbox_px: i32[K, 4] (row0, col0, row1, col1) inclusive image box.
+      features: f32[K, 263] the VFH features the SVM scored.
+      dropped: i32 segments beyond capacity K (not scored).
+    """
+
+    segments: jnp.ndarray
+    valid: jnp.ndarray
+    positive: jnp.ndarray
+    score: jnp.ndarray
+    decision: jnp.ndarray
+    centroid: jnp.ndarray
+    diameter_bbox: jnp.ndarray
+    diameter_hull: jnp.ndarray
+    size: jnp.ndarray
+    bbox_px: jnp.ndarray
+    features: jnp.ndarray
+    dropped: jnp.ndarray
+
+
+def _xyz(cloud):
+    xyz = cloud.xyz if isinstance(cloud, Cloud) else cloud
+    xyz = jnp.asarray(xyz, jnp.float32)
+    if xyz.ndim != 3 or xyz.shape[-1] != 3:
+        raise ValueError(f"expected an organised cloud f32[H, W, 3], got shape {xyz.shape}")
+    return xyz
+
+
+def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidates:
+    """Filter, normals, clustering, segment table and VFH features of one frame."""
+    xyz = _xyz(cloud)
+    if config.filter_radius is not None:
+        xyz = sphere_filter(xyz, config.filter_radius)
+    surf = normals(xyz, method=config.normals_method,
+                   max_depth_change_factor=config.max_depth_change_factor,
+                   smoothing_size=config.smoothing_size)
+    cc = config.cluster
+    edges = organized_edges(xyz, surf.normals) if cc.method == "oes" else None
+    label = cluster_labels(xyz, surf.normals, surf.curvature, edges, config=cc)
+    seg = segment_table(label, xyz, capacity=cc.capacity, min_size=cc.min_size,
+                        max_size=cc.max_size)
+    sig = vfh(xyz, surf.normals, seg.label, capacity=cc.capacity, viewpoint=config.viewpoint)
+    return Candidates(xyz=xyz, normals=surf.normals, curvature=surf.curvature, segments=seg,
+                      features=vfh_features(sig))
+
+
+def score_candidates(cand: Candidates, model: SVMModel, *,
+                     config: DetectorConfig = DetectorConfig()) -> Detections:
+    """Scores the candidates with the SVM and measures their size."""
+    seg = cand.segments
+    dec = decision_function(model, cand.features)
+    score = jax.nn.sigmoid(-(model.platt[0] * dec + model.platt[1]))
+    valid = seg.valid
+    width, hull_d, _ = segment_sizes(cand.xyz, seg.label, seg.centroid,
+                                     capacity=config.cluster.capacity,
+                                     directions=config.hull_directions)
+    nan = jnp.float32(jnp.nan)
+    return Detections(
+        segments=seg.label, valid=valid, positive=valid & (score >= config.score_threshold),
+        score=jnp.where(valid, score, nan), decision=jnp.where(valid, dec, nan),
+        centroid=seg.centroid, diameter_bbox=width, diameter_hull=hull_d, size=seg.size,
+        bbox_px=seg.bbox_px, features=cand.features, dropped=seg.dropped)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) -> Detections:
+    """Finds broccoli heads in one organised frame.
+
+    Args:
+      cloud: a Cloud or f32[H, W, 3] xyz in the sensor frame, metres (NaN = no
+        return). Batch frames with ``jax.vmap(detect, in_axes=(0, None, None))``.
+      model: a fitted SVMModel (``load_model`` / ``default_model``).
+      config: static DetectorConfig; its clustering must be the model's.
+
+    Returns:
+      Detections with capacity ``config.cluster.capacity``.
+    """
+    meta_method = model.meta.get("method")
+    if meta_method is not None and meta_method != config.method:
+        raise ValueError(f"the model was trained on {meta_method!r} segments; the config "
+                         f"clusters with {config.method!r}")
+    if model.n_features != FEATURES:
+        raise ValueError(f"the model takes {model.n_features} features, the detector makes "
+                         f"{FEATURES}")
+    return score_candidates(candidates(cloud, config=config), model, config=config)

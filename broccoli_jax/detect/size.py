@@ -1,0 +1,77 @@
+"""Head size, by both of Kusumam et al.'s (2017) methods (thesis §2), for every segment.
+
+1. Bounding box: the extent of the segment's points along the sensor's x axis.
+2. Convex hull: the centroid of the segment's 3D convex hull, then the mean distance
+   of the segment's points to it is the radius; the diameter is twice that.
+
+The hull's vertices are found as support points: for each of D fixed directions d
+(a Fibonacci sphere), the segment point maximising p . d is a hull vertex. Every hull
+vertex whose normal cone holds one of the directions is found; the centroid is the
+mean of the distinct vertices found. On head-sized domes the diameter is within 3% of
+the one from Qhull's vertices with D = 64 (1.2% with D = 256) and the centroid within
+9 mm (4 mm); tests/detect/test_size.py measures it. It runs for all segments at once
+with segment reductions.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["fibonacci_directions", "segment_sizes"]
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """f32[n, 3] near-uniform unit vectors."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], -1).astype(np.float32)
+
+
+def segment_sizes(xyz, label, centroid, *, capacity: int, directions: int = 64):
+    """Diameters (metres) of segments 1..capacity of ``label``.
+
+    Args:
+      xyz: f32[H, W, 3]; label: i32[H, W] (0 = none); centroid: f32[K, 3] segment
+        means (used to centre the data for float32).
+    Returns:
+      (bbox_width f32[K], hull_diameter f32[K], hull_centroid f32[K, 3]); NaN for
+      empty rows.
+    """
+    k1 = capacity + 1
+    pts = jnp.asarray(xyz, jnp.float32).reshape(-1, 3)
+    lab = jnp.asarray(label, jnp.int32).ravel()
+    use = (lab > 0) & (lab <= capacity) & jnp.isfinite(pts).all(-1)
+    seg = jnp.where(use, lab - 1, capacity)
+    ref = jnp.concatenate([jnp.nan_to_num(jnp.asarray(centroid, jnp.float32)),
+                           jnp.zeros((1, 3), jnp.float32)])
+    local = jnp.where(use[:, None], pts - ref[seg], 0.0)
+
+    x = local[:, 0]
+    hi = jax.ops.segment_max(jnp.where(use, x, -jnp.inf), seg, num_segments=k1)[:capacity]
+    lo = jax.ops.segment_min(jnp.where(use, x, jnp.inf), seg, num_segments=k1)[:capacity]
+    width = hi - lo
+
+    chunk = min(directions, 32)  # [N, 32] projections at a time bound the memory
+    d = fibonacci_directions(-(-directions // chunk) * chunk)[:directions]
+    d = np.concatenate([d, np.repeat(d[-1:], -len(d) % chunk, 0)]).reshape(-1, chunk, 3)
+
+    def support(dirs):
+        proj = jnp.where(use[:, None], local @ dirs.T, -jnp.inf)
+        best = jax.ops.segment_max(proj, seg, num_segments=k1)
+        return jnp.any(proj >= best[seg], -1)
+
+    vertex = use & jnp.any(jax.lax.map(support, jnp.asarray(d)), 0)
+    nv = jax.ops.segment_sum(vertex.astype(jnp.float32), seg, num_segments=k1)
+    hull_c = jax.ops.segment_sum(jnp.where(vertex[:, None], local, 0.0), seg,
+                                 num_segments=k1) / jnp.maximum(nv, 1.0)[:, None]
+    dist = jnp.where(use, jnp.linalg.norm(local - hull_c[seg], axis=-1), 0.0)
+    n = jax.ops.segment_sum(use.astype(jnp.float32), seg, num_segments=k1)
+    radius = jax.ops.segment_sum(dist, seg, num_segments=k1) / jnp.maximum(n, 1.0)
+    ok = n[:capacity] > 0
+    nan = jnp.float32(jnp.nan)
+    return (jnp.where(ok, width, nan), jnp.where(ok, 2.0 * radius[:capacity], nan),
+            jnp.where(ok[:, None], hull_c[:capacity] + ref[:capacity], nan))

@@ -1,0 +1,265 @@
+"""Compiled, batched evaluation of the detector over labelled frames.
+
+Frames go through ``jax.vmap`` in batches, and each batch is split over every device
+JAX sees (a 1-D ``jax.sharding.Mesh`` over the batch axis), so several GPUs or hosts
+each take a share; on one CPU it is one device and the same program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Iterable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from broccoli_jax.classify.svm import SVMModel
+from broccoli_jax.detect.config import DetectorConfig
+from broccoli_jax.detect.pipeline import candidates, detect
+from broccoli_jax.evaluate.metrics import (
+    IOU_THRESHOLDS,
+    DetectionRecord,
+    match_greedy,
+    semantic_counts,
+)
+from broccoli_jax.io.atomic import atomic_write
+from broccoli_jax.segment.overlap import InstanceScheme, instance_map, iou_matrix
+from broccoli_jax.types import Cloud
+
+__all__ = ["evaluate_frame", "evaluate_frames", "CandidateSet", "candidate_set",
+           "score_candidates_set"]
+
+GT_CAPACITY = 64
+
+
+def evaluate_frame(cloud: Cloud, model: SVMModel, *, config: DetectorConfig,
+                   scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1):
+    """Detects one labelled frame and matches it to its ground truth.
+
+    Ground-truth instances with fewer than ``min_gt_points`` visible points are not
+    counted (and detections of them are neither true nor false positives).
+
+    Returns a dict of arrays: score f32[K], valid bool[K], tp bool[T, K], n_gt i32,
+    semantic i32[2, 2], ignored bool[K].
+    """
+    det = detect(cloud, model, config)
+    k = config.cluster.capacity
+    gt, _, _ = instance_map(cloud.label, scheme=scheme, capacity=GT_CAPACITY)
+    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
+    counted = gt_size >= min_gt_points
+    iou = iou_matrix(det.segments, gt, pred_capacity=k, gt_capacity=GT_CAPACITY)
+    tp = match_greedy(jnp.where(counted[None], iou, 0.0), det.score, det.valid)
+    # A candidate that best overlaps an uncounted (too small) instance is ignored.
+    best = jnp.argmax(iou, axis=1)
+    ignored = det.valid & ~counted[best] & (jnp.max(iou, axis=1) >= IOU_THRESHOLDS[0])
+    finite = jnp.isfinite(jnp.asarray(cloud.xyz)).all(-1)
+    pred_mask = jnp.isin(det.segments, jnp.where(det.positive, jnp.arange(1, k + 1), -1))
+    sem = semantic_counts(pred_mask, gt > 0, finite)
+    return {"score": det.score, "valid": det.valid, "tp": tp,
+            "n_gt": jnp.sum(counted & (gt_size > 0)).astype(jnp.int32), "semantic": sem,
+            "ignored": ignored}
+
+
+@functools.lru_cache(maxsize=8)
+def _batched(config: DetectorConfig, scheme: InstanceScheme, min_gt_points: int):
+    fn = functools.partial(evaluate_frame, config=config, scheme=scheme,
+                           min_gt_points=min_gt_points)
+    return jax.jit(jax.vmap(fn, in_axes=(0, None)))
+
+
+def _mesh():
+    return Mesh(np.array(jax.devices()), ("frames",))
+
+
+def evaluate_frames(frames: Iterable[Cloud], model: SVMModel, *,
+                    config: DetectorConfig = DetectorConfig(),
+                    scheme: InstanceScheme = InstanceScheme(), batch: int = 8,
+                    min_gt_points: int = 1, progress: bool = False,
+                    total: int | None = None) -> DetectionRecord:
+    """Runs the detector over labelled frames and collects every candidate's score and
+    true-positive flags at IoU 0.50:0.05:0.95.
+
+    Args:
+      frames: Clouds of one shape (an iterable: they are batched as they come).
+      batch: frames per compiled call, rounded up to a multiple of the device count.
+      min_gt_points: instances with fewer visible points are not counted.
+    """
+    mesh = _mesh()
+    n_dev = mesh.devices.size
+    batch = max(n_dev, -(-batch // n_dev) * n_dev)
+    sharding = NamedSharding(mesh, PartitionSpec("frames"))
+    fn = _batched(config, scheme, min_gt_points)
+    scores, tps, n_gt, sem = [], [], 0, np.zeros((2, 2), np.int64)
+
+    def flush(buf):
+        nonlocal n_gt, sem
+        real = len(buf)
+        while len(buf) < batch:  # pad with copies; their results are discarded
+            buf.append(buf[-1])
+        stacked = Cloud(xyz=np.stack([np.asarray(c.xyz) for c in buf]),
+                        rgb=np.stack([np.asarray(c.rgb) for c in buf]),
+                        label=np.stack([np.asarray(c.label) for c in buf]))
+        stacked = jax.device_put(stacked, sharding)
+        out = jax.device_get(fn(stacked, model))
+        for i in range(real):
+            keep = out["valid"][i] & ~out["ignored"][i]
+            scores.append(out["score"][i][keep])
+            tps.append(out["tp"][i][:, keep])
+            n_gt += int(out["n_gt"][i])
+            sem += out["semantic"][i]
+
+    it = frames
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(frames, desc=f"evaluate ({config.method})", unit="frame", total=total)
+    buf: list[Cloud] = []
+    for cloud in it:
+        if buf and np.shape(cloud.xyz) != np.shape(buf[0].xyz):
+            flush(buf)  # a batch holds frames of one size
+            buf = []
+        buf.append(cloud)
+        if len(buf) == batch:
+            flush(buf)
+            buf = []
+    if buf:
+        flush(buf)
+    if not scores:
+        raise ValueError("no frames to evaluate")
+    return DetectionRecord(score=np.concatenate(scores),
+                           tp=np.concatenate(tps, axis=1), n_gt=n_gt, semantic=sem)
+
+
+# --- Cached candidates: segment once, score with many models (the thesis's tables) ---
+
+
+@dataclasses.dataclass
+class CandidateSet:
+    """Every frame's candidate segments, ready to be scored by any model of one method.
+
+    The segmentation does not depend on the SVM, so experiments that train many models
+    (Tables 3.2 and 3.3) segment each frame once and keep this.
+
+    Attributes:
+      features: f32[F, K, 263]; valid: bool[F, K] candidate rows.
+      iou: f32[F, K, G] IoU with each counted ground-truth instance (0 elsewhere).
+      ignored: bool[F, K] candidates on an instance too small to count.
+      n_gt: i32[F] counted instances per frame.
+      method: the clustering.
+    """
+
+    features: np.ndarray
+    valid: np.ndarray
+    iou: np.ndarray
+    ignored: np.ndarray
+    n_gt: np.ndarray
+    method: str
+
+    def take(self, frames) -> CandidateSet:
+        """The subset of frames (indices)."""
+        idx = np.asarray(frames)
+        return CandidateSet(self.features[idx], self.valid[idx], self.iou[idx],
+                            self.ignored[idx], self.n_gt[idx], self.method)
+
+    @staticmethod
+    def concat(sets) -> CandidateSet:
+        sets = list(sets)
+        if len({s.method for s in sets}) != 1:
+            raise ValueError("candidate sets of different methods")
+        return CandidateSet(*(np.concatenate([getattr(s, f) for s in sets]) for f in
+                              ("features", "valid", "iou", "ignored", "n_gt")), sets[0].method)
+
+    def save(self, path) -> None:
+        with atomic_write(path) as f:
+            np.savez_compressed(f, features=self.features, valid=self.valid, iou=self.iou,
+                                ignored=self.ignored, n_gt=self.n_gt, method=np.array(self.method))
+
+    @staticmethod
+    def load(path) -> CandidateSet:
+        with np.load(path, allow_pickle=False) as z:
+            return CandidateSet(z["features"], z["valid"], z["iou"], z["ignored"], z["n_gt"],
+                                str(z["method"]))
+
+
+def _frame_candidates(cloud, *, config, scheme, min_gt_points):
+    cand = candidates(cloud, config=config)
+    k = config.cluster.capacity
+    gt, _, _ = instance_map(cloud.label, scheme=scheme, capacity=GT_CAPACITY)
+    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
+    counted = gt_size >= min_gt_points
+    iou = iou_matrix(cand.segments.label, gt, pred_capacity=k, gt_capacity=GT_CAPACITY)
+    best = jnp.argmax(iou, axis=1)
+    valid = cand.segments.valid
+    ignored = valid & ~counted[best] & (jnp.max(iou, axis=1) >= IOU_THRESHOLDS[0])
+    return (cand.features, valid, jnp.where(counted[None], iou, 0.0), ignored,
+            jnp.sum(counted & (gt_size > 0)).astype(jnp.int32))
+
+
+@functools.lru_cache(maxsize=8)
+def _batched_candidates(config, scheme, min_gt_points):
+    fn = functools.partial(_frame_candidates, config=config, scheme=scheme,
+                           min_gt_points=min_gt_points)
+    return jax.jit(jax.vmap(fn))
+
+
+def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorConfig(),
+                  scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1,
+                  batch: int = 4, progress: bool = False, total: int | None = None,
+                  desc: str | None = None) -> CandidateSet:
+    """Segments labelled frames (compiled, vmapped in batches, sharded over devices)."""
+    mesh = _mesh()
+    n_dev = mesh.devices.size
+    batch = max(n_dev, -(-batch // n_dev) * n_dev)
+    sharding = NamedSharding(mesh, PartitionSpec("frames"))
+    fn = _batched_candidates(config, scheme, min_gt_points)
+    parts = []
+
+    def flush(buf):
+        real = len(buf)
+        buf = buf + [buf[-1]] * (batch - real)
+        xyz = jax.device_put(np.stack([np.asarray(c.xyz) for c in buf]), sharding)
+        lab = jax.device_put(np.stack([np.asarray(c.label) for c in buf]), sharding)
+        out = jax.device_get(fn(Cloud(xyz=xyz, rgb=jnp.zeros(xyz.shape, jnp.uint8), label=lab)))
+        parts.append([o[:real] for o in out])
+
+    it = frames
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(frames, desc=desc or f"segment ({config.method})", unit="frame", total=total)
+    buf: list[Cloud] = []
+    for cloud in it:
+        if buf and np.shape(cloud.xyz) != np.shape(buf[0].xyz):
+            flush(buf)
+            buf = []
+        buf.append(cloud)
+        if len(buf) == batch:
+            flush(buf)
+            buf = []
+    if buf:
+        flush(buf)
+    if not parts:
+        raise ValueError("no frames")
+    cols = [np.concatenate([p[i] for p in parts]) for i in range(5)]
+    return CandidateSet(*cols, method=config.method)
+
+
+@jax.jit
+def _score_and_match(model, features, valid, iou):
+    from broccoli_jax.classify.svm import svm_score
+
+    score = svm_score(model, features)
+    tp = jax.vmap(match_greedy)(iou, score, valid)
+    return score, tp
+
+
+def score_candidates_set(cset: CandidateSet, model: SVMModel) -> DetectionRecord:
+    """Scores a CandidateSet with ``model`` and matches it: a DetectionRecord (no mIoU:
+    its semantic counts are zero)."""
+    score, tp = jax.device_get(_score_and_match(model, cset.features, cset.valid, cset.iou))
+    keep = cset.valid & ~cset.ignored
+    return DetectionRecord(score=score[keep], tp=np.transpose(tp, (1, 0, 2))[:, keep],
+                           n_gt=int(cset.n_gt.sum()), semantic=np.zeros((2, 2), np.int64))

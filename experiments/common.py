@@ -1,0 +1,133 @@
+"""What the chapter-3 experiments share: the synthetic datasets, cached candidates, the
+thesis's protocol (75/25 same-set split, 100/100 across sets) and markdown output.
+
+Each frame is segmented once per clustering (``CandidateSet``); every SVM of an
+experiment then only scores and matches the cached candidates. C and gamma are the
+default models' (chosen by 5-fold grid search on a separate development field, seed
+1000), fixed for every experiment, as the thesis fixed its values after one search.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+METHODS = ("oes", "fec", "eac", "orgs")
+SEEDS = {"uk1": 0, "uk2": 1, "spain": 2}  # the experiments' fields (defaults: seed 1000)
+MIN_GT_POINTS = 200  # instances smaller than the smallest kept cluster are not counted
+SPLIT_SEED = 0
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def render(preset: str, frames: int, *, progress: bool = True):
+    from broccoli_jax.synth import iter_sequence
+
+    return list(iter_sequence(jax.random.key(SEEDS[preset]), preset, frames=frames,
+                              progress=progress))
+
+
+def _prefilter(frames, radius):
+    """The sphere filter on the host, so one compiled segmentation serves every preset."""
+    from broccoli_jax.types import Cloud
+
+    for c in frames:
+        xyz = np.asarray(c.xyz)
+        if radius is not None:
+            far = ~(np.sum(xyz * xyz, -1) < radius * radius)
+            xyz = np.where(far[..., None], np.nan, xyz).astype(np.float32)
+        yield Cloud(xyz=xyz, rgb=c.rgb, label=c.label)
+
+
+def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None = None,
+                   progress: bool = True):
+    """CandidateSet of ``frames`` segmented with ``config`` (cached on disk by content)."""
+    from broccoli_jax.evaluate import CandidateSet, candidate_set
+    from broccoli_jax.segment.overlap import InstanceScheme
+
+    scheme = scheme or InstanceScheme()
+    key = json.dumps({"name": name, "n": len(frames), "config": config.to_dict(),
+                      "scheme": [scheme.first, scheme.divisor], "min_gt": MIN_GT_POINTS,
+                      "first": float(np.nansum(np.asarray(frames[0].xyz)))}, sort_keys=True)
+    path = None
+    if cache is not None:
+        digest = hashlib.sha1(key.encode()).hexdigest()[:12]
+        path = cache / f"{name}_{config.method}_{len(frames)}_{digest}.npz"
+        if path.is_file():
+            return CandidateSet.load(path)
+    cset = candidate_set(_prefilter(frames, config.filter_radius),
+                         config=config.replace(filter_radius=None), scheme=scheme,
+                         min_gt_points=MIN_GT_POINTS, progress=progress, total=len(frames),
+                         desc=f"segment {name} ({config.method})")
+    if path is not None:
+        cset.save(path)
+    return cset
+
+
+def hyperparameters(method: str) -> tuple[float, float]:
+    from broccoli_jax.detect import default_model
+
+    meta = default_model(method)[0].meta
+    return float(meta["C"]), float(meta["gamma"])
+
+
+def fit(cset, *, C: float, gamma: float, seed: int = 0):
+    """The thesis's SVM on a CandidateSet's samples (positive: IoU >= 0.5 with a head)."""
+    from broccoli_jax.classify import fit_svm
+
+    keep = cset.valid & ~cset.ignored
+    x = cset.features[keep]
+    y = (cset.iou.max(-1)[keep] >= 0.5).astype(int)
+    return fit_svm(x, y, C=C, gamma=gamma, seed=seed, meta={"method": cset.method})
+
+
+def split(n: int, *, train: float = 0.75, seed: int = SPLIT_SEED):
+    """The thesis's same-set protocol: a random 75/25 split of the frames."""
+    perm = np.random.default_rng(seed).permutation(n)
+    cut = int(round(train * n))
+    return np.sort(perm[:cut]), np.sort(perm[cut:])
+
+
+def train_test(sets: dict, train: str, test: str, *, C: float, gamma: float):
+    """(model, test CandidateSet) for one combination; same name = 75/25 split."""
+    if train == test:
+        tr, te = split(len(sets[train].n_gt))
+        return fit(sets[train].take(tr), C=C, gamma=gamma), sets[test].take(te)
+    return fit(sets[train], C=C, gamma=gamma), sets[test]
+
+
+def pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    from broccoli_jax.io.atomic import atomic_write
+
+    with atomic_write(path, "w") as f:
+        f.write(text)
+    return path
+
+
+def header(title: str, args) -> str:
+    import platform
+
+    return (f"# {title}\n\nbroccoli-jax, {time.strftime('%Y-%m-%d')}, {platform.machine()} "
+            f"{os.cpu_count()} cores, JAX {jax.__version__} ({jax.default_backend()}). "
+            f"Reproduce: `{' '.join(['.venv/bin/python'] + sys.argv)}`\n")
+
+
+def md_table(head: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,83 @@
+"""The one real-sensor check: the same pipeline trained on the mOSD learn frames and
+tested on the mOSD test frames (../shared/data/mosd; objects as instances, label // 10
+for labels >= 20), reported beside the synthetic results.
+
+    .venv/bin/python experiments/mosd.py [--data ../shared/data/mosd] [--methods ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+
+DATA = common.ROOT.parent / "shared" / "data" / "mosd"
+FILTER_RADIUS = 1.2  # m: keeps the table and the objects (0.6-0.9 m), drops the room
+
+
+def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int | None = None,
+        progress: bool = True) -> dict:
+    from broccoli_jax.detect import DetectorConfig
+    from broccoli_jax.evaluate import average_precision, precision_recall_f1, score_candidates_set
+    from broccoli_jax.io import iter_frames
+    from broccoli_jax.segment.overlap import MOSD
+
+    if not (data / "learn").is_dir() or not (data / "test").is_dir():
+        raise SystemExit(f"{data}: no learn/ and test/ folders of mOSD frames (they are in "
+                         "../shared/data/mosd on the project's machines)")
+    sets = {}
+    for part, n in (("learn", learn), ("test", test)):
+        frames = [c for _, c in iter_frames(data / part)]
+        sets[part] = frames[:n] if n else frames
+    results, rows = {}, []
+    for method in methods:
+        C, gamma = common.hyperparameters(method)
+        config = DetectorConfig(filter_radius=FILTER_RADIUS).with_method(method)
+        cs = {p: common.candidates_for(f"mosd-{p}", f, config, scheme=MOSD, cache=None,
+                                       progress=progress) for p, f in sets.items()}
+        model = common.fit(cs["learn"], C=C, gamma=gamma)
+        rec = score_candidates_set(cs["test"], model)
+        p, r, f1 = precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
+        aps = [average_precision(rec.score, rec.tp[i], rec.n_gt) for i in range(10)]
+        results[method] = {"precision": p, "recall": r, "f1": f1, "ap50": aps[0],
+                           "map": sum(aps) / 10, "n_gt": rec.n_gt,
+                           "n_train_segments": model.meta["n_train"],
+                           "n_train_positive": model.meta["n_positive"]}
+        rows.append([method.upper(), common.pct(p), common.pct(r), common.pct(f1),
+                     common.pct(aps[0]), common.pct(sum(aps) / 10), rec.n_gt])
+        common.log(f"mosd {method}: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f}")
+    text = common.header("Real Kinect frames: mOSD learn -> test", None)
+    text += (f"\nTrained on {len(sets['learn'])} mOSD learn frames, tested on "
+             f"{len(sets['test'])} test frames (640x480, Kinect v1); objects (label // 10 for "
+             f"labels >= 20) are the instances, the table is background; sphere filter "
+             f"{FILTER_RADIUS} m; objects of >= {common.MIN_GT_POINTS} points; C and gamma "
+             "as for the synthetic fields.\n\n")
+    text += common.md_table(["method", "P", "R", "F1", "AP@0.5", "mAP@[.5:.95]", "objects"],
+                            rows)
+    common.write_atomic(out / "mosd.md", text)
+    common.write_atomic(out / "mosd.json", json.dumps(results, indent=2))
+    print(text)
+    return results
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--methods", nargs="+", default=list(common.METHODS))
+    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--learn", type=int, default=None, help="use the first N learn frames")
+    ap.add_argument("--test", type=int, default=None, help="use the first N test frames")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    run(args.data, args.methods, args.out, learn=args.learn, test=args.test,
+        progress=not args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""Table 3.2: precision, recall and F1 of the four clusterings, UK v UK, UK v Spain,
+Spain v Spain, Spain v UK (UK = uk1 + uk2; 75/25 split on the same set, 100%/100%
+across sets), at confidence 0.5 and IoU 0.5, with the thesis's numbers beside ours.
+
+    .venv/bin/python experiments/table_3_2.py [--frames 300] [--methods oes fec eac orgs]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import thesis  # noqa: E402
+
+COMBOS = ("UK v UK", "UK v Spain", "Spain v Spain", "Spain v UK")
+
+
+def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True) -> dict:
+    from broccoli_jax.detect import detector_config_for
+    from broccoli_jax.evaluate import CandidateSet, precision_recall_f1
+
+    data = {p: common.render(p, frames, progress=progress) for p in ("uk1", "uk2", "spain")}
+    results = {}
+    for method in methods:
+        C, gamma = common.hyperparameters(method)
+        sets = {p: common.candidates_for(p, data[p], detector_config_for(p, method=method),
+                                         cache=out / "cache" if cache else None,
+                                         progress=progress) for p in data}
+        named = {"UK": CandidateSet.concat([sets["uk1"], sets["uk2"]]), "Spain": sets["spain"]}
+        for combo in COMBOS:
+            train, test = combo.split(" v ")
+            model, test_set = common.train_test(named, train, test, C=C, gamma=gamma)
+            from broccoli_jax.evaluate import score_candidates_set
+
+            rec = score_candidates_set(test_set, model)
+            p, r, f1 = precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
+            results[f"{method} {combo}"] = {"precision": p, "recall": r, "f1": f1,
+                                            "n_gt": rec.n_gt, "n_train": model.meta["n_train"]}
+            common.log(f"{method} {combo}: P {p:.3f} R {r:.3f} F1 {f1:.3f}")
+    rows = []
+    for key, v in results.items():
+        method, combo = key.split(" ", 1)
+        t = thesis.TABLE_3_2[(method, combo)]
+        rows.append([method.upper(), combo, common.pct(v["precision"]), common.pct(v["recall"]),
+                     common.pct(v["f1"]), f"{t[0]:.1f}", f"{t[1]:.1f}", f"{t[2]:.1f}",
+                     v["n_gt"]])
+    text = common.header("Table 3.2: precision, recall, F1 (synthetic fields)", None)
+    text += (f"\n{frames} frames per synthetic preset (seeds {common.SEEDS}); confidence 0.5, "
+             f"IoU 0.5; ground-truth heads of >= {common.MIN_GT_POINTS} visible points. "
+             "Ours on synthetic fields, the thesis's on the real UK/Spain sets: a "
+             "stand-in, not the same data.\n\n")
+    text += common.md_table(["method", "train v test", "P", "R", "F1", "thesis P", "thesis R",
+                             "thesis F1", "heads"], rows)
+    common.write_atomic(out / "table_3_2.md", text)
+    common.write_atomic(out / "table_3_2.json", json.dumps(results, indent=2))
+    print(text)
+    return results
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300, help="frames per preset (thesis: 300)")
+    ap.add_argument("--methods", nargs="+", default=list(common.METHODS))
+    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""Table 3.3 and Figure 3.12: AP at IoU 0.5 and mAP over IoU 0.50:0.05:0.95 for every
+train x test pair of uk1, uk2, spain and each clustering (75/25 split on the same set),
+with means and standard deviations as in the thesis; PR curves per IoU threshold.
+
+    .venv/bin/python experiments/table_3_3.py [--frames 300] [--methods oes fec eac orgs]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import thesis  # noqa: E402
+
+SETS = ("uk1", "uk2", "spain")
+
+
+def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from broccoli_jax.detect import detector_config_for
+    from broccoli_jax.evaluate import average_precision, score_candidates_set
+    from broccoli_jax.plot import plot_pr_curves
+
+    data = {p: common.render(p, frames, progress=progress) for p in SETS}
+    ap, mp, curves = {}, {}, {}
+    for method in methods:
+        C, gamma = common.hyperparameters(method)
+        sets = {p: common.candidates_for(p, data[p], detector_config_for(p, method=method),
+                                         cache=out / "cache" if cache else None,
+                                         progress=progress) for p in SETS}
+        for train in SETS:
+            for test in SETS:
+                model, test_set = common.train_test(sets, train, test, C=C, gamma=gamma)
+                rec = score_candidates_set(test_set, model)
+                aps = [average_precision(rec.score, rec.tp[i], rec.n_gt) for i in range(10)]
+                ap[(method, test, train)], mp[(method, test, train)] = aps[0], float(np.mean(aps))
+                if test in ("uk1", "spain") and train == "uk1":
+                    curves[f"{method.upper()} {train} v {test}"] = rec
+                common.log(f"{method} train {train} test {test}: AP50 {aps[0]:.3f} "
+                           f"mAP {np.mean(aps):.3f}")
+    text = common.header("Table 3.3: AP@0.5 and mAP@[.5:.95] (synthetic fields)", None)
+    text += (f"\n{frames} frames per preset (seeds {common.SEEDS}); rows: test set, columns: "
+             f"training set; same set = 75/25 frame split. Ground-truth heads of >= "
+             f"{common.MIN_GT_POINTS} points. Each cell: ours (thesis, real data).\n")
+    summary = {}
+    for name, table, ref in (("AP@0.5", ap, thesis.TABLE_3_3_AP),
+                             ("mAP@[.5:.95]", mp, thesis.TABLE_3_3_MAP)):
+        head = ["test \\ train"] + [f"{m.upper()} {tr}" for m in methods for tr in SETS]
+        rows = [[te] + [f"{common.pct(table[(m, te, tr)])} ({ref[(m, te, tr)]:.1f})"
+                        for m in methods for tr in SETS] for te in SETS]
+        means = {(m, tr): np.mean([table[(m, te, tr)] for te in SETS]) for m in methods
+                 for tr in SETS}
+        rows.append(["mean μ"] + [common.pct(means[(m, tr)]) for m in methods for tr in SETS])
+        ms = []
+        for m in methods:
+            mu = [means[(m, tr)] for tr in SETS]
+            # thesis: mean of the means; std of all nine cells (its sigma matches that)
+            cells = [table[(m, te, tr)] for te in SETS for tr in SETS]
+            ms.append(f"{m.upper()}: {common.pct(np.mean(mu))} : {common.pct(np.std(cells))}")
+            summary[f"{name} {m}"] = {"mean": float(np.mean(mu)), "std": float(np.std(cells))}
+        text += f"\n## {name}\n\n" + common.md_table(head, rows)
+        text += "\nmean of means : std — " + ", ".join(ms) + "\n"
+    fig = plot_pr_curves(curves, ncols=4)
+    fig.suptitle("PR curves per IoU threshold (Fig. 3.12), synthetic fields", fontsize=10)
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / "fig_3_12.png", dpi=100)
+    plt.close(fig)
+    text += "\n![PR curves](fig_3_12.png)\n"
+    common.write_atomic(out / "table_3_3.md", text)
+    res = {"ap50": {" ".join(k): v for k, v in ap.items()},
+           "map": {" ".join(k): v for k, v in mp.items()}, "summary": summary}
+    common.write_atomic(out / "table_3_3.json", json.dumps(res, indent=2))
+    print(text)
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--methods", nargs="+", default=list(common.METHODS))
+    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""Trains the default models shipped in broccoli_jax/detect/models/ (one per clustering).
+
+    .venv/bin/python scripts/train_default_models.py [--frames 100] [--seed 1000]
+
+Training frames: the first ``--frames`` frames of each synthetic preset (uk1, uk2,
+spain) rendered with ``--seed`` (the experiments use other seeds), each preset with
+its own sphere filter (``detector_config_for``). C and gamma: 5-fold grid search around
+the thesis's values (our features are scaled differently from the thesis's, so its
+gamma does not carry over). The stored detector config is uk1's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from broccoli_jax._version import __version__
+from broccoli_jax.classify import fit_svm, save_model
+from broccoli_jax.detect import FEATURE_LAYOUT, detector_config_for, training_set
+from broccoli_jax.synth import iter_sequence
+
+OUT = Path(__file__).resolve().parents[1] / "broccoli_jax" / "detect" / "models"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs"])
+    args = ap.parse_args()
+    presets = ("uk1", "uk2", "spain")
+    frames = {p: list(iter_sequence(jax.random.key(args.seed), p, frames=args.frames,
+                                    progress=True)) for p in presets}
+    for method in args.methods:
+        t0 = time.perf_counter()
+        xs, ys = [], []
+        for p in presets:
+            x, y, _ = training_set(frames[p], config=detector_config_for(p, method=method),
+                                   progress=True)
+            xs.append(x)
+            ys.append(y)
+        config = detector_config_for("uk1", method=method)
+        meta = {"method": method, "detector_config": config.to_dict(),
+                "feature_layout": FEATURE_LAYOUT, "positive_iou": 0.5,
+                "instance_scheme": {"first": 1, "divisor": 1}, "library_version": __version__,
+                "trained_on": f"synthetic {', '.join(presets)}: first {args.frames} frames "
+                              f"each, seed {args.seed}"}
+        model = fit_svm(np.concatenate(xs), np.concatenate(ys), grid_search=True, meta=meta)
+        path = save_model(OUT / f"{method}.npz", model)
+        m = model.meta
+        print(f"{method}: {m['n_train']} segments ({m['n_positive']} broccoli), "
+              f"{m['n_support']} support vectors, C {m['C']:.4g}, gamma {m['gamma']:.4g}, "
+              f"grid accuracy {m['grid_best_accuracy']:.3f}, {time.perf_counter() - t0:.0f} s "
+              f"-> {path}")
+
+
+if __name__ == "__main__":
+    main()

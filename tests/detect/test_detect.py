@@ -1,0 +1,107 @@
+"""The composed detector: shapes and invariants, batching, compile-once, training labels."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import numpy as np
+import pytest
+
+from broccoli_jax import Cloud
+from broccoli_jax.classify import decision_function
+from broccoli_jax.detect import (
+    DetectorConfig,
+    candidates,
+    default_model,
+    detect,
+    segment_samples,
+    training_set,
+)
+
+
+def test_detections_describe_their_segments(uk1_frames, small_model, oes_config):
+    cloud = uk1_frames[8]
+    det = jax.device_get(detect(cloud, small_model, oes_config))
+    k = oes_config.cluster.capacity
+    assert det.score.shape == (k,) and det.centroid.shape == (k, 3)
+    assert det.valid.sum() > 3 and not (det.positive & ~det.valid).any()
+    s = det.score[det.valid]
+    assert ((s >= 0) & (s <= 1)).all() and np.isnan(det.score[~det.valid]).all()
+    np.testing.assert_array_equal(det.positive[det.valid], s >= oes_config.score_threshold)
+    xyz = np.asarray(cloud.xyz)
+    for i in np.flatnonzero(det.valid)[:10]:
+        pts = xyz[det.segments == i + 1]
+        assert len(pts) == det.size[i] >= oes_config.cluster.min_size
+        np.testing.assert_allclose(det.centroid[i], pts.mean(0), atol=2e-4)
+        assert det.diameter_bbox[i] == pytest.approx(np.ptp(pts[:, 0]), abs=1e-5)
+        r, c = np.nonzero(det.segments == i + 1)
+        assert list(det.bbox_px[i]) == [r.min(), c.min(), r.max(), c.max()]
+    # The score is the calibrated SVM decision on the features the row carries.
+    d = np.asarray(decision_function(small_model, det.features[det.valid]))
+    np.testing.assert_allclose(det.decision[det.valid], d, rtol=1e-4, atol=1e-4)
+
+
+def test_finds_the_heads_of_a_frame(uk1_frames, small_model, oes_config):
+    # A weak test of usefulness: on held-out frames, most detections are on heads.
+    hits = total = 0
+    for cloud in uk1_frames[6:]:
+        det = jax.device_get(detect(cloud, small_model, oes_config))
+        label = np.asarray(cloud.label)
+        for i in np.flatnonzero(det.positive):
+            total += 1
+            hits += (label[det.segments == i + 1] > 0).mean() > 0.5
+    assert total >= 4 and hits / total > 0.6
+
+
+def test_vmap_equals_frame_by_frame_and_compiles_once(uk1_frames, small_model, oes_config):
+    batch = Cloud(xyz=np.stack([np.asarray(c.xyz) for c in uk1_frames[6:8]]),
+                  rgb=np.stack([np.asarray(c.rgb) for c in uk1_frames[6:8]]),
+                  label=np.stack([np.asarray(c.label) for c in uk1_frames[6:8]]))
+    chex.clear_trace_counter()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(xyz, model):
+        return detect.__wrapped__(xyz, model, oes_config)
+
+    one = [jax.device_get(run(uk1_frames[i].xyz, small_model)) for i in (6, 7)]
+    one.append(jax.device_get(run(uk1_frames[8].xyz, small_model)))  # no retrace
+    both = jax.device_get(jax.vmap(run, in_axes=(0, None))(batch.xyz, small_model))
+    for i in range(2):
+        np.testing.assert_array_equal(one[i].segments, both.segments[i])
+        np.testing.assert_array_equal(one[i].positive, both.positive[i])
+        np.testing.assert_allclose(one[i].score, both.score[i], atol=1e-5)
+
+
+def test_model_and_config_must_agree(uk1_frames, small_model, oes_config):
+    with pytest.raises(ValueError, match="trained on 'oes' segments"):
+        detect(uk1_frames[0], small_model, oes_config.with_method("fec"))
+    with pytest.raises(ValueError, match=r"organised cloud f32\[H, W, 3\]"):
+        detect(np.zeros((10, 3)), small_model, oes_config)
+
+
+def test_training_labels_are_iou_with_a_head(uk1_frames, oes_config):
+    cloud = uk1_frames[3]
+    feats, valid, best = jax.device_get(segment_samples(cloud, config=oes_config))
+    seg = np.asarray(candidates(cloud, config=oes_config).segments.label)
+    gt = np.asarray(cloud.label)
+    for k in np.flatnonzero(valid):
+        p = seg == k + 1
+        ious = [(p & (gt == g)).sum() / (p | (gt == g)).sum() for g in np.unique(gt[gt > 0])]
+        assert best[k] == pytest.approx(max(ious, default=0.0), abs=1e-6)
+    x, y, frame = training_set(uk1_frames[3:5], config=oes_config)
+    assert x.shape[1] == 263 and set(np.unique(frame)) == {0, 1}
+    assert y[frame == 0].tolist() == (best[valid] >= 0.5).astype(int).tolist()
+    # PCL's normalisation, divided by 100: the viewpoint block sums to 1, the angle
+    # blocks to (n - 1 + 1) / (n - 1) for n points with normals.
+    np.testing.assert_allclose(x[:, 135:].sum(1), 1.0, atol=1e-3)
+    assert ((x[:, :45].sum(1) > 0.999) & (x[:, :45].sum(1) < 1.06)).all()
+
+
+@pytest.mark.parametrize("method", ["oes", "fec", "eac", "orgs"])
+def test_default_models_load_and_detect(method, uk1_frames):
+    model, config = default_model(method)
+    assert config.method == method and isinstance(config, DetectorConfig)
+    assert model.meta["trained_on"].startswith("synthetic")
+    det = detect(uk1_frames[9], model, config)
+    assert int(det.valid.sum()) > 0
