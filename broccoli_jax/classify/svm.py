@@ -25,6 +25,8 @@ __all__ = ["SVMModel", "ModelError", "fit_svm", "decision_function", "svm_score"
 
 THESIS_C = 0.57665  # thesis §3.2.1
 THESIS_GAMMA = 0.410847
+GRID_FACTORS = (0.3, 1.0, 3.0, 10.0, 30.0)  # x the thesis's C and gamma: our features'
+# scale differs from the thesis's, so its optimum need not be where the thesis's was
 MODEL_FORMAT = "broccoli-jax/svm"
 MODEL_VERSION = 1
 
@@ -95,7 +97,7 @@ def fit_svm(x, y, *, C: float = THESIS_C, gamma: float = THESIS_GAMMA,
       x: f[N, F] features; y: [N] labels (1 = broccoli, 0 = background).
       C, gamma: the thesis's values by default.
       grid_search: pick C and gamma by ``cv``-fold cross-validated grid search
-        (accuracy, as the thesis) around the given values instead.
+        (accuracy, as the thesis) over GRID_FACTORS x the given values instead.
       seed: seeds the cross-validation folds.
       meta: extra metadata stored with the model.
     """
@@ -115,8 +117,7 @@ def fit_svm(x, y, *, C: float = THESIS_C, gamma: float = THESIS_GAMMA,
     svc = SVC(kernel="rbf", C=C, gamma=gamma, class_weight="balanced")
     search = None
     if grid_search:
-        grid = {"C": [C * f for f in (0.1, 0.3, 1.0, 3.0, 10.0)],
-                "gamma": [gamma * f for f in (0.1, 0.3, 1.0, 3.0, 10.0)]}
+        grid = {"C": [C * f for f in GRID_FACTORS], "gamma": [gamma * f for f in GRID_FACTORS]}
         search = GridSearchCV(svc, grid, cv=kfold, scoring="accuracy").fit(x, y)
         svc = search.best_estimator_
         C, gamma = float(svc.C), float(svc.gamma)

@@ -221,13 +221,15 @@ def cmd_bench(args) -> int:
         chain = jax.jit(jax.vmap(kernel_stages()["chain"]))
         ms = median_ms(chain, batch, repeats=max(3, args.repeats // 2))
         times["chain_vmap_fps"] = 1e3 * args.batch / ms
+        times.update(_bench_detector(xyz, batch, repeats=args.repeats))
         report[f"{w}x{h}"] = report.get(f"{w}x{h}", {}) | {k: round(v, 3) for k, v in
                                                            times.items()}
         rows.append({"frame": name, **{k: v for k, v in times.items()}})
     stages = [k for k in rows[0] if k != "frame"]
     print(f"chapter-3 stages, median ms of {args.repeats} warm compiled runs ({when}); "
           f"chain = filter+normals+edges+OES+VFH, chain_vmap_fps = frames/s of "
-          f"vmap(chain) over {args.batch} frames")
+          f"vmap(chain) over {args.batch} frames; detect_* = the whole detector with the "
+          f"default models (filter 0.84 m), detect_oes_vmap_fps over {args.batch} frames")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -240,6 +242,25 @@ def cmd_bench(args) -> int:
         print()
         print(_table(_bench_io(args), title="PCD I/O, one 512x424 frame, median of 5"))
     return 0
+
+
+def _bench_detector(xyz, batch, *, repeats: int) -> dict:
+    """The whole detector per frame for each clustering, and OES batched throughput."""
+    import jax
+
+    from broccoli_jax.detect import default_model, detect
+    from broccoli_jax.evaluate.timing import median_ms
+
+    out = {}
+    for method in ("oes", "fec", "eac", "orgs"):
+        model, config = default_model(method)
+        out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
+                                            repeats=repeats)
+        if method == "oes":
+            fn = jax.jit(jax.vmap(lambda x, m=model, c=config: detect(x, m, c)))
+            ms = median_ms(fn, batch, repeats=max(3, repeats // 2))
+            out["detect_oes_vmap_fps"] = 1e3 * batch.shape[0] / ms
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:

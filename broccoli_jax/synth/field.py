@@ -153,7 +153,7 @@ def make_field(key, preset: FieldPreset, *, frames: int | None = None) -> Field:
                 add_leaf(px + r0 * np.cos(az), py + r0 * np.sin(az),
                          top * rng.uniform(0.25, 0.6), az, length,
                          rng.uniform(*preset.leaf_width), rise, rise * rng.uniform(0.7, 1.6),
-                         rng.uniform(-0.3, 0.9), rng.normal(0, 0.25), rng.uniform(0, 1),
+                         rng.uniform(-0.2, 0.35), rng.normal(0, 0.25), rng.uniform(0, 1),
                          head_index)
             if head_index >= 0:
                 # Wrapper leaves arching over the head from its rim (heavier in Spain).

@@ -54,7 +54,9 @@ def test_class_weights_are_balanced_and_score_is_calibrated():
 def test_grid_search_picks_from_the_grid():
     x, y = _data(n=200)
     model = fit_svm(x, y, grid_search=True)
-    grid_c = [0.57665 * f for f in (0.1, 0.3, 1.0, 3.0, 10.0)]
+    from broccoli_jax.classify.svm import GRID_FACTORS
+
+    grid_c = [0.57665 * f for f in GRID_FACTORS]
     assert any(abs(model.meta["C"] - c) < 1e-9 for c in grid_c)
     assert 0 < model.meta["grid_best_accuracy"] <= 1
 

@@ -1,0 +1,67 @@
+"""Each experiment's small setting, end to end (the full runs are in results/)."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+
+import common  # noqa: E402
+import table_3_2  # noqa: E402
+import table_3_3  # noqa: E402
+
+
+def _percent_cells(md: str) -> list[float]:
+    return [float(x) for x in re.findall(r"\| (\d+\.\d) ", md)]
+
+
+def test_table_3_2_small(tmp_path):
+    res = table_3_2.run(8, ["oes"], tmp_path, cache=False, progress=False)
+    assert set(res) == {f"oes {c}" for c in table_3_2.COMBOS}
+    md = (tmp_path / "table_3_2.md").read_text()
+    assert "| OES | UK v Spain |" in md and "| 98.9 | 86.8 | 92.5 |" in md  # thesis beside ours
+    assert all(0.0 <= v <= 100.0 for v in _percent_cells(md))
+    for v in res.values():
+        assert 0 <= v["f1"] <= 1 and v["n_gt"] > 0
+    assert json.loads((tmp_path / "table_3_2.json").read_text()) == json.loads(json.dumps(res))
+
+
+def test_table_3_3_small_and_its_cache(tmp_path):
+    res = table_3_3.run(8, ["oes"], tmp_path, cache=True, progress=False)
+    assert len(res["ap50"]) == 9 and all(0 <= v <= 1 for v in res["map"].values())
+    md = (tmp_path / "table_3_3.md").read_text()
+    assert "(99.3)" in md  # the thesis's OES uk1 v uk1 AP, beside ours
+    assert (tmp_path / "fig_3_12.png").stat().st_size > 20_000
+    cached = sorted((tmp_path / "cache").glob("*.npz"))
+    assert len(cached) == 3
+    again = table_3_3.run(8, ["oes"], tmp_path, cache=True, progress=False)
+    assert again["ap50"] == res["ap50"]  # the cache gives the same candidates
+
+
+def test_fig_3_15_small(tmp_path):
+    import fig_3_15
+
+    times = fig_3_15.run(tmp_path, repeats=1, methods=["oes"], progress=False)
+    assert set(times["oes"]) >= {"filter", "normals", "clustering", "VFH", "whole detector"}
+    assert all(v > 0 for v in times["oes"].values())
+    assert (tmp_path / "fig_3_15.png").is_file() and "OES" in (tmp_path / "fig_3_15.md").read_text()
+
+
+def test_mosd_small(tmp_path, shared_data):
+    import mosd
+
+    res = mosd.run(shared_data / "mosd", ["oes"], tmp_path, learn=4, test=2, progress=False)
+    assert 0 <= res["oes"]["f1"] <= 1 and res["oes"]["n_gt"] > 0
+    assert "mOSD" in (tmp_path / "mosd.md").read_text()
+
+
+def test_split_is_the_thesis_75_25():
+    tr, te = common.split(300)
+    assert len(tr) == 225 and len(te) == 75 and not set(tr) & set(te)
+    with pytest.raises(KeyError):
+        common.render("mars", 1)
