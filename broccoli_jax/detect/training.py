@@ -16,13 +16,11 @@ from broccoli_jax._version import __version__
 from broccoli_jax.classify.svm import THESIS_C, THESIS_GAMMA, SVMModel, fit_svm, load_model
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import FEATURE_LAYOUT, candidates
-from broccoli_jax.segment.overlap import InstanceScheme, instance_map, iou_matrix
+from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map, iou_matrix
 from broccoli_jax.types import Cloud
 
 __all__ = ["segment_samples", "training_set", "train_detector", "default_model",
            "DEFAULT_MODELS"]
-
-GT_CAPACITY = 64
 
 
 @functools.partial(jax.jit, static_argnames=("config", "scheme"))

@@ -26,40 +26,52 @@ from broccoli_jax.evaluate.metrics import (
     semantic_counts,
 )
 from broccoli_jax.io.atomic import atomic_write
-from broccoli_jax.segment.overlap import InstanceScheme, instance_map, iou_matrix
+from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map, iou_matrix
 from broccoli_jax.types import Cloud
 
-__all__ = ["evaluate_frame", "evaluate_frames", "CandidateSet", "candidate_set",
-           "score_candidates_set"]
+__all__ = ["ground_truth_overlap", "evaluate_frame", "evaluate_frames", "sharded_batches",
+           "CandidateSet", "candidate_set", "score_candidates_set"]
 
-GT_CAPACITY = 64
+
+def ground_truth_overlap(segments, valid, label, *, capacity: int,
+                         scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1):
+    """IoU of one frame's candidate segments with its counted ground-truth instances.
+
+    Instances with fewer than ``min_gt_points`` visible points are not counted, and a
+    candidate that best overlaps one of them (IoU >= 0.5) is ignored: neither a true
+    nor a false positive.
+
+    Returns:
+      (iou f32[K, G] zero for uncounted instances, ignored bool[K], n_gt i32,
+      gt i32[H, W] compact instance map).
+    """
+    gt, _, _ = instance_map(label, scheme=scheme, capacity=GT_CAPACITY)
+    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
+    counted = gt_size >= min_gt_points
+    iou = iou_matrix(segments, gt, pred_capacity=capacity, gt_capacity=GT_CAPACITY)
+    best = jnp.argmax(iou, axis=1)
+    ignored = valid & ~counted[best] & (jnp.max(iou, axis=1) >= IOU_THRESHOLDS[0])
+    n_gt = jnp.sum(counted & (gt_size > 0)).astype(jnp.int32)
+    return jnp.where(counted[None], iou, 0.0), ignored, n_gt, gt
 
 
 def evaluate_frame(cloud: Cloud, model: SVMModel, *, config: DetectorConfig,
                    scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1):
     """Detects one labelled frame and matches it to its ground truth.
 
-    Ground-truth instances with fewer than ``min_gt_points`` visible points are not
-    counted (and detections of them are neither true nor false positives).
-
     Returns a dict of arrays: score f32[K], valid bool[K], tp bool[T, K], n_gt i32,
-    semantic i32[2, 2], ignored bool[K].
+    semantic i32[2, 2], ignored bool[K] (see ``ground_truth_overlap``).
     """
     det = detect(cloud, model, config)
     k = config.cluster.capacity
-    gt, _, _ = instance_map(cloud.label, scheme=scheme, capacity=GT_CAPACITY)
-    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
-    counted = gt_size >= min_gt_points
-    iou = iou_matrix(det.segments, gt, pred_capacity=k, gt_capacity=GT_CAPACITY)
-    tp = match_greedy(jnp.where(counted[None], iou, 0.0), det.score, det.valid)
-    # A candidate that best overlaps an uncounted (too small) instance is ignored.
-    best = jnp.argmax(iou, axis=1)
-    ignored = det.valid & ~counted[best] & (jnp.max(iou, axis=1) >= IOU_THRESHOLDS[0])
+    iou, ignored, n_gt, gt = ground_truth_overlap(det.segments, det.valid, cloud.label,
+                                                  capacity=k, scheme=scheme,
+                                                  min_gt_points=min_gt_points)
+    tp = match_greedy(iou, det.score, det.valid)
     finite = jnp.isfinite(jnp.asarray(cloud.xyz)).all(-1)
     pred_mask = jnp.isin(det.segments, jnp.where(det.positive, jnp.arange(1, k + 1), -1))
     sem = semantic_counts(pred_mask, gt > 0, finite)
-    return {"score": det.score, "valid": det.valid, "tp": tp,
-            "n_gt": jnp.sum(counted & (gt_size > 0)).astype(jnp.int32), "semantic": sem,
+    return {"score": det.score, "valid": det.valid, "tp": tp, "n_gt": n_gt, "semantic": sem,
             "ignored": ignored}
 
 
@@ -72,6 +84,42 @@ def _batched(config: DetectorConfig, scheme: InstanceScheme, min_gt_points: int)
 
 def _mesh():
     return Mesh(np.array(jax.devices()), ("frames",))
+
+
+def sharded_batches(frames: Iterable[Cloud], *, batch: int, progress: bool = False,
+                    total: int | None = None, desc: str = "frames"):
+    """Yields (stacked Cloud placed across every device along its batch axis, number of
+    real frames in it) for ``frames``, ``batch`` at a time (rounded up to a multiple of
+    the device count). A short last batch, or one cut where the frame size changes, is
+    padded with copies of its last frame; the caller drops their results."""
+    mesh = _mesh()
+    n_dev = mesh.devices.size
+    batch = max(n_dev, -(-batch // n_dev) * n_dev)
+    sharding = NamedSharding(mesh, PartitionSpec("frames"))
+
+    def stack(buf):
+        buf = buf + [buf[-1]] * (batch - len(buf))
+        cloud = Cloud(xyz=np.stack([np.asarray(c.xyz) for c in buf]),
+                      rgb=np.stack([np.asarray(c.rgb) for c in buf]),
+                      label=np.stack([np.asarray(c.label) for c in buf]))
+        return jax.device_put(cloud, sharding)
+
+    it = frames
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(frames, desc=desc, unit="frame", total=total)
+    buf: list[Cloud] = []
+    for cloud in it:
+        if buf and np.shape(cloud.xyz) != np.shape(buf[0].xyz):
+            yield stack(buf), len(buf)
+            buf = []
+        buf.append(cloud)
+        if len(buf) == batch:
+            yield stack(buf), len(buf)
+            buf = []
+    if buf:
+        yield stack(buf), len(buf)
 
 
 def evaluate_frames(frames: Iterable[Cloud], model: SVMModel, *,
@@ -87,22 +135,10 @@ def evaluate_frames(frames: Iterable[Cloud], model: SVMModel, *,
       batch: frames per compiled call, rounded up to a multiple of the device count.
       min_gt_points: instances with fewer visible points are not counted.
     """
-    mesh = _mesh()
-    n_dev = mesh.devices.size
-    batch = max(n_dev, -(-batch // n_dev) * n_dev)
-    sharding = NamedSharding(mesh, PartitionSpec("frames"))
     fn = _batched(config, scheme, min_gt_points)
     scores, tps, n_gt, sem = [], [], 0, np.zeros((2, 2), np.int64)
-
-    def flush(buf):
-        nonlocal n_gt, sem
-        real = len(buf)
-        while len(buf) < batch:  # pad with copies; their results are discarded
-            buf.append(buf[-1])
-        stacked = Cloud(xyz=np.stack([np.asarray(c.xyz) for c in buf]),
-                        rgb=np.stack([np.asarray(c.rgb) for c in buf]),
-                        label=np.stack([np.asarray(c.label) for c in buf]))
-        stacked = jax.device_put(stacked, sharding)
+    for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
+                                         desc=f"evaluate ({config.method})"):
         out = jax.device_get(fn(stacked, model))
         for i in range(real):
             keep = out["valid"][i] & ~out["ignored"][i]
@@ -110,23 +146,6 @@ def evaluate_frames(frames: Iterable[Cloud], model: SVMModel, *,
             tps.append(out["tp"][i][:, keep])
             n_gt += int(out["n_gt"][i])
             sem += out["semantic"][i]
-
-    it = frames
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(frames, desc=f"evaluate ({config.method})", unit="frame", total=total)
-    buf: list[Cloud] = []
-    for cloud in it:
-        if buf and np.shape(cloud.xyz) != np.shape(buf[0].xyz):
-            flush(buf)  # a batch holds frames of one size
-            buf = []
-        buf.append(cloud)
-        if len(buf) == batch:
-            flush(buf)
-            buf = []
-    if buf:
-        flush(buf)
     if not scores:
         raise ValueError("no frames to evaluate")
     return DetectionRecord(score=np.concatenate(scores),
@@ -186,16 +205,11 @@ class CandidateSet:
 
 def _frame_candidates(cloud, *, config, scheme, min_gt_points):
     cand = candidates(cloud, config=config)
-    k = config.cluster.capacity
-    gt, _, _ = instance_map(cloud.label, scheme=scheme, capacity=GT_CAPACITY)
-    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
-    counted = gt_size >= min_gt_points
-    iou = iou_matrix(cand.segments.label, gt, pred_capacity=k, gt_capacity=GT_CAPACITY)
-    best = jnp.argmax(iou, axis=1)
     valid = cand.segments.valid
-    ignored = valid & ~counted[best] & (jnp.max(iou, axis=1) >= IOU_THRESHOLDS[0])
-    return (cand.features, valid, jnp.where(counted[None], iou, 0.0), ignored,
-            jnp.sum(counted & (gt_size > 0)).astype(jnp.int32))
+    iou, ignored, n_gt, _ = ground_truth_overlap(cand.segments.label, valid, cloud.label,
+                                                 capacity=config.cluster.capacity,
+                                                 scheme=scheme, min_gt_points=min_gt_points)
+    return cand.features, valid, iou, ignored, n_gt
 
 
 @functools.lru_cache(maxsize=8)
@@ -210,37 +224,11 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
                   batch: int = 4, progress: bool = False, total: int | None = None,
                   desc: str | None = None) -> CandidateSet:
     """Segments labelled frames (compiled, vmapped in batches, sharded over devices)."""
-    mesh = _mesh()
-    n_dev = mesh.devices.size
-    batch = max(n_dev, -(-batch // n_dev) * n_dev)
-    sharding = NamedSharding(mesh, PartitionSpec("frames"))
     fn = _batched_candidates(config, scheme, min_gt_points)
     parts = []
-
-    def flush(buf):
-        real = len(buf)
-        buf = buf + [buf[-1]] * (batch - real)
-        xyz = jax.device_put(np.stack([np.asarray(c.xyz) for c in buf]), sharding)
-        lab = jax.device_put(np.stack([np.asarray(c.label) for c in buf]), sharding)
-        out = jax.device_get(fn(Cloud(xyz=xyz, rgb=jnp.zeros(xyz.shape, jnp.uint8), label=lab)))
-        parts.append([o[:real] for o in out])
-
-    it = frames
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(frames, desc=desc or f"segment ({config.method})", unit="frame", total=total)
-    buf: list[Cloud] = []
-    for cloud in it:
-        if buf and np.shape(cloud.xyz) != np.shape(buf[0].xyz):
-            flush(buf)
-            buf = []
-        buf.append(cloud)
-        if len(buf) == batch:
-            flush(buf)
-            buf = []
-    if buf:
-        flush(buf)
+    for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
+                                         desc=desc or f"segment ({config.method})"):
+        parts.append([o[:real] for o in jax.device_get(fn(stacked))])
     if not parts:
         raise ValueError("no frames")
     cols = [np.concatenate([p[i] for p in parts]) for i in range(5)]

@@ -11,7 +11,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-__all__ = ["InstanceScheme", "MOSD", "instance_map", "overlap_counts", "iou_matrix"]
+__all__ = ["InstanceScheme", "MOSD", "GT_CAPACITY", "instance_map", "overlap_counts", "iou_matrix"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,9 +32,11 @@ class InstanceScheme:
 
 
 MOSD = InstanceScheme(first=20, divisor=10)
+GT_CAPACITY = 64  # ground-truth instances per frame the detector stages compare against
 
 
-def instance_map(label, *, scheme: InstanceScheme = InstanceScheme(), capacity: int = 64):
+def instance_map(label, *, scheme: InstanceScheme = InstanceScheme(),
+                 capacity: int = GT_CAPACITY):
     """Compacts ground-truth instances to 1..G in increasing id order.
 
     Args:
