@@ -20,9 +20,21 @@ DATA = common.ROOT.parent / "shared" / "data" / "mosd"
 FILTER_RADIUS = 1.2  # m: keeps the table and the objects (0.6-0.9 m), drops the room
 
 
+def mosd_config(method: str):
+    """The detector with PCL's reference clustering distances (FEC 1 cm, OES 5 cm), the
+    ones the kernels are checked with on these frames: the 7 mm tuned for the synthetic
+    Kinect v2 fields splits objects at Kinect v1's coarser depth steps."""
+    from broccoli_jax.detect import DetectorConfig
+    from broccoli_jax.segment import ClusterConfig
+
+    base = DetectorConfig().with_method(method).cluster
+    cluster = ClusterConfig(method=method, angle_deg=base.angle_deg, curvature=base.curvature,
+                            capacity=base.capacity)
+    return DetectorConfig(filter_radius=FILTER_RADIUS, cluster=cluster)
+
+
 def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int | None = None,
         progress: bool = True) -> dict:
-    from broccoli_jax.detect import DetectorConfig
     from broccoli_jax.evaluate import average_precision, precision_recall_f1, score_candidates_set
     from broccoli_jax.io import iter_frames
     from broccoli_jax.segment.overlap import MOSD
@@ -37,7 +49,7 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
     results, rows = {}, []
     for method in methods:
         C, gamma = common.hyperparameters(method)
-        config = DetectorConfig(filter_radius=FILTER_RADIUS).with_method(method)
+        config = mosd_config(method)
         cs = {p: common.candidates_for(f"mosd-{p}", f, config, scheme=MOSD, cache=None,
                                        progress=progress) for p, f in sets.items()}
         model = common.fit(cs["learn"], C=C, gamma=gamma)
@@ -55,8 +67,9 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
     text += (f"\nTrained on {len(sets['learn'])} mOSD learn frames, tested on "
              f"{len(sets['test'])} test frames (640x480, Kinect v1); objects (label // 10 for "
              f"labels >= 20) are the instances, the table is background; sphere filter "
-             f"{FILTER_RADIUS} m; objects of >= {common.MIN_GT_POINTS} points; C and gamma "
-             "as for the synthetic fields.\n\n")
+             f"{FILTER_RADIUS} m; PCL's clustering distances (FEC 1 cm, OES 5 cm); objects "
+             f"of >= {common.MIN_GT_POINTS} points; C and gamma as for the synthetic "
+             "fields.\n\n")
     text += common.md_table(["method", "P", "R", "F1", "AP@0.5", "mAP@[.5:.95]", "objects"],
                             rows)
     common.write_atomic(out / "mosd.md", text)

@@ -55,7 +55,7 @@ def test_fig_3_15_small(tmp_path):
 def test_mosd_small(tmp_path, shared_data):
     import mosd
 
-    res = mosd.run(shared_data / "mosd", ["oes"], tmp_path, learn=4, test=2, progress=False)
+    res = mosd.run(shared_data / "mosd", ["oes"], tmp_path, learn=8, test=3, progress=False)
     assert 0 <= res["oes"]["f1"] <= 1 and res["oes"]["n_gt"] > 0
     assert "mOSD" in (tmp_path / "mosd.md").read_text()
 

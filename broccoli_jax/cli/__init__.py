@@ -221,7 +221,7 @@ def cmd_bench(args) -> int:
         chain = jax.jit(jax.vmap(kernel_stages()["chain"]))
         ms = median_ms(chain, batch, repeats=max(3, args.repeats // 2))
         times["chain_vmap_fps"] = 1e3 * args.batch / ms
-        times.update(_bench_detector(xyz, batch, repeats=args.repeats))
+        times.update(_bench_detector(xyz, batch, repeats=args.repeats, methods=args.methods))
         report[f"{w}x{h}"] = report.get(f"{w}x{h}", {}) | {k: round(v, 3) for k, v in
                                                            times.items()}
         rows.append({"frame": name, **{k: v for k, v in times.items()}})
@@ -244,7 +244,7 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def _bench_detector(xyz, batch, *, repeats: int) -> dict:
+def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
     """The whole detector per frame for each clustering, and OES batched throughput."""
     import jax
 
@@ -252,7 +252,7 @@ def _bench_detector(xyz, batch, *, repeats: int) -> dict:
     from broccoli_jax.evaluate.timing import median_ms
 
     out = {}
-    for method in ("oes", "fec", "eac", "orgs"):
+    for method in methods:
         model, config = default_model(method)
         out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
                                             repeats=repeats)
@@ -305,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--render-frames", type=int, default=300)
     s.add_argument("--render-repeats", type=int, default=3)
     s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
+    s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs"],
+                   choices=("oes", "fec", "eac", "orgs"), help="detectors to time")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)

@@ -45,11 +45,15 @@ def iter_frames(folder, *, pattern: str = "*.pcd", errors: list | None = None,
     A frame that cannot be read is reported with a FrameWarning, appended to
     ``errors`` (as the PCDError) when a list is given, and skipped.
     """
-    for path in list_frames(folder, pattern=pattern):
+    yield from _read_each(list_frames(folder, pattern=pattern), errors, read_kw)
+
+
+def _read_each(paths, errors, read_kw):
+    for path in paths:
         try:
             cloud = read_pcd(path, **read_kw)
         except PCDError as err:
-            warnings.warn(f"skipping {err}", FrameWarning, stacklevel=2)
+            warnings.warn(f"skipping {err}", FrameWarning, stacklevel=3)
             if errors is not None:
                 errors.append(err)
             continue
@@ -83,12 +87,4 @@ def iter_inputs(inputs, *, pattern: str = "*.pcd", errors: list | None = None,
                 **read_kw) -> Iterator[tuple[Path, Cloud]]:
     """As ``iter_frames``, over files and folders (see ``list_inputs``): an unreadable
     frame is reported with a FrameWarning, appended to ``errors`` and skipped."""
-    for path in list_inputs(inputs, pattern=pattern):
-        try:
-            cloud = read_pcd(path, **read_kw)
-        except PCDError as err:
-            warnings.warn(f"skipping {err}", FrameWarning, stacklevel=2)
-            if errors is not None:
-                errors.append(err)
-            continue
-        yield path, cloud
+    yield from _read_each(list_inputs(inputs, pattern=pattern), errors, read_kw)

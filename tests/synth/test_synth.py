@@ -55,10 +55,18 @@ def test_shapes_and_types(sequence):
         assert c.rgb.dtype == np.uint8 and c.label.dtype == np.int32
 
 
-def test_depth_threshold_cannot_separate_heads(sequence):
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_depth_threshold_cannot_separate_heads(name):
     """Leaves reach above the heads: even the best depth threshold, chosen per frame with
-    the ground truth in hand, scores far below what a perfect segmenter scores (F1 = 1)."""
-    _, _, clouds = sequence
+    the ground truth in hand, scores far below what a perfect segmenter scores (F1 = 1).
+
+    Frames are taken every 8th along 128 (10 m of uk1): consecutive frames overlap by
+    90-95% and show one stretch of field, too few plants for a median over the preset.
+    """
+    preset = get_preset(name)
+    field = make_field(7, preset, frames=128)
+    renderer = Renderer(field)
+    clouds = [renderer.frame(7, i) for i in range(0, 128, 8)]
     f1 = _best_depth_threshold_f1(clouds)
     assert len(f1) >= 3
     assert np.median(f1) < 0.6, f1
