@@ -81,7 +81,7 @@ def run(out: Path, *, repeats: int = 7, methods=common.METHODS, progress=True) -
             for m in methods]
     text = common.header("Figure 3.15: per-stage time per clustering (ms, 512x424)", None)
     text += (f"\nMedian of {repeats} warm, compiled runs on one synthetic uk1 frame; the "
-             "stages run separately (their sum exceeds the whole detector, which XLA fuses). "
+             "stages run separately; the whole detector is one compiled program. "
              "Thesis: an Intel i7 at 3.7 GHz, PCL.\n\n")
     text += common.md_table(["method"] + stages + ["thesis whole"], rows)
     text += "\n![stage times](fig_3_15.png)\n"

@@ -40,8 +40,10 @@ class SVMModel:
     """A fitted binary RBF SVM with its Platt calibration.
 
     Attributes:
-      support: f32[S, F] support vectors.
-      dual: f32[S] dual coefficients (y_i alpha_i; positive class = broccoli).
+      support: f32[S, F] support vectors, padded with zero rows to a multiple of
+        SUPPORT_BLOCK (``meta["n_support"]`` counts the real ones).
+      dual: f32[S] dual coefficients (y_i alpha_i; positive class = broccoli; 0 for
+        padding).
       intercept: f32[] bias.
       gamma: f32[] RBF scale: K(x, x') = exp(-gamma |x - x'|^2).
       platt: f32[2] (A, B) of the score sigmoid.
@@ -63,6 +65,18 @@ class SVMModel:
     @property
     def n_features(self) -> int:
         return int(self.support.shape[1])
+
+
+SUPPORT_BLOCK = 256  # support vectors are padded (dual 0) to a multiple of this
+
+
+def _padded(sv, dual):
+    """Pads to a multiple of SUPPORT_BLOCK rows with zero dual coefficients: they add
+    nothing to the decision, and models of similar size share one compiled program."""
+    sv, dual = np.asarray(sv, np.float32), np.asarray(dual, np.float32)
+    n = max(SUPPORT_BLOCK, -(-len(sv) // SUPPORT_BLOCK) * SUPPORT_BLOCK)
+    return (np.concatenate([sv, np.zeros((n - len(sv), sv.shape[1]), np.float32)]),
+            np.concatenate([dual, np.zeros(n - len(dual), np.float32)]))
 
 
 def decision_function(model: SVMModel, x):
@@ -136,8 +150,8 @@ def fit_svm(x, y, *, C: float = THESIS_C, gamma: float = THESIS_GAMMA,
     if search is not None:
         info["grid_best_accuracy"] = float(search.best_score_)
     # sklearn's binary decision is positive for classes_[1] == 1.
-    return SVMModel(support=jnp.asarray(svc.support_vectors_, jnp.float32),
-                    dual=jnp.asarray(svc.dual_coef_[0], jnp.float32),
+    sv, dual = _padded(svc.support_vectors_, svc.dual_coef_[0])
+    return SVMModel(support=jnp.asarray(sv), dual=jnp.asarray(dual),
                     intercept=jnp.asarray(svc.intercept_[0], jnp.float32),
                     gamma=jnp.asarray(gamma, jnp.float32), platt=jnp.asarray(platt),
                     info=_dumps(info))
@@ -198,7 +212,8 @@ def load_model(path, *, method: str | None = None) -> SVMModel:
     if sv.ndim != 2 or dual.shape != (sv.shape[0],) or data["platt"].shape != (2,):
         raise ModelError(f"{path}: inconsistent array shapes {sv.shape}, {dual.shape}")
     meta = {k: v for k, v in meta.items() if k not in ("format", "version")}
-    return SVMModel(support=jnp.asarray(sv, jnp.float32), dual=jnp.asarray(dual, jnp.float32),
+    sv, dual = _padded(sv, dual)
+    return SVMModel(support=jnp.asarray(sv), dual=jnp.asarray(dual),
                     intercept=jnp.asarray(data["intercept"], jnp.float32).reshape(()),
                     gamma=jnp.asarray(data["gamma"], jnp.float32).reshape(()),
                     platt=jnp.asarray(data["platt"], jnp.float32), info=_dumps(meta))

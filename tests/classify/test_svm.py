@@ -30,6 +30,8 @@ def test_decision_matches_sklearn():
     x, y = _data()
     model = fit_svm(x, y)
     ref = SVC(kernel="rbf", C=0.57665, gamma=0.410847, class_weight="balanced").fit(x, y)
+    # Padded with inert rows so models of similar size share a compiled program.
+    assert model.support.shape[0] % 256 == 0 and model.meta["n_support"] == len(ref.support_)
     xt, _ = _data(seed=1)
     np.testing.assert_allclose(np.asarray(decision_function(model, xt)),
                                ref.decision_function(xt), atol=1e-4)
