@@ -7,7 +7,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,12 +49,11 @@ def _model_and_config(args):
 class _Frames:
     """Readable frames of the inputs; unreadable ones are reported and counted."""
 
-    def __init__(self, inputs, *, quiet: bool):
+    def __init__(self, inputs):
         from broccoli_jax.io import list_inputs
 
         self.paths = list_inputs(inputs)
         self.skipped: list[str] = []
-        self.quiet = quiet
 
     def __iter__(self):
         from broccoli_jax.io import PCDError, read_pcd
@@ -83,14 +81,12 @@ def cmd_train(args) -> int:
     from broccoli_jax.detect import DetectorConfig, train_detector
 
     config = _overrides(DetectorConfig().with_method(args.method or "oes"), args)
-    frames = _Frames(args.inputs, quiet=args.quiet)
+    frames = _Frames(args.inputs)
     t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
-                               grid_search=args.grid_search, C=args.C, gamma=args.gamma,
-                               positive_iou=args.positive_iou, progress=not args.quiet,
-                               source=" ".join(str(p) for p in args.inputs))
+    model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
+                           grid_search=args.grid_search, C=args.C, gamma=args.gamma,
+                           positive_iou=args.positive_iou, progress=not args.quiet,
+                           source=" ".join(str(p) for p in args.inputs))
     path = save_model(args.out, model)
     m = model.meta
     print(f"trained a {config.method} model on {m['n_train']} segments ({m['n_positive']} "
@@ -128,7 +124,7 @@ def cmd_detect(args) -> int:
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    frames = _Frames(args.input, quiet=args.quiet)
+    frames = _Frames(args.input)
     lines, n_det, t_det = [], 0, []
     for path, cloud in tqdm(frames, total=len(frames.paths), desc=f"detect ({config.method})",
                             unit="frame", disable=args.quiet):
@@ -155,7 +151,7 @@ def cmd_evaluate(args) -> int:
     from broccoli_jax.evaluate.metrics import summary
 
     model, config, source = _model_and_config(args)
-    frames = _Frames(args.input, quiet=args.quiet)
+    frames = _Frames(args.input)
     rec = evaluate_frames(frames.clouds(), model, config=config, scheme=_scheme(args),
                           batch=args.batch, min_gt_points=args.min_gt_points,
                           progress=not args.quiet, total=len(frames.paths))
