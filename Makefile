@@ -23,7 +23,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/broccoli-jax bench --render --io --json results/bench.json
 
-# The chapter-3 tables and figures at the thesis's size (300 frames per preset; ~40 min
+# The chapter-3 tables and figures at the thesis's size (300 frames per preset; ~35 min
 # on 2 cores): results/table_3_2.md, table_3_3.md, fig_3_12.png, fig_3_15.md, mosd.md.
 FRAMES ?= 300
 experiments: $(STAMP)
