@@ -7,7 +7,6 @@ with means and standard deviations as in the thesis; PR curves per IoU threshold
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -87,15 +86,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--methods", nargs="+", default=list(common.METHODS))
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
-    ap.add_argument("--no-cache", action="store_true")
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet)
-    return 0
+    return common.synthetic_main(__doc__, run, argv)
 
 
 if __name__ == "__main__":
