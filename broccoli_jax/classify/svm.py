@@ -19,7 +19,7 @@ from flax import struct
 
 from broccoli_jax.io.atomic import atomic_write
 
-__all__ = ["SVMModel", "ModelError", "fit_svm", "decision_function", "svm_score",
+__all__ = ["SVMModel", "ModelError", "fit_svm", "decision_function", "platt_score", "svm_score",
            "save_model", "load_model", "MODEL_FORMAT", "MODEL_VERSION", "THESIS_C",
            "THESIS_GAMMA"]
 
@@ -96,10 +96,14 @@ def decision_function(model: SVMModel, x):
     return k @ model.dual + model.intercept
 
 
+def platt_score(model: SVMModel, decision):
+    """The Platt sigmoid 1 / (1 + exp(A f + B)) of decision values f: scores in [0, 1]."""
+    return jax.nn.sigmoid(-(model.platt[0] * decision + model.platt[1]))
+
+
 def svm_score(model: SVMModel, x):
     """Calibrated broccoli probability in [0, 1] (Platt sigmoid of the decision)."""
-    f = decision_function(model, x)
-    return jax.nn.sigmoid(-(model.platt[0] * f + model.platt[1]))
+    return platt_score(model, decision_function(model, x))
 
 
 def fit_svm(x, y, *, C: float = THESIS_C, gamma: float = THESIS_GAMMA,

@@ -55,17 +55,14 @@ class _Frames:
         self.paths = list_inputs(inputs)
         self.skipped: list[str] = []
 
-    def __iter__(self):
-        from broccoli_jax.io import PCDError, read_pcd
+    def _skip(self, err) -> None:
+        self.skipped.append(str(err))
+        print(f"skipping {err}", file=sys.stderr)
 
-        for path in self.paths:
-            try:
-                cloud = read_pcd(path)
-            except PCDError as err:
-                self.skipped.append(str(err))
-                print(f"skipping {err}", file=sys.stderr)
-                continue
-            yield path, cloud
+    def __iter__(self):
+        from broccoli_jax.io import iter_inputs
+
+        yield from iter_inputs(self.paths, on_error=self._skip)
 
     def clouds(self):
         for _, cloud in self:

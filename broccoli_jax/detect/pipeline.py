@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from broccoli_jax.classify.svm import SVMModel, decision_function
+from broccoli_jax.classify.svm import SVMModel, decision_function, platt_score
 from broccoli_jax.describe.vfh import BLOCKS, vfh
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.size import segment_sizes
@@ -119,7 +119,7 @@ def score_candidates(cand: Candidates, model: SVMModel, *,
     """Scores the candidates with the SVM and measures their size."""
     seg = cand.segments
     dec = decision_function(model, cand.features)
-    score = jax.nn.sigmoid(-(model.platt[0] * dec + model.platt[1]))
+    score = platt_score(model, dec)
     valid = seg.valid
     width, hull_d, _ = segment_sizes(cand.xyz, seg.label, seg.centroid,
                                      capacity=config.cluster.capacity,

@@ -16,7 +16,7 @@ from broccoli_jax._version import __version__
 from broccoli_jax.classify.svm import THESIS_C, THESIS_GAMMA, SVMModel, fit_svm, load_model
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import FEATURE_LAYOUT, candidates
-from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map, iou_matrix
+from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
 __all__ = ["segment_samples", "training_set", "train_detector", "default_model",
@@ -32,9 +32,8 @@ def segment_samples(cloud: Cloud, *, config: DetectorConfig = DetectorConfig(),
       (features f32[K, 263], valid bool[K], best_iou f32[K]).
     """
     cand = candidates(cloud, config=config)
-    gt, _, _ = instance_map(cloud.label, scheme=scheme, capacity=GT_CAPACITY)
-    iou = iou_matrix(cand.segments.label, gt, pred_capacity=config.cluster.capacity,
-                     gt_capacity=GT_CAPACITY)
+    iou, _, _, _ = ground_truth_overlap(cand.segments.label, cand.segments.valid, cloud.label,
+                                        capacity=config.cluster.capacity, scheme=scheme)
     return cand.features, cand.segments.valid, jnp.max(iou, axis=1)
 
 

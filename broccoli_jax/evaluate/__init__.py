@@ -12,6 +12,7 @@ from broccoli_jax.evaluate.metrics import (
     IOU_THRESHOLDS,
     DetectionRecord,
     average_precision,
+    average_precisions,
     match_greedy,
     mean_iou,
     pr_curve,
@@ -21,7 +22,8 @@ from broccoli_jax.evaluate.metrics import (
 )
 
 __all__ = [
-    "IOU_THRESHOLDS", "CandidateSet", "DetectionRecord", "average_precision", "candidate_set",
+    "IOU_THRESHOLDS", "CandidateSet", "DetectionRecord", "average_precision",
+    "average_precisions", "candidate_set",
     "evaluate_frame", "evaluate_frames", "match_greedy", "mean_iou", "pr_curve",
     "precision_recall_f1", "score_candidates_set", "semantic_counts", "summary",
 ]

@@ -20,39 +20,16 @@ from broccoli_jax.classify.svm import SVMModel
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import candidates, detect
 from broccoli_jax.evaluate.metrics import (
-    IOU_THRESHOLDS,
     DetectionRecord,
     match_greedy,
     semantic_counts,
 )
 from broccoli_jax.io.atomic import atomic_write
-from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map, iou_matrix
+from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
-__all__ = ["ground_truth_overlap", "evaluate_frame", "evaluate_frames", "sharded_batches",
+__all__ = ["evaluate_frame", "evaluate_frames", "sharded_batches",
            "CandidateSet", "candidate_set", "score_candidates_set"]
-
-
-def ground_truth_overlap(segments, valid, label, *, capacity: int,
-                         scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1):
-    """IoU of one frame's candidate segments with its counted ground-truth instances.
-
-    Instances with fewer than ``min_gt_points`` visible points are not counted, and a
-    candidate that best overlaps one of them (IoU >= 0.5) is ignored: neither a true
-    nor a false positive.
-
-    Returns:
-      (iou f32[K, G] zero for uncounted instances, ignored bool[K], n_gt i32,
-      gt i32[H, W] compact instance map).
-    """
-    gt, _, _ = instance_map(label, scheme=scheme, capacity=GT_CAPACITY)
-    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
-    counted = gt_size >= min_gt_points
-    iou = iou_matrix(segments, gt, pred_capacity=capacity, gt_capacity=GT_CAPACITY)
-    best = jnp.argmax(iou, axis=1)
-    ignored = valid & ~counted[best] & (jnp.max(iou, axis=1) >= IOU_THRESHOLDS[0])
-    n_gt = jnp.sum(counted & (gt_size > 0)).astype(jnp.int32)
-    return jnp.where(counted[None], iou, 0.0), ignored, n_gt, gt
 
 
 def evaluate_frame(cloud: Cloud, model: SVMModel, *, config: DetectorConfig,

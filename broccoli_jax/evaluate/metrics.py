@@ -20,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["IOU_THRESHOLDS", "match_greedy", "semantic_counts", "DetectionRecord",
-           "precision_recall_f1", "pr_curve", "average_precision", "mean_iou", "summary"]
+           "precision_recall_f1", "pr_curve", "average_precision", "average_precisions", "mean_iou",
+           "summary"]
 
 IOU_THRESHOLDS = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))
 
@@ -83,7 +84,8 @@ class DetectionRecord:
     semantic: np.ndarray
     thresholds: tuple = IOU_THRESHOLDS
 
-    def _row(self, iou: float) -> np.ndarray:
+    def tp_at(self, iou: float) -> np.ndarray:
+        """bool[N]: the true-positive flags at IoU threshold ``iou``."""
         for i, t in enumerate(self.thresholds):
             if abs(t - iou) < 1e-9:
                 return self.tp[i]
@@ -131,6 +133,11 @@ def average_precision(score, tp, n_gt: int) -> float:
     return float(np.sum(np.diff(np.r_[0.0, r]) * p))
 
 
+def average_precisions(rec: DetectionRecord) -> list[float]:
+    """AP at each of the record's IoU thresholds (their mean is mAP)."""
+    return [average_precision(rec.score, tp, rec.n_gt) for tp in rec.tp]
+
+
 def mean_iou(semantic) -> float:
     """Mean over {background, broccoli} of the summed point IoU."""
     sem = np.asarray(semantic, np.float64)
@@ -140,11 +147,11 @@ def mean_iou(semantic) -> float:
 
 def summary(rec: DetectionRecord, *, score_threshold: float = 0.5, iou: float = 0.5) -> dict:
     """P, R, F1 (at ``iou`` and ``score_threshold``), AP@``iou``, mAP@[.5:.95], mIoU."""
-    p, r, f1 = precision_recall_f1(rec.score, rec._row(iou), rec.n_gt,
+    p, r, f1 = precision_recall_f1(rec.score, rec.tp_at(iou), rec.n_gt,
                                    score_threshold=score_threshold)
-    aps = [average_precision(rec.score, rec.tp[i], rec.n_gt) for i in range(len(rec.thresholds))]
+    aps = average_precisions(rec)
     return {"precision": p, "recall": r, "f1": f1,
-            "ap50": average_precision(rec.score, rec._row(iou), rec.n_gt),
+            "ap50": average_precision(rec.score, rec.tp_at(iou), rec.n_gt),
             "map": float(np.mean(aps)), "miou": mean_iou(rec.semantic),
             "n_gt": rec.n_gt, "n_candidates": int(len(rec.score)),
             "n_detections": int(np.sum(np.asarray(rec.score) >= score_threshold))}

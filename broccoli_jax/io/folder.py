@@ -39,21 +39,25 @@ def list_frames(folder, *, pattern: str = "*.pcd") -> list[Path]:
 
 
 def iter_frames(folder, *, pattern: str = "*.pcd", errors: list | None = None,
-                **read_kw) -> Iterator[tuple[Path, Cloud]]:
+                on_error=None, **read_kw) -> Iterator[tuple[Path, Cloud]]:
     """Yields ``(path, cloud)`` for each readable frame in ``folder``.
 
-    A frame that cannot be read is reported with a FrameWarning, appended to
-    ``errors`` (as the PCDError) when a list is given, and skipped.
+    A frame that cannot be read is reported (with a FrameWarning, or by calling
+    ``on_error(err)`` when given), appended to ``errors`` (as the PCDError) when a list
+    is given, and skipped.
     """
-    yield from _read_each(list_frames(folder, pattern=pattern), errors, read_kw)
+    yield from _read_each(list_frames(folder, pattern=pattern), errors, on_error, read_kw)
 
 
-def _read_each(paths, errors, read_kw):
+def _read_each(paths, errors, on_error, read_kw):
     for path in paths:
         try:
             cloud = read_pcd(path, **read_kw)
         except PCDError as err:
-            warnings.warn(f"skipping {err}", FrameWarning, stacklevel=3)
+            if on_error is None:
+                warnings.warn(f"skipping {err}", FrameWarning, stacklevel=3)
+            else:
+                on_error(err)
             if errors is not None:
                 errors.append(err)
             continue
@@ -84,7 +88,7 @@ def list_inputs(inputs, *, pattern: str = "*.pcd") -> list[Path]:
 
 
 def iter_inputs(inputs, *, pattern: str = "*.pcd", errors: list | None = None,
-                **read_kw) -> Iterator[tuple[Path, Cloud]]:
+                on_error=None, **read_kw) -> Iterator[tuple[Path, Cloud]]:
     """As ``iter_frames``, over files and folders (see ``list_inputs``): an unreadable
-    frame is reported with a FrameWarning, appended to ``errors`` and skipped."""
-    yield from _read_each(list_inputs(inputs, pattern=pattern), errors, read_kw)
+    frame is reported (FrameWarning or ``on_error``), appended to ``errors`` and skipped."""
+    yield from _read_each(list_inputs(inputs, pattern=pattern), errors, on_error, read_kw)

@@ -86,7 +86,7 @@ def plot_pr_curves(records: dict, *, thresholds=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95),
     cmap = plt.get_cmap("viridis")
     for ax, (name, rec) in zip(axes.ravel(), records.items(), strict=False):
         for j, t in enumerate(thresholds):
-            tp = rec._row(t)
+            tp = rec.tp_at(t)
             p, r, _ = pr_curve(rec.score, tp, rec.n_gt)
             ap = average_precision(rec.score, tp, rec.n_gt)
             ax.step(np.r_[0, r], np.r_[p[:1], p], where="post",

@@ -11,7 +11,8 @@ import dataclasses
 
 import jax.numpy as jnp
 
-__all__ = ["InstanceScheme", "MOSD", "GT_CAPACITY", "instance_map", "overlap_counts", "iou_matrix"]
+__all__ = ["InstanceScheme", "MOSD", "GT_CAPACITY", "instance_map", "overlap_counts", "iou_matrix",
+           "ground_truth_overlap"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,3 +85,24 @@ def iou_matrix(pred, gt, *, pred_capacity: int, gt_capacity: int):
     union = ps[:, None] + gs[None, :] - inter
     return jnp.where(union > 0, inter / jnp.maximum(union, 1), 0.0).astype(jnp.float32)
 
+
+def ground_truth_overlap(segments, valid, label, *, capacity: int,
+                         scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1):
+    """IoU of one frame's candidate segments with its counted ground-truth instances.
+
+    Instances with fewer than ``min_gt_points`` visible points are not counted, and a
+    candidate that best overlaps one of them (IoU >= 0.5) is ignored: neither a true
+    nor a false positive.
+
+    Returns:
+      (iou f32[K, G] zero for uncounted instances, ignored bool[K], n_gt i32,
+      gt i32[H, W] compact instance map).
+    """
+    gt, _, _ = instance_map(label, scheme=scheme, capacity=GT_CAPACITY)
+    gt_size = jnp.zeros(GT_CAPACITY + 1, jnp.int32).at[gt.ravel()].add(1)[1:]
+    counted = gt_size >= min_gt_points
+    iou = iou_matrix(segments, gt, pred_capacity=capacity, gt_capacity=GT_CAPACITY)
+    best = jnp.argmax(iou, axis=1)
+    ignored = valid & ~counted[best] & (jnp.max(iou, axis=1) >= 0.5)
+    n_gt = jnp.sum(counted & (gt_size > 0)).astype(jnp.int32)
+    return jnp.where(counted[None], iou, 0.0), ignored, n_gt, gt
