@@ -39,14 +39,14 @@ def render(preset: str, frames: int, *, progress: bool = True):
 
 
 def _prefilter(frames, radius):
-    """The sphere filter on the host, so one compiled segmentation serves every preset."""
+    """The sphere filter applied before the compiled segmentation (eagerly: the radius
+    is an operand there, not a constant baked into the program), so one compiled
+    segmentation serves every preset."""
+    from broccoli_jax.geometry import sphere_filter
     from broccoli_jax.types import Cloud
 
     for c in frames:
-        xyz = np.asarray(c.xyz)
-        if radius is not None:
-            far = ~(np.sum(xyz * xyz, -1) < radius * radius)
-            xyz = np.where(far[..., None], np.nan, xyz).astype(np.float32)
+        xyz = c.xyz if radius is None else np.asarray(sphere_filter(c.xyz, radius))
         yield Cloud(xyz=xyz, rgb=c.rgb, label=c.label)
 
 
@@ -73,6 +73,22 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     if path is not None:
         cset.save(path)
     return cset
+
+
+def synthetic_sets(data: dict, method: str, out: Path, *, cache: bool, progress: bool) -> dict:
+    """{preset: CandidateSet} of rendered presets, each with its own sphere filter."""
+    from broccoli_jax.detect import detector_config_for
+
+    return {p: candidates_for(p, frames, detector_config_for(p, method=method),
+                              cache=out / "cache" if cache else None, progress=progress)
+            for p, frames in data.items()}
+
+
+def publish(out: Path, name: str, text: str, results) -> None:
+    """Writes ``name``.md and ``name``.json to ``out`` (atomically) and prints the table."""
+    write_atomic(out / f"{name}.md", text)
+    write_atomic(out / f"{name}.json", json.dumps(results, indent=2))
+    print(text)
 
 
 def hyperparameters(method: str) -> tuple[float, float]:
@@ -119,7 +135,7 @@ def write_atomic(path: Path, text: str) -> Path:
     return path
 
 
-def header(title: str, args) -> str:
+def header(title: str) -> str:
     import platform
 
     return (f"# {title}\n\nbroccoli-jax, {time.strftime('%Y-%m-%d')}, {platform.machine()} "

@@ -7,7 +7,6 @@ synthetic frame (medians of warm, compiled runs), beside the thesis's frame rate
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -79,15 +78,13 @@ def run(out: Path, *, repeats: int = 7, methods=common.METHODS, progress=True) -
     stages = list(next(iter(times.values())))
     rows = [[m.upper()] + [f"{times[m][s]:.1f}" for s in stages] + [f"{1e3 / thesis.FPS[m]:.1f}"]
             for m in methods]
-    text = common.header("Figure 3.15: per-stage time per clustering (ms, 512x424)", None)
+    text = common.header("Figure 3.15: per-stage time per clustering (ms, 512x424)")
     text += (f"\nMedian of {repeats} warm, compiled runs on one synthetic uk1 frame; the "
              "stages run separately; the whole detector is one compiled program. "
              "Thesis: an Intel i7 at 3.7 GHz, PCL.\n\n")
     text += common.md_table(["method"] + stages + ["thesis whole"], rows)
     text += "\n![stage times](fig_3_15.png)\n"
-    common.write_atomic(out / "fig_3_15.md", text)
-    common.write_atomic(out / "fig_3_15.json", json.dumps(times, indent=2))
-    print(text)
+    common.publish(out, "fig_3_15", text, times)
     return times
 
 

@@ -8,7 +8,6 @@ for labels >= 20), reported beside the synthetic results.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -35,7 +34,7 @@ def mosd_config(method: str):
 
 def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int | None = None,
         progress: bool = True) -> dict:
-    from broccoli_jax.evaluate import average_precision, precision_recall_f1, score_candidates_set
+    from broccoli_jax.evaluate import average_precisions, precision_recall_f1, score_candidates_set
     from broccoli_jax.io import iter_frames
     from broccoli_jax.segment.overlap import MOSD
 
@@ -55,7 +54,7 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
         model = common.fit(cs["learn"], C=C, gamma=gamma)
         rec = score_candidates_set(cs["test"], model)
         p, r, f1 = precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
-        aps = [average_precision(rec.score, rec.tp[i], rec.n_gt) for i in range(10)]
+        aps = average_precisions(rec)
         results[method] = {"precision": p, "recall": r, "f1": f1, "ap50": aps[0],
                            "map": sum(aps) / 10, "n_gt": rec.n_gt,
                            "n_train_segments": model.meta["n_train"],
@@ -63,7 +62,7 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
         rows.append([method.upper(), common.pct(p), common.pct(r), common.pct(f1),
                      common.pct(aps[0]), common.pct(sum(aps) / 10), rec.n_gt])
         common.log(f"mosd {method}: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f}")
-    text = common.header("Real Kinect frames: mOSD learn -> test", None)
+    text = common.header("Real Kinect frames: mOSD learn -> test")
     text += (f"\nTrained on {len(sets['learn'])} mOSD learn frames, tested on "
              f"{len(sets['test'])} test frames (640x480, Kinect v1); objects (label // 10 for "
              f"labels >= 20) are the instances, the table is background; sphere filter "
@@ -72,9 +71,7 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
              "fields.\n\n")
     text += common.md_table(["method", "P", "R", "F1", "AP@0.5", "mAP@[.5:.95]", "objects"],
                             rows)
-    common.write_atomic(out / "mosd.md", text)
-    common.write_atomic(out / "mosd.json", json.dumps(results, indent=2))
-    print(text)
+    common.publish(out, "mosd", text, results)
     return results
 
 

@@ -7,7 +7,6 @@ across sets), at confidence 0.5 and IoU 0.5, with the thesis's numbers beside ou
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -20,22 +19,17 @@ COMBOS = ("UK v UK", "UK v Spain", "Spain v Spain", "Spain v UK")
 
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True) -> dict:
-    from broccoli_jax.detect import detector_config_for
-    from broccoli_jax.evaluate import CandidateSet, precision_recall_f1
+    from broccoli_jax.evaluate import CandidateSet, precision_recall_f1, score_candidates_set
 
     data = {p: common.render(p, frames, progress=progress) for p in ("uk1", "uk2", "spain")}
     results = {}
     for method in methods:
         C, gamma = common.hyperparameters(method)
-        sets = {p: common.candidates_for(p, data[p], detector_config_for(p, method=method),
-                                         cache=out / "cache" if cache else None,
-                                         progress=progress) for p in data}
+        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress)
         named = {"UK": CandidateSet.concat([sets["uk1"], sets["uk2"]]), "Spain": sets["spain"]}
         for combo in COMBOS:
             train, test = combo.split(" v ")
             model, test_set = common.train_test(named, train, test, C=C, gamma=gamma)
-            from broccoli_jax.evaluate import score_candidates_set
-
             rec = score_candidates_set(test_set, model)
             p, r, f1 = precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
             results[f"{method} {combo}"] = {"precision": p, "recall": r, "f1": f1,
@@ -48,16 +42,14 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
         rows.append([method.upper(), combo, common.pct(v["precision"]), common.pct(v["recall"]),
                      common.pct(v["f1"]), f"{t[0]:.1f}", f"{t[1]:.1f}", f"{t[2]:.1f}",
                      v["n_gt"]])
-    text = common.header("Table 3.2: precision, recall, F1 (synthetic fields)", None)
+    text = common.header("Table 3.2: precision, recall, F1 (synthetic fields)")
     text += (f"\n{frames} frames per synthetic preset (seeds {common.SEEDS}); confidence 0.5, "
              f"IoU 0.5; ground-truth heads of >= {common.MIN_GT_POINTS} visible points. "
              "Ours on synthetic fields, the thesis's on the real UK/Spain sets: a "
              "stand-in, not the same data.\n\n")
     text += common.md_table(["method", "train v test", "P", "R", "F1", "thesis P", "thesis R",
                              "thesis F1", "heads"], rows)
-    common.write_atomic(out / "table_3_2.md", text)
-    common.write_atomic(out / "table_3_2.json", json.dumps(results, indent=2))
-    print(text)
+    common.publish(out, "table_3_2", text, results)
     return results
 
 

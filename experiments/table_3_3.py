@@ -7,7 +7,6 @@ with means and standard deviations as in the thesis; PR curves per IoU threshold
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -27,28 +26,25 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from broccoli_jax.detect import detector_config_for
-    from broccoli_jax.evaluate import average_precision, score_candidates_set
+    from broccoli_jax.evaluate import average_precisions, score_candidates_set
     from broccoli_jax.plot import plot_pr_curves
 
     data = {p: common.render(p, frames, progress=progress) for p in SETS}
     ap, mp, curves = {}, {}, {}
     for method in methods:
         C, gamma = common.hyperparameters(method)
-        sets = {p: common.candidates_for(p, data[p], detector_config_for(p, method=method),
-                                         cache=out / "cache" if cache else None,
-                                         progress=progress) for p in SETS}
+        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress)
         for train in SETS:
             for test in SETS:
                 model, test_set = common.train_test(sets, train, test, C=C, gamma=gamma)
                 rec = score_candidates_set(test_set, model)
-                aps = [average_precision(rec.score, rec.tp[i], rec.n_gt) for i in range(10)]
+                aps = average_precisions(rec)
                 ap[(method, test, train)], mp[(method, test, train)] = aps[0], float(np.mean(aps))
                 if test in ("uk1", "spain") and train == "uk1":
                     curves[f"{method.upper()} {train} v {test}"] = rec
                 common.log(f"{method} train {train} test {test}: AP50 {aps[0]:.3f} "
                            f"mAP {np.mean(aps):.3f}")
-    text = common.header("Table 3.3: AP@0.5 and mAP@[.5:.95] (synthetic fields)", None)
+    text = common.header("Table 3.3: AP@0.5 and mAP@[.5:.95] (synthetic fields)")
     text += (f"\n{frames} frames per preset (seeds {common.SEEDS}); rows: test set, columns: "
              f"training set; same set = 75/25 frame split. Ground-truth heads of >= "
              f"{common.MIN_GT_POINTS} points. Each cell: ours (thesis, real data).\n")
@@ -77,11 +73,9 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     fig.savefig(out / "fig_3_12.png", dpi=100)
     plt.close(fig)
     text += "\n![PR curves](fig_3_12.png)\n"
-    common.write_atomic(out / "table_3_3.md", text)
     res = {"ap50": {" ".join(k): v for k, v in ap.items()},
            "map": {" ".join(k): v for k, v in mp.items()}, "summary": summary}
-    common.write_atomic(out / "table_3_3.json", json.dumps(res, indent=2))
-    print(text)
+    common.publish(out, "table_3_3", text, res)
     return res
 
 
