@@ -3,11 +3,21 @@
 A JAX reimplementation of Montes (2022), "Real-time 3D Detection and Tracking of
 Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the order data
 flows through them: ``io`` -> ``synth`` -> ``geometry`` -> ``segment`` -> ``describe``
--> ``classify`` -> ``detect`` -> ... -> ``evaluate`` -> ``plot`` -> ``cli``.
+-> ``classify`` -> ``detect`` -> ``cnn`` -> ... -> ``evaluate`` -> ``plot`` -> ``cli``.
 """
 
 from broccoli_jax._version import __version__
 from broccoli_jax.classify import SVMModel, fit_svm, load_model, save_model
+from broccoli_jax.cnn import (
+    CNNConfig,
+    CNNDetectorConfig,
+    CNNModel,
+    TrainConfig,
+    cnn_detect,
+    load_cnn,
+    save_cnn,
+    train_cnn,
+)
 from broccoli_jax.describe import chi_square, vfh
 from broccoli_jax.detect import (
     Detections,
@@ -17,7 +27,7 @@ from broccoli_jax.detect import (
     detector_config_for,
     train_detector,
 )
-from broccoli_jax.evaluate.detection import evaluate_frames
+from broccoli_jax.evaluate.detection import evaluate_frames, run_detector
 from broccoli_jax.evaluate.metrics import summary
 from broccoli_jax.geometry import normals, quadratic_filter
 from broccoli_jax.io import (
@@ -39,7 +49,9 @@ from broccoli_jax.types import KINECT_V2, Cloud, Intrinsics
 __all__ = [
     "DetectorConfig", "Detections", "InstanceScheme", "MOSD", "SVMModel", "default_model",
     "detect", "detector_config_for", "evaluate_frames", "fit_svm", "load_model", "save_model",
-    "summary", "train_detector",
+    "summary", "train_detector", "run_detector",
+    "CNNConfig", "CNNDetectorConfig", "CNNModel", "TrainConfig", "cnn_detect", "load_cnn",
+    "save_cnn", "train_cnn",
     "__version__", "KINECT_V2", "PRESETS", "Cloud", "ClusterConfig", "FieldPreset", "Intrinsics", "PCDError",
     "chi_square", "cloud_from_depth", "cluster", "organized_edges", "vfh",
     "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",

@@ -34,3 +34,13 @@ TABLE_3_3_MAP = {(m, te, tr): _MAP[m][i][j] for m in _MAP for i, te in enumerate
 
 # §3.2.2.3: frames per second on an Intel i7 at 3.7 GHz (512x424).
 FPS = {"fec": 9.39, "eac": 10.99, "orgs": 10.38, "oes": 14.56}
+
+# Tables 4.1 (instance mAP) and 4.2 (semantic mIoU): [method][test][train].
+_T41 = {"oes": [[97.1, 95.1, 96.1], [94.5, 93.1, 93.9], [71.4, 75.2, 76.3]],
+        "cnn": [[94.8, 93.3, 76.3], [91.3, 93.1, 76.4], [79.1, 81.2, 87.4]]}
+_T42 = {"cnn": [[95.1, 93.9, 85.2], [92.4, 94.2, 85.4], [81.3, 85.1, 94.3]],
+        "oes": [[95.1, 93.1, 90.7], [92.1, 92.9, 93.1], [69.3, 72.7, 75.7]]}
+TABLE_4_1 = {(m, te, tr): _T41[m][i][j] for m in _T41 for i, te in enumerate(_SETS)
+             for j, tr in enumerate(_SETS)}
+TABLE_4_2 = {(m, te, tr): _T42[m][i][j] for m in _T42 for i, te in enumerate(_SETS)
+             for j, tr in enumerate(_SETS)}

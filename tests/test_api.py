@@ -25,6 +25,12 @@ def test_randomness_comes_first_as_key_and_options_are_keyword_only():
         assert params[0].name == "key", fn
         for p in params[2:]:
             assert p.kind is p.KEYWORD_ONLY, (fn, p.name)
+    from broccoli_jax import cnn
+
+    for fn in (cnn.augment, cnn.train_cnn):
+        params = list(inspect.signature(fn).parameters.values())
+        assert params[0].name == "key", fn
+        assert all(p.kind is p.KEYWORD_ONLY for p in params if p.default is not p.empty), fn
     for fn in (broccoli_jax.cloud_from_depth,):
         params = list(inspect.signature(fn).parameters.values())
         assert all(p.kind is p.KEYWORD_ONLY for p in params[2:]), fn

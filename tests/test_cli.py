@@ -139,3 +139,41 @@ def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, cap
     assert main(["detect", str(labelled_folder), "--method", "fec", "--model",
                  str(labelled_folder / "nothing.npz"), "--out", str(tmp_path / "o")]) == 2
     assert "nothing.npz: no such model file" in capsys.readouterr().err
+
+
+def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
+    import json
+
+    model = tmp_path / "cnn.npz"
+    args = ["train", "--method", "cnn", str(labelled_folder), "--out", str(model), "--width",
+            "2", "--crop", "64", "--lr", "3e-3", "--quiet"]
+    assert main(args + ["--epochs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "3 train, 1 validation, 2 test frames" in out and "for 1 epochs" in out
+    ckpt = tmp_path / "cnn.npz.ckpt" / "checkpoint.msgpack"
+    assert model.is_file() and ckpt.is_file()
+    # The same command with more epochs resumes from the checkpoint.
+    assert main(args + ["--epochs", "2"]) == 0
+    assert "for 2 epochs" in capsys.readouterr().out
+    meta = json.loads(bytes(np.load(model)["meta_json"]).decode())
+    assert meta["epochs_run"] == 2 and len(meta["history"]["loss"]) == 2
+    assert len(meta["test_frames"]) == 2 and "f1" in meta["test"]
+
+    det_dir = tmp_path / "det"
+    # The model file says it is a CNN: no --method needed.
+    assert main(["detect", str(labelled_folder), "--model", str(model), "--out", str(det_dir),
+                 "--quiet"]) == 0
+    assert ", cnn" in capsys.readouterr().out
+    labels = sorted(det_dir.glob("*.labels.npy"))
+    assert len(labels) == 6 and (det_dir / "detections.jsonl").is_file()
+    assert np.load(labels[0], allow_pickle=False).shape == (424, 512)
+    assert main(["evaluate", str(labelled_folder), "--method", "cnn", "--model", str(model),
+                 "--quiet"]) == 0
+    assert "mIoU" in capsys.readouterr().out
+    # A CNN file given to the feature-based detector, and the CNN without a model, say why.
+    assert main(["detect", str(labelled_folder), "--method", "oes", "--model", str(model),
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "a CNN model; use it with --method cnn" in capsys.readouterr().err
+    assert main(["detect", str(labelled_folder), "--method", "cnn", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "--method cnn needs --model" in capsys.readouterr().err

@@ -198,7 +198,7 @@ def _bench_frames(args) -> list[tuple[str, object]]:
         return [(Path(f).name, read_pcd(f).xyz) for f in args.frames]
     out = [("synthetic uk1 512x424", next(iter_sequence(args.seed, get_preset("uk1"),
                                                          frames=1)).xyz)]
-    real = Path(__file__).resolve().parents[1] / "tests" / "data" / "mosd" / "test30.pcd"
+    real = Path(__file__).resolve().parents[2] / "tests" / "data" / "mosd" / "test30.pcd"
     if real.is_file():
         out.append(("mOSD test30 640x480", read_pcd(real).xyz))
     return out

@@ -32,10 +32,38 @@ def _overrides(config, args):
     return config.replace(**changes) if changes else config
 
 
+def _model_format(path) -> str | None:
+    """The ``format`` a model file's metadata names (None when it has none we can read;
+    the loaders then say what is wrong with it)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return json.loads(bytes(z["meta_json"]).decode()).get("format")
+    except Exception:
+        return None
+
+
 def _model_and_config(args):
-    from broccoli_jax.classify import load_model
+    from broccoli_jax.classify import ModelError, load_model
+    from broccoli_jax.cnn.infer import CNN_FORMAT, load_cnn
     from broccoli_jax.detect import DetectorConfig, default_model
 
+    is_cnn = args.method == "cnn" or (args.model is not None and args.method is None
+                                      and _model_format(args.model) == CNN_FORMAT)
+    if is_cnn:
+        if args.model is None:
+            raise ModelError("--method cnn needs --model: train one with `broccoli-jax train "
+                             "--method cnn FRAMES --out MODEL`")
+        model = load_cnn(args.model)
+        config = model.config
+        if getattr(args, "threshold", None) is not None:
+            config = config.replace(score_threshold=args.threshold)
+        if getattr(args, "filter_radius", None) is not None:
+            config = config.replace(filter_radius=None if args.filter_radius <= 0
+                                    else args.filter_radius)
+        return model, config, str(args.model)
+    if args.model is not None and _model_format(args.model) == CNN_FORMAT:
+        raise ModelError(f"{args.model}: a CNN model; use it with --method cnn, not "
+                         f"--method {args.method}")
     if args.model is None:
         model, config = default_model(args.method or "oes")
         source = f"default {model.meta['method']} model"
@@ -74,6 +102,8 @@ class _Frames:
 
 
 def cmd_train(args) -> int:
+    if args.method == "cnn":
+        return cmd_train_cnn(args)
     from broccoli_jax.classify import save_model
     from broccoli_jax.detect import DetectorConfig, train_detector
 
@@ -90,6 +120,61 @@ def cmd_train(args) -> int:
           f"broccoli) from {frames.summary()}: {m['n_support']} support vectors, C = "
           f"{m['C']:.4g}, gamma = {m['gamma']:.4g}, in {time.perf_counter() - t0:.1f} s")
     print(f"model written to {path}")
+    return 0
+
+
+def cmd_train_cnn(args) -> int:
+    """Prepares the frames, splits them as the thesis (75/25, 25 % of training for
+    validation), trains with checkpoints, reports the test split, writes the model."""
+    import dataclasses
+
+    from broccoli_jax.cnn.infer import CNNDetectorConfig, save_cnn
+    from broccoli_jax.cnn.model import CNNConfig
+    from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
+    from broccoli_jax.evaluate.detection import evaluate_frames
+    from broccoli_jax.evaluate.metrics import summary
+
+    config = CNNDetectorConfig(cnn=CNNConfig(width=args.width))
+    if args.filter_radius is not None:
+        config = config.replace(filter_radius=None if args.filter_radius <= 0
+                                else args.filter_radius)
+    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, batch_size=args.batch_size,
+                     crop=args.crop or None, patience=args.patience, minutes=args.minutes)
+    frames = _Frames(args.inputs)
+    read = list(frames)
+    if not read:
+        raise ValueError(f"no readable frames in {' '.join(map(str, args.inputs))}")
+    names = [str(p) for p, _ in read]
+    clouds = [c for _, c in read]
+    t0 = time.perf_counter()
+    data = prepare(clouds, config=config, scheme=_scheme(args), names=names)
+    tr, va, te = split_indices(len(data), seed=args.seed, test=args.test_fraction)
+    out = Path(args.out)
+    ckpt = Path(args.checkpoint) if args.checkpoint else out.with_name(out.name + ".ckpt")
+    print(f"{frames.summary()}: {len(tr)} train, {len(va)} validation, {len(te)} test "
+          f"frames; checkpoints in {ckpt}/ (rerun the same command to resume)")
+    import jax
+
+    model, rec = train_cnn(jax.random.key(args.seed), data.take(tr), data.take(va),
+                           config=config, tc=tc,
+                           checkpoint_dir=ckpt, progress=not args.quiet,
+                           source=" ".join(str(p) for p in args.inputs))
+    meta = dict(model.meta, method="cnn", test_frames=[names[i] for i in te])
+    if len(te):
+        rec_test = evaluate_frames([clouds[i] for i in te], model, config=config,
+                                   scheme=_scheme(args), batch=args.eval_batch,
+                                   min_gt_points=args.min_gt_points)
+        s = summary(rec_test, score_threshold=config.score_threshold)
+        meta["test"] = {k: s[k] for k in ("precision", "recall", "f1", "ap50", "map", "miou",
+                                          "n_gt")}
+        print(_table([{"test frames": len(te), "P": s["precision"], "R": s["recall"],
+                       "F1": s["f1"], "AP@0.5": s["ap50"], "mAP@[.5:.95]": s["map"],
+                       "mIoU": s["miou"]}]))
+    model = dataclasses.replace(model, info=json.dumps(meta, sort_keys=True))
+    path = save_cnn(out, model)
+    print(f"trained a width-{args.width} CNN for {rec['epochs_run']} epochs ({rec['stopped']}; "
+          f"best epoch {rec['best_epoch']}, validation IoU {rec['best_val_iou']:.3f}) in "
+          f"{time.perf_counter() - t0:.0f} s; model written to {path}")
     return 0
 
 
@@ -114,7 +199,7 @@ def cmd_detect(args) -> int:
     import jax
     from tqdm.auto import tqdm
 
-    from broccoli_jax.detect import detect
+    from broccoli_jax.evaluate.detection import run_detector
 
     model, config, source = _model_and_config(args)
     out = Path(args.out)
@@ -126,7 +211,7 @@ def cmd_detect(args) -> int:
     for path, cloud in tqdm(frames, total=len(frames.paths), desc=f"detect ({config.method})",
                             unit="frame", disable=args.quiet):
         t0 = time.perf_counter()
-        det = jax.device_get(detect(cloud, model, config))
+        det = jax.device_get(run_detector(cloud, model, config))
         t_det.append(time.perf_counter() - t0)
         rows, labels = detection_rows(path.stem, det)
         with atomic_write(out / f"{path.stem}.labels.npy") as f:
@@ -167,8 +252,9 @@ def cmd_evaluate(args) -> int:
 
 
 def _common(s, *, model: bool):
-    s.add_argument("--method", choices=("fec", "eac", "orgs", "oes"), default=None,
-                   help="clustering (default: the model's; oes for train)")
+    s.add_argument("--method", choices=("fec", "eac", "orgs", "oes", "cnn"), default=None,
+                   help="clustering, or cnn for the learned detector (default: the "
+                   "model's; oes for train)")
     s.add_argument("--filter-radius", type=float, default=None,
                    help="sphere filter radius in metres (0 = off; default: the model's, "
                    "0.84 for train)")
@@ -197,6 +283,27 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--gamma", type=float, default=0.410847)
     s.add_argument("--positive-iou", type=float, default=0.5,
                    help="a segment is broccoli when it overlaps a head by this IoU")
+    g = s.add_argument_group("--method cnn")
+    g.add_argument("--epochs", type=int, default=400, help="most epochs (default 400)")
+    g.add_argument("--width", type=int, default=8,
+                   help="channels of the first block: 8 trains on a CPU, 64 is the "
+                   "thesis's VGG16 size (default 8)")
+    g.add_argument("--lr", type=float, default=1e-4,
+                   help="Adam's initial learning rate, x 0.7 every 200 epochs (thesis 1e-4)")
+    g.add_argument("--batch-size", type=int, default=4)
+    g.add_argument("--crop", type=int, default=0,
+                   help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "
+                   "frames)")
+    g.add_argument("--patience", type=int, default=20,
+                   help="stop after this many epochs without a lower validation loss")
+    g.add_argument("--minutes", type=float, default=None, help="wall-time budget")
+    g.add_argument("--test-fraction", type=float, default=0.25,
+                   help="frames held out for the test figures (thesis 0.25)")
+    g.add_argument("--checkpoint", default=None,
+                   help="checkpoint folder (default: OUT.ckpt); a rerun resumes from it")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--eval-batch", type=int, default=4)
+    g.add_argument("--min-gt-points", type=int, default=200)
     _common(s, model=False)
     _labels(s)
     s.set_defaults(func=cmd_train)

@@ -50,6 +50,11 @@ class DetectorConfig:
     def method(self) -> str:
         return self.cluster.method
 
+    @property
+    def capacity(self) -> int:
+        """Candidate rows K of Detections."""
+        return self.cluster.capacity
+
     def with_method(self, method: str) -> DetectorConfig:
         """The same detector with another clustering, at that clustering's defaults."""
         if method not in METHODS:

@@ -17,6 +17,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from broccoli_jax.classify.svm import SVMModel
+from broccoli_jax.cnn.infer import CNNModel, cnn_detect
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import candidates, detect
 from broccoli_jax.evaluate.metrics import (
@@ -28,19 +29,28 @@ from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
-__all__ = ["evaluate_frame", "evaluate_frames", "sharded_batches",
+__all__ = ["run_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
            "CandidateSet", "candidate_set", "score_candidates_set"]
 
 
-def evaluate_frame(cloud: Cloud, model: SVMModel, *, config: DetectorConfig,
-                   scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1):
-    """Detects one labelled frame and matches it to its ground truth.
+def run_detector(cloud, model, config):
+    """Either detector on one frame: ``detect`` for an SVMModel (config a DetectorConfig),
+    ``cnn_detect`` for a CNNModel (config a CNNDetectorConfig). Both give Detections."""
+    if isinstance(model, CNNModel):
+        return cnn_detect(cloud, model, config)
+    return detect(cloud, model, config)
+
+
+def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = InstanceScheme(),
+                   min_gt_points: int = 1):
+    """Detects one labelled frame with either detector (``run_detector``) and matches it
+    to its ground truth.
 
     Returns a dict of arrays: score f32[K], valid bool[K], tp bool[T, K], n_gt i32,
     semantic i32[2, 2], ignored bool[K] (see ``ground_truth_overlap``).
     """
-    det = detect(cloud, model, config)
-    k = config.cluster.capacity
+    det = run_detector(cloud, model, config)
+    k = config.capacity
     iou, ignored, n_gt, gt = ground_truth_overlap(det.segments, det.valid, cloud.label,
                                                   capacity=k, scheme=scheme,
                                                   min_gt_points=min_gt_points)
@@ -53,7 +63,7 @@ def evaluate_frame(cloud: Cloud, model: SVMModel, *, config: DetectorConfig,
 
 
 @functools.lru_cache(maxsize=8)
-def _batched(config: DetectorConfig, scheme: InstanceScheme, min_gt_points: int):
+def _batched(config, scheme: InstanceScheme, min_gt_points: int):
     fn = functools.partial(evaluate_frame, config=config, scheme=scheme,
                            min_gt_points=min_gt_points)
     return jax.jit(jax.vmap(fn, in_axes=(0, None)))
@@ -99,8 +109,8 @@ def sharded_batches(frames: Iterable[Cloud], *, batch: int, progress: bool = Fal
         yield stack(buf), len(buf)
 
 
-def evaluate_frames(frames: Iterable[Cloud], model: SVMModel, *,
-                    config: DetectorConfig = DetectorConfig(),
+def evaluate_frames(frames: Iterable[Cloud], model, *,
+                    config=DetectorConfig(),
                     scheme: InstanceScheme = InstanceScheme(), batch: int = 8,
                     min_gt_points: int = 1, progress: bool = False,
                     total: int | None = None) -> DetectionRecord:
@@ -109,6 +119,8 @@ def evaluate_frames(frames: Iterable[Cloud], model: SVMModel, *,
 
     Args:
       frames: Clouds of one shape (an iterable: they are batched as they come).
+      model, config: an SVMModel and its DetectorConfig, or a CNNModel and its
+        CNNDetectorConfig (see ``run_detector``).
       batch: frames per compiled call, rounded up to a multiple of the device count.
       min_gt_points: instances with fewer visible points are not counted.
     """

@@ -1,6 +1,7 @@
 """Pictures (matplotlib): frames with their annotations, the chapter-3 stages,
-detections, PR curves and stage times."""
+detections, PR curves and stage times, the CNN's probability maps."""
 
+from broccoli_jax.plot.cnn import plot_learning_curves, show_probability
 from broccoli_jax.plot.detections import (
     plot_pr_curves,
     plot_stage_times,
@@ -12,4 +13,5 @@ from broccoli_jax.plot.stages import edge_map, normal_map, save_stages_png, show
 
 __all__ = ["plot_pr_curves", "plot_stage_times", "save_detections_png", "show_detections",
            "edge_map", "label_colours", "normal_map", "save_frame_png", "save_stages_png",
-           "show_frame", "show_stages", "stage_arrays"]
+           "show_frame", "show_stages", "stage_arrays", "plot_learning_curves",
+           "show_probability"]

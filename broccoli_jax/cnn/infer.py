@@ -1,0 +1,227 @@
+"""The CNN detector: probabilities -> instances (thesis §4.3.2), and its model file.
+
+Instances: broccoli probability >= 0.5, connected components on the grid
+(4-connected, the label-propagation engine), components under 200 points dropped;
+a component's score is its mean probability. Each instance also gets the size
+estimates and VFH features the feature-based detector gives its detections, so the
+tracker and every command treat both detectors alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct, traverse_util
+
+from broccoli_jax.classify.svm import ModelError
+from broccoli_jax.cnn.model import CNNConfig, SegNet, cnn_input, pad_to_multiple
+from broccoli_jax.describe.vfh import vfh
+from broccoli_jax.detect.pipeline import Detections, _xyz, vfh_features
+from broccoli_jax.detect.size import segment_sizes
+from broccoli_jax.geometry.filter import sphere_filter
+from broccoli_jax.geometry.surface import normals
+from broccoli_jax.io.atomic import atomic_write
+from broccoli_jax.segment.propagate import label_components
+from broccoli_jax.segment.table import segment_table
+
+__all__ = ["CNNDetectorConfig", "CNNModel", "probabilities", "cnn_detect", "instances",
+           "save_cnn", "load_cnn", "CNN_FORMAT", "CNN_VERSION"]
+
+CNN_FORMAT = "broccoli-jax/cnn"
+CNN_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class CNNDetectorConfig:
+    """How the CNN detector runs (static; lengths in metres).
+
+    Attributes:
+      cnn: the network's architecture.
+      filter_radius: optional sphere filter before the network (the thesis feeds the
+        whole cloud: ``None``).
+      normals_method, max_depth_change_factor, smoothing_size: the integral-image
+        normals of the input channels.
+      probability_threshold: a pixel is broccoli at or above this probability (0.5).
+      min_points: smaller components are dropped (200).
+      capacity: instance rows K in Detections.
+      score_threshold: mean probability at or above which an instance is a detection.
+      hull_directions, viewpoint: as the feature-based detector's.
+    """
+
+    cnn: CNNConfig = CNNConfig()
+    filter_radius: float | None = None
+    normals_method: str = "covariance"
+    max_depth_change_factor: float = 0.02
+    smoothing_size: float = 10.0
+    probability_threshold: float = 0.5
+    min_points: int = 200
+    capacity: int = 96
+    score_threshold: float = 0.5
+    hull_directions: int = 64
+    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    method = "cnn"
+
+    def replace(self, **changes) -> CNNDetectorConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["cnn"] = self.cnn.to_dict()
+        d["viewpoint"] = list(self.viewpoint)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CNNDetectorConfig:
+        d = dict(d)
+        d["cnn"] = CNNConfig.from_dict(d["cnn"])
+        d["viewpoint"] = tuple(d["viewpoint"])
+        return cls(**d)
+
+
+@struct.dataclass
+class CNNModel:
+    """Trained CNN weights. ``params`` is flax's parameter tree; ``info`` static JSON
+    metadata (detector config, training record), read as ``meta``."""
+
+    params: dict
+    info: str = struct.field(pytree_node=False, default="{}")
+
+    @property
+    def meta(self) -> dict:
+        return json.loads(self.info)
+
+    @property
+    def config(self) -> CNNDetectorConfig:
+        return CNNDetectorConfig.from_dict(self.meta["detector_config"])
+
+
+def surface_input(xyz, *, config: CNNDetectorConfig):
+    """(filtered xyz, normals, f32[H, W, 6] network input) of one frame."""
+    if config.filter_radius is not None:
+        xyz = sphere_filter(xyz, config.filter_radius)
+    surf = normals(xyz, method=config.normals_method,
+                   max_depth_change_factor=config.max_depth_change_factor,
+                   smoothing_size=config.smoothing_size)
+    return xyz, surf.normals, cnn_input(xyz, surf.normals)
+
+
+def logits(params, x, *, cnn: CNNConfig):
+    """Class logits f32[..., H, W, 2] of inputs ``x`` f32[..., H, W, 6] (any H, W: padded
+    to a multiple of 16 and cropped back)."""
+    batched = x.ndim == 4
+    x = x if batched else x[None]
+    h, w = x.shape[1:3]
+    out = SegNet(cnn).apply(params, pad_to_multiple(x, 2 ** cnn.levels))[:, :h, :w]
+    return out if batched else out[0]
+
+
+def probabilities(params, xyz, *, config: CNNDetectorConfig):
+    """Broccoli probability f32[H, W] of one frame (0 where there is no point)."""
+    xyz, _, x = surface_input(_xyz(xyz), config=config)
+    p = jax.nn.softmax(logits(params, x, cnn=config.cnn), -1)[..., 1]
+    return jnp.where(jnp.isfinite(xyz).all(-1), p, 0.0)
+
+
+def instances(prob, xyz, nrm, *, config: CNNDetectorConfig) -> Detections:
+    """Connected components of ``prob >= threshold`` as Detections (capacity K)."""
+    fin = jnp.isfinite(xyz).all(-1)
+    mask = fin & (prob >= config.probability_threshold)
+    ones = jnp.ones(mask.shape, bool)
+    label, _ = label_components(mask, ones, ones)
+    k = config.capacity
+    seg = segment_table(label, xyz, capacity=k, min_size=config.min_points)
+    rows = jnp.where(seg.label > 0, seg.label - 1, k).ravel()
+    total = jax.ops.segment_sum(prob.ravel(), rows, num_segments=k + 1)[:k]
+    score = jnp.where(seg.valid, total / jnp.maximum(seg.size, 1), jnp.nan)
+    width, hull_d, _ = segment_sizes(xyz, seg.label, seg.centroid, capacity=k,
+                                     directions=config.hull_directions)
+    feats = vfh_features(vfh(xyz, nrm, seg.label, capacity=k, viewpoint=config.viewpoint))
+    clipped = jnp.clip(score, 1e-6, 1 - 1e-6)
+    return Detections(
+        segments=seg.label, valid=seg.valid,
+        positive=seg.valid & (score >= config.score_threshold), score=score,
+        decision=jnp.where(seg.valid, jnp.log(clipped / (1 - clipped)), jnp.nan),
+        centroid=seg.centroid, diameter_bbox=width, diameter_hull=hull_d, size=seg.size,
+        bbox_px=seg.bbox_px, features=feats, dropped=seg.dropped)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def cnn_detect(cloud, model: CNNModel, config: CNNDetectorConfig | None = None) -> Detections:
+    """Finds broccoli heads in one organised frame with the CNN.
+
+    Args:
+      cloud: a Cloud or f32[H, W, 3] xyz in metres (NaN = no return). Batch with
+        ``jax.vmap(cnn_detect, in_axes=(0, None, None))``.
+      model: a trained CNNModel (``load_cnn``).
+      config: static; default the model's own.
+    Returns:
+      Detections with capacity ``config.capacity``; ``score`` is the mean probability.
+    """
+    config = model.config if config is None else config
+    xyz, nrm, x = surface_input(_xyz(cloud), config=config)
+    prob = jax.nn.softmax(logits(model.params, x, cnn=config.cnn), -1)[..., 1]
+    prob = jnp.where(jnp.isfinite(xyz).all(-1), prob, 0.0)
+    return instances(prob, xyz, nrm, config=config)
+
+
+def save_cnn(path, model: CNNModel) -> Path:
+    """Writes the weights as one ``.npz`` of plain arrays (keys are parameter paths) plus
+    a JSON metadata entry; atomic, never a pickle."""
+    path = Path(path)
+    meta = {"format": CNN_FORMAT, "version": CNN_VERSION, **model.meta}
+    flat = traverse_util.flatten_dict(jax.device_get(model.params), sep="/")
+    arrays = {f"p/{k}": np.asarray(v) for k, v in flat.items()}
+    blob = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), np.uint8)
+    with atomic_write(path) as f:
+        np.savez(f, meta_json=blob, **arrays)
+    return path
+
+
+def load_cnn(path) -> CNNModel:
+    """Reads a model written by ``save_cnn`` (``allow_pickle=False``).
+
+    Raises:
+      ModelError: naming the file, when it is not a CNN model of this format version,
+        or its weights do not fit the architecture its metadata names.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such model file") from None
+    except (ValueError, OSError) as e:
+        raise ModelError(f"{path}: not a broccoli-jax model file ({e})") from None
+    if "meta_json" not in data:
+        raise ModelError(f"{path}: not a broccoli-jax model file (no metadata)")
+    try:
+        meta = json.loads(bytes(data.pop("meta_json")).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ModelError(f"{path}: unreadable metadata ({e})") from None
+    if meta.get("format") != CNN_FORMAT:
+        raise ModelError(f"{path}: a {meta.get('format')!r} model, not a CNN "
+                         f"({CNN_FORMAT!r}); use it with --method {meta.get('method')}")
+    if meta.get("version") != CNN_VERSION:
+        raise ModelError(f"{path}: CNN model format version {meta.get('version')!r}; this "
+                         f"broccoli-jax reads version {CNN_VERSION}: retrain it")
+    meta = {k: v for k, v in meta.items() if k not in ("format", "version")}
+    try:
+        config = CNNDetectorConfig.from_dict(meta["detector_config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelError(f"{path}: bad detector config in the metadata ({e})") from None
+    params = traverse_util.unflatten_dict(
+        {k[2:]: jnp.asarray(v) for k, v in data.items() if k.startswith("p/")}, sep="/")
+    expect = jax.eval_shape(lambda: SegNet(config.cnn).init(
+        jax.random.key(0), jnp.zeros((1, 16, 16, 6))))
+    got = jax.tree.map(lambda a: (a.shape, a.dtype), params)
+    want = jax.tree.map(lambda a: (a.shape, a.dtype), expect)
+    if got != want:
+        raise ModelError(f"{path}: its weights do not fit a width-{config.cnn.width} CNN")
+    return CNNModel(params=params, info=json.dumps(meta, sort_keys=True))

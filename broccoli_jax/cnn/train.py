@@ -1,0 +1,332 @@
+"""Training the segmentation CNN (thesis §4.4): Adam, learning rate 1e-4 x 0.7 every 200
+epochs, early stopping on the validation loss, resumable checkpoints.
+
+Class imbalance: the loss is cross-entropy over the pixels that have a point, each
+class weighted by ``N / (2 N_c)`` from the training frames' pixel counts (sklearn's
+"balanced" rule), so broccoli pixels (~5-15 % of a frame) weigh as much in total as
+background ones.
+
+Checkpoints: one msgpack file (``flax.serialization``: arrays and numbers, no code)
+holding the parameters, the Adam state, the best parameters so far, the PRNG key and
+the epoch, plus the run's metadata (configs, data split, history) as JSON inside the
+same file, written atomically after every epoch: an interrupted run resumes where the
+last complete epoch left it, and a half-written checkpoint never replaces a good one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import serialization
+
+from broccoli_jax.cnn.augment import augment
+from broccoli_jax.cnn.infer import CNNDetectorConfig, CNNModel, logits, surface_input
+from broccoli_jax.cnn.model import SegNet
+from broccoli_jax.io.atomic import atomic_write
+from broccoli_jax.segment.overlap import InstanceScheme, instance_map
+from broccoli_jax.types import Cloud
+
+__all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
+           "train_cnn", "CheckpointError"]
+
+CHECKPOINT = "checkpoint.msgpack"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed: unreadable, or from a different run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (thesis §4.4 where it gives them).
+
+    Attributes:
+      epochs: most passes over the training frames.
+      learning_rate: Adam's initial rate (thesis 1e-4).
+      decay, decay_every: the rate is multiplied by ``decay`` every ``decay_every``
+        epochs (thesis 0.7 every 200).
+      batch_size: frames per step.
+      crop: train on random ``crop x crop`` windows (a multiple of 16) of the augmented
+        frames instead of whole frames: cheaper steps on a CPU; ``None`` = whole frames.
+      patience: stop after this many epochs without a lower validation loss.
+      augment: random rotation + translation (thesis §4.3.3).
+      minutes: stop after this much wall time (the checkpoint keeps the best epoch).
+    """
+
+    epochs: int = 400
+    learning_rate: float = 1e-4
+    decay: float = 0.7
+    decay_every: int = 200
+    batch_size: int = 4
+    crop: int | None = None
+    patience: int = 20
+    augment: bool = True
+    minutes: float | None = None
+
+    def __post_init__(self):
+        if self.crop is not None and (self.crop < 16 or self.crop % 16):
+            raise ValueError(f"crop must be a multiple of 16, got {self.crop}")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch_size must be >= 1")
+
+
+@dataclasses.dataclass
+class TrainingData:
+    """Frames ready for the network: xyz and normals f32[N, H, W, 3], target i32[N, H, W]
+    (1 broccoli, 0 background), ``names`` [N]."""
+
+    xyz: np.ndarray
+    normals: np.ndarray
+    target: np.ndarray
+    names: list[str]
+
+    def take(self, idx) -> TrainingData:
+        idx = np.asarray(idx, int)
+        return TrainingData(self.xyz[idx], self.normals[idx], self.target[idx],
+                            [self.names[i] for i in idx])
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+def prepare(frames: Sequence[Cloud], *, config: CNNDetectorConfig = CNNDetectorConfig(),
+            scheme: InstanceScheme = InstanceScheme(), names: Sequence[str] | None = None,
+            ) -> TrainingData:
+    """Filter and normals of every frame (compiled once), and its broccoli mask."""
+
+    @jax.jit
+    def one(xyz, label):
+        xyz, nrm, _ = surface_input(xyz, config=config)
+        target = (instance_map(label, scheme=scheme)[0] > 0) & jnp.isfinite(xyz).all(-1)
+        return xyz, nrm, target.astype(jnp.int32)
+
+    out = [jax.device_get(one(jnp.asarray(c.xyz), jnp.asarray(c.label))) for c in frames]
+    if not out:
+        raise ValueError("no frames to train on")
+    if len({o[0].shape for o in out}) != 1:
+        raise ValueError(f"frames differ in size: {sorted({o[0].shape for o in out})}")
+    xyz, nrm, target = (np.stack(a) for a in zip(*out, strict=True))
+    names = list(names) if names is not None else [f"frame {i}" for i in range(len(out))]
+    return TrainingData(xyz, nrm, target, names)
+
+
+def split_indices(n: int, *, seed: int = 0, test: float = 0.25, val: float = 0.25):
+    """The thesis's split of ``n`` frames: ``test`` of them for testing, and ``val`` of
+    the rest for validation (75/25, then 25 % of training). Returns three sorted index
+    arrays (train, val, test); train and val are never empty, test only when
+    ``test == 0``."""
+    need = 2 if test <= 0 else 3
+    if n < need:
+        raise ValueError(f"need at least {need} frames to split train/val"
+                         f"{'' if test <= 0 else '/test'}, got {n}")
+    perm = np.random.default_rng(seed).permutation(n)
+    n_test = 0 if test <= 0 else min(max(1, round(test * n)), n - 2)
+    n_val = min(max(1, round(val * (n - n_test))), n - n_test - 1)
+    return (np.sort(perm[n_test + n_val:]), np.sort(perm[n_test:n_test + n_val]),
+            np.sort(perm[:n_test]))
+
+
+def class_weights(data: TrainingData) -> np.ndarray:
+    """f32[2] weights ``N / (2 N_c)`` over the pixels that have a point."""
+    fin = np.isfinite(data.xyz).all(-1)
+    pos = int(np.sum(data.target[fin] == 1))
+    neg = int(np.sum(fin)) - pos
+    total = pos + neg
+    return np.array([total / (2 * max(neg, 1)), total / (2 * max(pos, 1))], np.float32)
+
+
+def _loss(params, x, target, valid, weights, cnn):
+    logp = jax.nn.log_softmax(logits(params, x, cnn=cnn), -1)
+    nll = -jnp.take_along_axis(logp, target[..., None], -1)[..., 0]
+    w = weights[target] * valid
+    return jnp.sum(w * nll) / jnp.maximum(jnp.sum(w), 1e-6)
+
+
+def _batch_input(key, xyz, nrm, target, *, config: CNNDetectorConfig, tc: TrainConfig):
+    """Augmented (and cropped) network inputs of a batch: x, target, valid."""
+    from broccoli_jax.cnn.model import cnn_input
+
+    keys = jax.random.split(key, xyz.shape[0])
+
+    def one(k, xyz, nrm, target):
+        k_aug, k_crop = jax.random.split(k)
+        if tc.augment:
+            xyz, nrm, target = augment(k_aug, xyz, nrm, target)
+        x = cnn_input(xyz, nrm)
+        valid = jnp.isfinite(xyz).all(-1)
+        if tc.crop is not None:
+            h, w = target.shape
+            ch, cw = min(tc.crop, h), min(tc.crop, w)
+            r = jax.random.randint(k_crop, (), 0, h - ch + 1)
+            c = jax.random.randint(jax.random.fold_in(k_crop, 1), (), 0, w - cw + 1)
+            x = jax.lax.dynamic_slice(x, (r, c, 0), (ch, cw, 6))
+            target = jax.lax.dynamic_slice(target, (r, c), (ch, cw))
+            valid = jax.lax.dynamic_slice(valid, (r, c), (ch, cw))
+        return x, target, valid
+
+    return jax.vmap(one)(keys, xyz, nrm, target)
+
+
+def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
+    cnn = config.cnn
+
+    @jax.jit
+    def train_step(params, opt_state, key, xyz, nrm, target, weights):
+        x, t, valid = _batch_input(key, xyz, nrm, target, config=config, tc=tc)
+        loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, cnn)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    @jax.jit
+    def eval_step(params, xyz, nrm, target, weights):
+        from broccoli_jax.cnn.model import cnn_input
+
+        x = cnn_input(xyz, nrm)
+        valid = jnp.isfinite(xyz).all(-1)
+        loss = _loss(params, x, target, valid, weights, cnn)
+        pred = jnp.argmax(logits(params, x, cnn=cnn), -1) == 1
+        truth = target == 1
+        inter = jnp.sum(pred & truth & valid)
+        union = jnp.sum((pred | truth) & valid)
+        return loss, inter, union
+
+    return train_step, eval_step
+
+
+def _evaluate(eval_step, params, data: TrainingData, weights, batch: int):
+    losses, inter, union = [], 0, 0
+    for i in range(0, len(data), batch):
+        sl = slice(i, i + batch)
+        loss, a, b = eval_step(params, data.xyz[sl], data.normals[sl], data.target[sl], weights)
+        losses.append(float(loss) * len(data.names[sl]))
+        inter, union = inter + int(a), union + int(b)
+    return sum(losses) / len(data), inter / max(union, 1)
+
+
+def _run_meta(key, config, tc, train, val, weights, source):
+    return {"key": np.asarray(jax.random.key_data(key)).tolist(),
+            "detector_config": config.to_dict(), "train_config": dataclasses.asdict(tc),
+            "train_frames": train.names, "val_frames": val.names,
+            "class_weights": [float(w) for w in weights], "source": source}
+
+
+def _save_checkpoint(path: Path, state: dict, meta: dict) -> None:
+    state = dict(state, meta_json=np.frombuffer(json.dumps(meta).encode(), np.uint8))
+    with atomic_write(path) as f:
+        f.write(serialization.to_bytes(state))
+
+
+def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
+    try:
+        raw = serialization.msgpack_restore(path.read_bytes())
+        meta = json.loads(bytes(np.asarray(raw.pop("meta_json"))).decode())
+        state = serialization.from_state_dict(template, raw)
+    except Exception as e:  # msgpack, shape or key mismatches all mean "not resumable"
+        raise CheckpointError(f"{path}: cannot resume from it ({type(e).__name__}: {e}); "
+                              f"delete it or choose another checkpoint folder") from None
+    same = {k: meta.get(k) for k in run if k != "train_config"}
+    want = {k: v for k, v in run.items() if k != "train_config"}
+    tc_old = {k: v for k, v in meta.get("train_config", {}).items() if k not in ("epochs",
+                                                                                  "minutes")}
+    tc_new = {k: v for k, v in run["train_config"].items() if k not in ("epochs", "minutes")}
+    if same != want or tc_old != tc_new:
+        raise CheckpointError(f"{path}: from a run with other settings or frames; delete it "
+                              f"or choose another checkpoint folder")
+    return state, meta
+
+
+def train_cnn(key, train: TrainingData, val: TrainingData, *,
+              config: CNNDetectorConfig = CNNDetectorConfig(),
+              tc: TrainConfig = TrainConfig(), checkpoint_dir=None, progress: bool = False,
+              source: str = "") -> tuple[CNNModel, dict]:
+    """Trains the CNN; returns the model of the epoch with the lowest validation loss and
+    the run's record (history of loss / validation loss / validation IoU per epoch, why
+    it stopped, seconds).
+
+    Args:
+      key: PRNG key of the run (initialisation, shuffling, augmentation).
+      train, val: prepared frames (``prepare``); ``val`` drives early stopping.
+      config: the detector the model is for (architecture, normals settings).
+      tc: training settings.
+      checkpoint_dir: folder for ``checkpoint.msgpack``; when it holds a checkpoint of
+        the same run, training resumes from it.
+    """
+    weights = class_weights(train)
+    schedule = optax.exponential_decay(
+        tc.learning_rate, transition_steps=tc.decay_every * max(1, -(-len(train) //
+                                                                     tc.batch_size)),
+        decay_rate=tc.decay, staircase=True)
+    optimizer = optax.adam(schedule)
+    run = _run_meta(key, config, tc, train, val, weights, source)
+    key, k_init = jax.random.split(key)
+    params = SegNet(config.cnn).init(k_init, jnp.zeros((1, 16, 16, 6)))
+    state = {"params": params, "opt_state": optimizer.init(params), "best_params": params,
+             "key": jax.random.key_data(key), "epoch": 0, "best_val": np.inf, "bad_epochs": 0,
+             "seconds": 0.0}
+    history: dict = {"loss": [], "val_loss": [], "val_iou": []}
+    ckpt = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT
+    if ckpt is not None and ckpt.exists():
+        state, old = _load_checkpoint(ckpt, state, run)
+        history = old.get("history", history)
+    train_step, eval_step = _make_steps(config, tc, optimizer)
+    w = jnp.asarray(weights)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=tc.epochs, initial=int(state["epoch"]), desc="train (cnn)",
+                   unit="epoch")
+    t0 = time.perf_counter() - float(state["seconds"])
+    stopped = "epochs"
+    while int(state["epoch"]) < tc.epochs:
+        if int(state["bad_epochs"]) >= tc.patience:
+            stopped = "early stopping"
+            break
+        if tc.minutes is not None and time.perf_counter() - t0 > 60 * tc.minutes:
+            stopped = "time budget"
+            break
+        key = jax.random.wrap_key_data(jnp.asarray(state["key"]))
+        key, k_perm, k_steps = jax.random.split(key, 3)
+        order = np.asarray(jax.random.permutation(k_perm, len(train)))
+        params, opt_state, losses = state["params"], state["opt_state"], []
+        for s, i in enumerate(range(0, len(order), tc.batch_size)):
+            idx = np.sort(order[i:i + tc.batch_size])
+            params, opt_state, loss = train_step(params, opt_state,
+                                                 jax.random.fold_in(k_steps, s),
+                                                 train.xyz[idx], train.normals[idx],
+                                                 train.target[idx], w)
+            losses.append(float(loss))
+        val_loss, val_iou = _evaluate(eval_step, params, val, w, tc.batch_size)
+        better = val_loss < float(state["best_val"])
+        state = {"params": params, "opt_state": opt_state,
+                 "best_params": params if better else state["best_params"],
+                 "key": jax.random.key_data(key), "epoch": int(state["epoch"]) + 1,
+                 "best_val": val_loss if better else float(state["best_val"]),
+                 "bad_epochs": 0 if better else int(state["bad_epochs"]) + 1,
+                 "seconds": time.perf_counter() - t0}
+        history["loss"].append(float(np.mean(losses)))
+        history["val_loss"].append(val_loss)
+        history["val_iou"].append(val_iou)
+        if ckpt is not None:
+            _save_checkpoint(ckpt, state, dict(run, history=history))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{history['loss'][-1]:.4f}", val_loss=f"{val_loss:.4f}",
+                            val_iou=f"{val_iou:.3f}")
+    if bar is not None:
+        bar.close()
+    best = int(np.argmin(history["val_loss"])) + 1 if history["val_loss"] else 0
+    record = {"epochs_run": int(state["epoch"]), "best_epoch": best, "stopped": stopped,
+              "seconds": round(float(state["seconds"]), 1), "history": history,
+              "best_val_loss": float(state["best_val"]),
+              "best_val_iou": history["val_iou"][best - 1] if best else None}
+    meta = dict(run, **record)
+    return CNNModel(params=state["best_params"], info=json.dumps(meta, sort_keys=True)), record

@@ -1,0 +1,178 @@
+"""Tables 4.1 and 4.2, Figures 4.5 and 4.8: the CNN beside OES on the synthetic fields.
+
+For each of uk1, uk2, spain: the frames are split 75/25 (the chapter-3 split); a narrow
+CNN is trained on the 75 % (25 % of it held out for validation and early stopping) for
+a fixed wall-time budget, and an OES SVM on the same 75 %. Every model is then tested
+on the 25 % of every preset: instance mAP@[.5:.95] (Table 4.1), semantic IoU of the
+broccoli class (Table 4.2), and P / R / F1 at IoU 0.5.
+
+    .venv/bin/python experiments/table_4.py [--frames 300] [--minutes 20] [--width 8]
+
+Trained models are kept in OUT/cache/ (with their checkpoints): a rerun only evaluates,
+and an interrupted training resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import thesis  # noqa: E402
+
+SETS = ("uk1", "uk2", "spain")
+
+
+def _cnn(preset, frames, tr, args, out: Path):
+    import jax
+
+    from broccoli_jax.cnn.infer import CNNDetectorConfig, load_cnn, save_cnn
+    from broccoli_jax.cnn.model import CNNConfig
+    from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
+
+    path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}.npz"
+    if path.is_file():
+        return load_cnn(path)
+    config = CNNDetectorConfig(cnn=CNNConfig(width=args.width))
+    fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
+    data = prepare([frames[i] for i in tr], config=config,
+                   names=[f"{preset} frame {i}" for i in tr])
+    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, batch_size=args.batch,
+                     crop=args.crop, patience=args.patience, minutes=args.minutes)
+    common.log(f"train CNN on {preset}: {len(fit)} frames, {len(val)} validation, "
+               f"{args.minutes} min")
+    model, rec = train_cnn(jax.random.key(common.SEEDS[preset]), data.take(fit),
+                           data.take(val), config=config, tc=tc,
+                           checkpoint_dir=path.with_suffix(".ckpt"),
+                           progress=not args.quiet, source=f"synthetic {preset}")
+    save_cnn(path, model)
+    return model
+
+
+def run(args) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from broccoli_jax.cnn.infer import probabilities
+    from broccoli_jax.detect import detector_config_for
+    from broccoli_jax.evaluate import average_precisions, evaluate_frames
+    from broccoli_jax.evaluate.metrics import precision_recall_f1
+    from broccoli_jax.plot import plot_learning_curves, plot_pr_curves, show_probability
+
+    out = args.out
+    data = {p: common.render(p, args.frames, progress=not args.quiet) for p in SETS}
+    splits = {p: common.split(len(f)) for p, f in data.items()}
+    models = {p: _cnn(p, data[p], splits[p][0], args, out) for p in SETS}
+    sets = common.synthetic_sets({p: [data[p][i] for i in splits[p][0]] for p in SETS},
+                                 "oes", out, cache=not args.no_cache, progress=not args.quiet)
+    C, gamma = common.hyperparameters("oes")
+    oes = {p: common.fit(sets[p], C=C, gamma=gamma) for p in SETS}
+    cells, curves = {}, {}
+    for train in SETS:
+        for test in SETS:
+            frames = [data[test][i] for i in splits[test][1]]
+            for method, model, config in (
+                    ("cnn", models[train], models[train].config),
+                    ("oes", oes[train], detector_config_for(test, method="oes"))):
+                rec = evaluate_frames(frames, model, config=config, batch=4,
+                                      min_gt_points=common.MIN_GT_POINTS)
+                aps = average_precisions(rec)
+                sem = np.asarray(rec.semantic, np.float64)
+                p, r, f1 = precision_recall_f1(rec.score, rec.tp_at(0.5), rec.n_gt,
+                                               score_threshold=config.score_threshold)
+                cells[(method, test, train)] = {
+                    "map": float(np.mean(aps)), "ap50": aps[0],
+                    "iou": float(sem[1, 0] / max(sem[1, 1], 1)), "precision": p,
+                    "recall": r, "f1": f1}
+                if train == test == "spain":
+                    curves[f"{method.upper()} spain v spain"] = rec
+                common.log(f"{method} train {train} test {test}: mAP {np.mean(aps):.3f} "
+                           f"IoU {cells[(method, test, train)]['iou']:.3f} F1 {f1:.3f}")
+    text = common.header("Tables 4.1 and 4.2: the CNN beside OES (synthetic fields)")
+    text += (f"\n{args.frames} frames per preset (seeds {common.SEEDS}), the chapter-3 75/25 "
+             f"split; every model tested on the 25 % of each preset. CNN: width "
+             f"{args.width} (thesis: 64), {args.minutes} min of training per preset on this "
+             f"CPU (Adam {args.lr:g}, batch {args.batch}, {args.crop} px crops, augmented), "
+             f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
+             f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
+             f"cell: ours (thesis, real data). Ground-truth heads of >= "
+             f"{common.MIN_GT_POINTS} points.\n")
+    for name, key, ref, order in (
+            ("Table 4.1: instance mAP@[.5:.95]", "map", thesis.TABLE_4_1, ("oes", "cnn")),
+            ("Table 4.2: semantic IoU of the broccoli class", "iou", thesis.TABLE_4_2,
+             ("cnn", "oes"))):
+        head = ["test \\ train"] + [f"{m.upper()} {tr}" for m in order for tr in SETS]
+        rows = [[te] + [f"{common.pct(cells[(m, te, tr)][key])} ({ref[(m, te, tr)]:.1f})"
+                        for m in order for tr in SETS] for te in SETS]
+        rows.append(["mean"] + [f"{common.pct(np.mean([cells[(m, te, tr)][key] for te in SETS]))}"
+                                f" ({np.mean([ref[(m, te, tr)] for te in SETS]):.1f})"
+                                for m in order for tr in SETS])
+        text += f"\n## {name}\n\n" + common.md_table(head, rows)
+    head = ["test \\ train"] + [f"{m.upper()} {tr}" for m in ("cnn", "oes") for tr in SETS]
+    rows = [[te] + ["{} / {} / {}".format(*(common.pct(cells[(m, te, tr)][k])
+                                            for k in ("precision", "recall", "f1")))
+                    for m in ("cnn", "oes") for tr in SETS] for te in SETS]
+    text += "\n## P / R / F1 at IoU 0.5 and score 0.5\n\n" + common.md_table(head, rows)
+    for p in SETS:
+        m = models[p].meta
+        text += (f"\nCNN {p}: {m['epochs_run']} epochs in {m['seconds']:.0f} s, stopped by "
+                 f"{m['stopped']}, best epoch {m['best_epoch']} (validation IoU "
+                 f"{m['best_val_iou']:.3f}).")
+    text += "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plot_pr_curves(curves, ncols=2)
+    fig.suptitle("PR curves per IoU threshold, trained and tested on spain (Fig. 4.5)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "fig_4_5.png", dpi=100)
+    plt.close(fig)
+    cloud = data["spain"][int(splits["spain"][1][0])]
+    model = models["spain"]
+    prob = np.asarray(probabilities(model.params, cloud.xyz, config=model.config))
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    show_probability(prob, truth=np.asarray(cloud.label) > 0, ax=ax)
+    ax.set_title("CNN (spain) broccoli probability, a spain test frame: white 0.5 contour, "
+                 "magenta 0.25 < p < 0.75, cyan dashed ground truth (Fig. 4.8)", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "fig_4_8.png", dpi=100)
+    plt.close(fig)
+    histories = {p: models[p].meta["history"] for p in SETS}
+    if histories:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        plot_learning_curves(histories, ax=ax)
+        fig.tight_layout()
+        fig.savefig(out / "fig_4_learning.png", dpi=100)
+        plt.close(fig)
+        text += "\n![learning curves](fig_4_learning.png)\n"
+    text += "\n![PR curves](fig_4_5.png)\n\n![probability map](fig_4_8.png)\n"
+    res = {" ".join(k): v for k, v in cells.items()}
+    common.publish(out, "table_4", text, res)
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--minutes", type=float, default=20.0, help="training budget per preset")
+    ap.add_argument("--width", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--crop", type=int, default=256)
+    ap.add_argument("--epochs", type=int, default=400)
+    ap.add_argument("--patience", type=int, default=20)
+    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    run(ap.parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
