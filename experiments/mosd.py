@@ -32,8 +32,43 @@ def mosd_config(method: str):
     return DetectorConfig(filter_radius=FILTER_RADIUS, cluster=cluster)
 
 
+def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: bool = True):
+    """The chapter-4 CNN trained on the learn frames (25 % of them for validation) for
+    ``minutes``, tested on the test frames: (CNNModel, DetectionRecord)."""
+    import jax
+
+    from broccoli_jax.cnn import (
+        CNNConfig,
+        CNNDetectorConfig,
+        TrainConfig,
+        load_cnn,
+        prepare,
+        save_cnn,
+        split_indices,
+        train_cnn,
+    )
+    from broccoli_jax.evaluate import evaluate_frames
+    from broccoli_jax.segment.overlap import MOSD
+
+    config = CNNDetectorConfig(cnn=CNNConfig(width=width), filter_radius=FILTER_RADIUS)
+    path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{minutes:g}min.npz"
+    if path.is_file():
+        model = load_cnn(path)
+    else:
+        data = prepare(sets["learn"], config=config, scheme=MOSD)
+        fit, val, _ = split_indices(len(data), seed=common.SPLIT_SEED, test=0.0)
+        model, _ = train_cnn(jax.random.key(0), data.take(fit), data.take(val), config=config,
+                             tc=TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes),
+                             checkpoint_dir=path.with_suffix(".ckpt"), progress=progress,
+                             source="mOSD learn")
+        save_cnn(path, model)
+    rec = evaluate_frames(sets["test"], model, config=config, scheme=MOSD, batch=2,
+                          min_gt_points=common.MIN_GT_POINTS)
+    return model, rec
+
+
 def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int | None = None,
-        progress: bool = True) -> dict:
+        progress: bool = True, cnn_minutes: float = 0.0) -> dict:
     from broccoli_jax.evaluate import average_precisions, precision_recall_f1, score_candidates_set
     from broccoli_jax.io import iter_frames
     from broccoli_jax.segment.overlap import MOSD
@@ -62,6 +97,21 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
         rows.append([method.upper(), common.pct(p), common.pct(r), common.pct(f1),
                      common.pct(aps[0]), common.pct(sum(aps) / 10), rec.n_gt])
         common.log(f"mosd {method}: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f}")
+    if cnn_minutes > 0:
+        model, rec = cnn_result(sets, minutes=cnn_minutes, out=out, progress=progress)
+        p, r, f1 = precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
+        aps = average_precisions(rec)
+        sem = rec.semantic
+        iou = float(sem[1, 0] / max(sem[1, 1], 1))
+        m = model.meta
+        results["cnn"] = {"precision": p, "recall": r, "f1": f1, "ap50": aps[0],
+                          "map": sum(aps) / 10, "n_gt": rec.n_gt, "object_iou": iou,
+                          "epochs": m["epochs_run"], "seconds": m["seconds"]}
+        rows.append([f"CNN (width {m['detector_config']['cnn']['width']}, {m['epochs_run']} "
+                     f"epochs, {m['seconds'] / 60:.0f} min)", common.pct(p), common.pct(r),
+                     common.pct(f1), common.pct(aps[0]), common.pct(sum(aps) / 10), rec.n_gt])
+        common.log(f"mosd cnn: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f} "
+                   f"object IoU {iou:.3f}")
     text = common.header("Real Kinect frames: mOSD learn -> test")
     text += (f"\nTrained on {len(sets['learn'])} mOSD learn frames, tested on "
              f"{len(sets['test'])} test frames (640x480, Kinect v1); objects (label // 10 for "
@@ -71,6 +121,11 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
              "fields.\n\n")
     text += common.md_table(["method", "P", "R", "F1", "AP@0.5", "mAP@[.5:.95]", "objects"],
                             rows)
+    if "cnn" in results:
+        text += (f"\nCNN: the chapter-4 network trained on the learn frames (25 % of them "
+                 f"for validation; same sphere filter; Adam 1e-3, 256 px crops, augmented) "
+                 f"for {cnn_minutes:g} min on this CPU; object-class point IoU "
+                 f"{common.pct(results['cnn']['object_iou'])} %.\n")
     common.publish(out, "mosd", text, results)
     return results
 
@@ -82,10 +137,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--learn", type=int, default=None, help="use the first N learn frames")
     ap.add_argument("--test", type=int, default=None, help="use the first N test frames")
+    ap.add_argument("--cnn-minutes", type=float, default=0.0,
+                    help="also train the chapter-4 CNN on the learn frames for this long")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     run(args.data, args.methods, args.out, learn=args.learn, test=args.test,
-        progress=not args.quiet)
+        progress=not args.quiet, cnn_minutes=args.cnn_minutes)
     return 0
 
 

@@ -65,3 +65,19 @@ def test_split_is_the_thesis_75_25():
     assert len(tr) == 225 and len(te) == 75 and not set(tr) & set(te)
     with pytest.raises(KeyError):
         common.render("mars", 1)
+
+
+def test_table_4_small(tmp_path):
+    import table_4
+
+    res = table_4.main(["--frames", "8", "--minutes", "0.05", "--width", "2", "--crop", "64",
+                        "--out", str(tmp_path), "--quiet"])
+    assert res == 0
+    cells = json.loads((tmp_path / "table_4.json").read_text())
+    assert len(cells) == 18 and all(0 <= v["map"] <= 1 and 0 <= v["iou"] <= 1
+                                    for v in cells.values())
+    md = (tmp_path / "table_4.md").read_text()
+    assert "(94.8)" in md and "(95.1)" in md  # the thesis's CNN mAP and mIoU beside ours
+    for fig in ("fig_4_5.png", "fig_4_8.png", "fig_4_learning.png"):
+        assert (tmp_path / fig).stat().st_size > 10_000, fig
+    assert len(list((tmp_path / "cache").glob("cnn_*.npz"))) == 3

@@ -20,8 +20,8 @@ from flax import struct
 from broccoli_jax.io.atomic import atomic_write
 
 __all__ = ["SVMModel", "ModelError", "fit_svm", "decision_function", "platt_score", "svm_score",
-           "save_model", "load_model", "MODEL_FORMAT", "MODEL_VERSION", "THESIS_C",
-           "THESIS_GAMMA"]
+           "save_model", "load_model", "read_model_file", "write_model_file", "MODEL_FORMAT",
+           "MODEL_VERSION", "THESIS_C", "THESIS_GAMMA"]
 
 THESIS_C = 0.57665  # thesis §3.2.1
 THESIS_GAMMA = 0.410847
@@ -173,13 +173,42 @@ def save_model(path, model: SVMModel) -> Path:
 
     The write is atomic: a crash leaves either the old file or none.
     """
-    path = Path(path)
     meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **model.meta}
+    return write_model_file(path, {k: np.asarray(getattr(model, k)) for k in _ARRAYS}, meta)
+
+
+def write_model_file(path, arrays: dict, meta: dict) -> Path:
+    """One ``.npz`` of plain arrays plus the JSON ``meta`` (the format every model file
+    of the library uses), written atomically."""
+    path = Path(path)
     blob = np.frombuffer(_dumps(meta).encode(), np.uint8)
-    arrays = {k: np.asarray(getattr(model, k)) for k in _ARRAYS}
     with atomic_write(path) as f:
         np.savez(f, meta_json=blob, **arrays)
     return path
+
+
+def read_model_file(path) -> tuple[dict, dict]:
+    """(arrays, metadata) of a file ``write_model_file`` wrote; never unpickles.
+
+    Raises:
+      ModelError: naming the file, when it is missing, not an ``.npz`` or has no
+        readable metadata.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such model file") from None
+    except (ValueError, OSError) as e:
+        raise ModelError(f"{path}: not a broccoli-jax model file ({e})") from None
+    if "meta_json" not in data:
+        raise ModelError(f"{path}: not a broccoli-jax model file (no metadata)")
+    try:
+        meta = json.loads(bytes(data.pop("meta_json")).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ModelError(f"{path}: unreadable metadata ({e})") from None
+    return data, meta
 
 
 def load_model(path, *, method: str | None = None) -> SVMModel:
@@ -190,20 +219,7 @@ def load_model(path, *, method: str | None = None) -> SVMModel:
         format version, or (given ``method``) was trained for another clustering.
     """
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ModelError(f"{path}: no such model file") from None
-    except (ValueError, OSError) as e:
-        raise ModelError(f"{path}: not a broccoli-jax model file ({e})") from None
-    missing = [k for k in ("meta_json", *_ARRAYS) if k not in data]
-    if missing:
-        raise ModelError(f"{path}: not a broccoli-jax model file (missing {missing})")
-    try:
-        meta = json.loads(bytes(data["meta_json"]).decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ModelError(f"{path}: unreadable metadata ({e})") from None
+    data, meta = read_model_file(path)
     if meta.get("format") != MODEL_FORMAT:
         raise ModelError(f"{path}: format {meta.get('format')!r}, expected {MODEL_FORMAT!r}")
     if meta.get("version") != MODEL_VERSION:
@@ -212,6 +228,9 @@ def load_model(path, *, method: str | None = None) -> SVMModel:
     if method is not None and meta.get("method") != method:
         raise ModelError(f"{path}: trained for clustering {meta.get('method')!r}, "
                          f"not {method!r}")
+    missing = [k for k in _ARRAYS if k not in data]
+    if missing:
+        raise ModelError(f"{path}: not a broccoli-jax model file (missing {missing})")
     sv, dual = data["support"], data["dual"]
     if sv.ndim != 2 or dual.shape != (sv.shape[0],) or data["platt"].shape != (2,):
         raise ModelError(f"{path}: inconsistent array shapes {sv.shape}, {dual.shape}")

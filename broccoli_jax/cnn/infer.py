@@ -19,14 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct, traverse_util
 
-from broccoli_jax.classify.svm import ModelError
+from broccoli_jax.classify.svm import ModelError, read_model_file, write_model_file
 from broccoli_jax.cnn.model import CNNConfig, SegNet, cnn_input, pad_to_multiple
 from broccoli_jax.describe.vfh import vfh
 from broccoli_jax.detect.pipeline import Detections, _xyz, vfh_features
 from broccoli_jax.detect.size import segment_sizes
 from broccoli_jax.geometry.filter import sphere_filter
 from broccoli_jax.geometry.surface import normals
-from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.propagate import label_components
 from broccoli_jax.segment.table import segment_table
 
@@ -174,14 +173,9 @@ def cnn_detect(cloud, model: CNNModel, config: CNNDetectorConfig | None = None) 
 def save_cnn(path, model: CNNModel) -> Path:
     """Writes the weights as one ``.npz`` of plain arrays (keys are parameter paths) plus
     a JSON metadata entry; atomic, never a pickle."""
-    path = Path(path)
     meta = {"format": CNN_FORMAT, "version": CNN_VERSION, **model.meta}
     flat = traverse_util.flatten_dict(jax.device_get(model.params), sep="/")
-    arrays = {f"p/{k}": np.asarray(v) for k, v in flat.items()}
-    blob = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), np.uint8)
-    with atomic_write(path) as f:
-        np.savez(f, meta_json=blob, **arrays)
-    return path
+    return write_model_file(path, {f"p/{k}": np.asarray(v) for k, v in flat.items()}, meta)
 
 
 def load_cnn(path) -> CNNModel:
@@ -192,19 +186,7 @@ def load_cnn(path) -> CNNModel:
         or its weights do not fit the architecture its metadata names.
     """
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ModelError(f"{path}: no such model file") from None
-    except (ValueError, OSError) as e:
-        raise ModelError(f"{path}: not a broccoli-jax model file ({e})") from None
-    if "meta_json" not in data:
-        raise ModelError(f"{path}: not a broccoli-jax model file (no metadata)")
-    try:
-        meta = json.loads(bytes(data.pop("meta_json")).decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ModelError(f"{path}: unreadable metadata ({e})") from None
+    data, meta = read_model_file(path)
     if meta.get("format") != CNN_FORMAT:
         raise ModelError(f"{path}: a {meta.get('format')!r} model, not a CNN "
                          f"({CNN_FORMAT!r}); use it with --method {meta.get('method')}")

@@ -11,6 +11,7 @@ holding the parameters, the Adam state, the best parameters so far, the PRNG key
 the epoch, plus the run's metadata (configs, data split, history) as JSON inside the
 same file, written atomically after every epoch: an interrupted run resumes where the
 last complete epoch left it, and a half-written checkpoint never replaces a good one.
+A readable copy of the metadata is written beside it (``checkpoint.json``).
 """
 
 from __future__ import annotations
@@ -219,9 +220,14 @@ def _run_meta(key, config, tc, train, val, weights, source):
 
 
 def _save_checkpoint(path: Path, state: dict, meta: dict) -> None:
-    state = dict(state, meta_json=np.frombuffer(json.dumps(meta).encode(), np.uint8))
+    """The checkpoint, then a readable copy of its metadata beside it (``.json``; resuming
+    reads only the checkpoint, so a crash between the two loses nothing)."""
+    text = json.dumps(meta)
+    state = dict(state, meta_json=np.frombuffer(text.encode(), np.uint8))
     with atomic_write(path) as f:
         f.write(serialization.to_bytes(state))
+    with atomic_write(path.with_suffix(".json"), "w") as f:
+        f.write(json.dumps(dict(meta, epoch=int(state["epoch"])), indent=1))
 
 
 def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:

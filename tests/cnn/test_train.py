@@ -82,6 +82,12 @@ def test_resumed_run_equals_an_uninterrupted_one(data, tmp_path):
                              checkpoint_dir=tmp_path)
     assert rec["epochs_run"] == 4 and len(rec["history"]["loss"]) == 4
     assert _params_equal(full.params, resumed.params)
+    # The configuration and the data split are recorded beside the checkpoint.
+    import json
+
+    meta = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert meta["epoch"] == 4 and meta["train_frames"] == data[0].names
+    assert meta["val_frames"] == data[1].names and meta["train_config"]["batch_size"] == 3
 
 
 def test_a_crash_while_writing_keeps_the_last_good_checkpoint(data, tmp_path, monkeypatch):
@@ -98,7 +104,8 @@ def test_a_crash_while_writing_keeps_the_last_good_checkpoint(data, tmp_path, mo
                                                      batch_size=3),
                   checkpoint_dir=tmp_path)
     assert (tmp_path / T.CHECKPOINT).read_bytes() == good
-    assert [p.name for p in tmp_path.iterdir()] == [T.CHECKPOINT]  # no temporary left
+    # No temporary file left behind.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.json", T.CHECKPOINT]
 
 
 def test_unusable_checkpoints_are_refused_by_name(data, tmp_path):
