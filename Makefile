@@ -23,14 +23,18 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/broccoli-jax bench --render --io --json results/bench.json
 
-# The chapter-3 tables and figures at the thesis's size (300 frames per preset; ~35 min
-# on 2 cores): results/table_3_2.md, table_3_3.md, fig_3_12.png, fig_3_15.md, mosd.md.
+# The chapter-3 and chapter-4 tables and figures at the thesis's size (300 frames per
+# preset; ~35 min on 2 cores for chapter 3, plus 3 x CNN_MINUTES + ~15 min for the CNN
+# and 10 min for the mOSD CNN): results/table_3_2.md, table_3_3.md, fig_3_12.png,
+# fig_3_15.md, table_4.md, fig_4_5.png, fig_4_8.png, mosd.md.
 FRAMES ?= 300
+CNN_MINUTES ?= 20
 experiments: $(STAMP)
 	$(BIN)/python experiments/table_3_2.py --frames $(FRAMES)
 	$(BIN)/python experiments/table_3_3.py --frames $(FRAMES)
 	$(BIN)/python experiments/fig_3_15.py
-	$(BIN)/python experiments/mosd.py
+	$(BIN)/python experiments/table_4.py --frames $(FRAMES) --minutes $(CNN_MINUTES)
+	$(BIN)/python experiments/mosd.py --cnn-minutes 10
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

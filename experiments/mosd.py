@@ -34,7 +34,9 @@ def mosd_config(method: str):
 
 def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: bool = True):
     """The chapter-4 CNN trained on the learn frames (25 % of them for validation) for
-    ``minutes``, tested on the test frames: (CNNModel, DetectionRecord)."""
+    ``minutes``, tested on the test frames: (CNNModel, DetectionRecord). With 15
+    training frames an epoch is 4 steps, so early stopping waits 200 epochs: the time
+    budget decides."""
     import jax
 
     from broccoli_jax.cnn import (
@@ -51,14 +53,15 @@ def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: boo
     from broccoli_jax.segment.overlap import MOSD
 
     config = CNNDetectorConfig(cnn=CNNConfig(width=width), filter_radius=FILTER_RADIUS)
-    path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{minutes:g}min.npz"
+    path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{minutes:g}min_p200.npz"
     if path.is_file():
         model = load_cnn(path)
     else:
         data = prepare(sets["learn"], config=config, scheme=MOSD)
         fit, val, _ = split_indices(len(data), seed=common.SPLIT_SEED, test=0.0)
         model, _ = train_cnn(jax.random.key(0), data.take(fit), data.take(val), config=config,
-                             tc=TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes),
+                             tc=TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes,
+                                            patience=200),
                              checkpoint_dir=path.with_suffix(".ckpt"), progress=progress,
                              source="mOSD learn")
         save_cnn(path, model)
@@ -123,7 +126,8 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
                             rows)
     if "cnn" in results:
         text += (f"\nCNN: the chapter-4 network trained on the learn frames (25 % of them "
-                 f"for validation; same sphere filter; Adam 1e-3, 256 px crops, augmented) "
+                 f"for validation; same sphere filter; Adam 1e-3, 256 px crops, augmented; "
+                 f"early stopping after 200 epochs without progress) "
                  f"for {cnn_minutes:g} min on this CPU; object-class point IoU "
                  f"{common.pct(results['cnn']['object_iou'])} %.\n")
     common.publish(out, "mosd", text, results)

@@ -54,17 +54,36 @@ def _cnn(preset, frames, tr, args, out: Path):
     return model
 
 
-def run(args) -> dict:
+def probability_figure(model, cloud, path: Path) -> None:
+    """Fig. 4.8: the CNN's broccoli probability on one frame, with its uncertain band."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.cnn.infer import probabilities
+    from broccoli_jax.plot import show_probability
+
+    prob = np.asarray(probabilities(model, cloud.xyz))
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    show_probability(prob, truth=np.asarray(cloud.label) > 0, ax=ax)
+    ax.set_title("CNN (trained on spain), a spain test frame (Fig. 4.8)\nwhite: p = 0.5 "
+                 "contour; magenta: 0.25 < p < 0.75; cyan dashed: ground truth", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run(args) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     from broccoli_jax.detect import detector_config_for
     from broccoli_jax.evaluate import average_precisions, evaluate_frames
     from broccoli_jax.evaluate.metrics import precision_recall_f1
-    from broccoli_jax.plot import plot_learning_curves, plot_pr_curves, show_probability
+    from broccoli_jax.plot import plot_learning_curves, plot_pr_curves
 
     out = args.out
     data = {p: common.render(p, args.frames, progress=not args.quiet) for p in SETS}
@@ -133,16 +152,8 @@ def run(args) -> dict:
     fig.tight_layout()
     fig.savefig(out / "fig_4_5.png", dpi=100)
     plt.close(fig)
-    cloud = data["spain"][int(splits["spain"][1][0])]
-    model = models["spain"]
-    prob = np.asarray(probabilities(model.params, cloud.xyz, config=model.config))
-    fig, ax = plt.subplots(figsize=(7, 5.5))
-    show_probability(prob, truth=np.asarray(cloud.label) > 0, ax=ax)
-    ax.set_title("CNN (spain) broccoli probability, a spain test frame: white 0.5 contour, "
-                 "magenta 0.25 < p < 0.75, cyan dashed ground truth (Fig. 4.8)", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "fig_4_8.png", dpi=100)
-    plt.close(fig)
+    probability_figure(models["spain"], data["spain"][int(splits["spain"][1][0])],
+                       out / "fig_4_8.png")
     histories = {p: models[p].meta["history"] for p in SETS}
     if histories:
         fig, ax = plt.subplots(figsize=(7, 3.5))

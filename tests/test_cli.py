@@ -71,12 +71,12 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", str(path), "--repeats", "1", "--batch", "2", "--json", str(out),
                  "--render", "--render-frames", "2", "--render-repeats", "1", "--presets",
-                 "uk2", "--io", "--methods", "oes", "--quiet"]) == 0
+                 "uk2", "--io", "--methods", "oes", "cnn", "--quiet"]) == 0
     report = json.loads(out.read_text())
     stages = report["128x96"]
     for key in ("filter", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
                 "vfh_all_clusters", "chain", "chain_vmap_fps", "detect_oes",
-                "detect_oes_vmap_fps"):
+                "detect_oes_vmap_fps", "cnn_w8_network", "detect_cnn_w8"):
         assert stages[key] > 0, key
     text = capsys.readouterr().out
     assert "synthetic field rendering" in text and "binary_compressed" in text

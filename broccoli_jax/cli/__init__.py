@@ -229,7 +229,8 @@ def cmd_bench(args) -> int:
     print(f"chapter-3 stages, median ms of {args.repeats} warm compiled runs ({when}); "
           f"chain = filter+normals+edges+OES+VFH, chain_vmap_fps = frames/s of "
           f"vmap(chain) over {args.batch} frames; detect_* = the whole detector with the "
-          f"default models (filter 0.84 m), detect_oes_vmap_fps over {args.batch} frames")
+          f"default models (filter 0.84 m), detect_oes_vmap_fps over {args.batch} frames; "
+          f"cnn_w8_* = the width-8 CNN (random weights)")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -252,7 +253,9 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
     from broccoli_jax.evaluate.timing import median_ms
 
     out = {}
-    for method in methods:
+    if "cnn" in methods:
+        out.update(_bench_cnn(xyz, repeats=repeats))
+    for method in (m for m in methods if m != "cnn"):
         model, config = default_model(method)
         out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
                                             repeats=repeats)
@@ -261,6 +264,29 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
             ms = median_ms(fn, batch, repeats=max(3, repeats // 2))
             out["detect_oes_vmap_fps"] = 1e3 * batch.shape[0] / ms
     return out
+
+
+def _bench_cnn(xyz, *, repeats: int) -> dict:
+    """The CNN detector at the CPU width (8): network alone and whole detector (normals,
+    network, instances). Random weights: the time does not depend on them, except
+    through the number of instances (here: whatever a random network finds)."""
+    import json as _json
+
+    import jax
+    import jax.numpy as jnp
+
+    from broccoli_jax.cnn import CNNConfig, CNNDetectorConfig, CNNModel, SegNet, cnn_detect
+    from broccoli_jax.cnn.infer import logits
+    from broccoli_jax.evaluate.timing import median_ms
+
+    config = CNNDetectorConfig(cnn=CNNConfig(width=8))
+    params = SegNet(config.cnn).init(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
+    model = CNNModel(params=params, info=_json.dumps({"detector_config": config.to_dict()}))
+    x = jnp.zeros(np.shape(xyz)[:2] + (6,), jnp.float32)
+    net = jax.jit(lambda p, x: logits(p, x, cnn=config.cnn))
+    return {"cnn_w8_network": median_ms(net, params, x, repeats=repeats),
+            "detect_cnn_w8": median_ms(lambda c: cnn_detect(c, model, config), xyz,
+                                       repeats=repeats)}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -305,8 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--render-frames", type=int, default=300)
     s.add_argument("--render-repeats", type=int, default=3)
     s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
-    s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs"],
-                   choices=("oes", "fec", "eac", "orgs"), help="detectors to time")
+    s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn"],
+                   choices=("oes", "fec", "eac", "orgs", "cnn"),
+                   help="detectors to time (cnn: width 8, random weights)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)

@@ -1,5 +1,11 @@
 """The CNN detector: probabilities -> instances (thesis §4.3.2), and its model file.
 
+Probabilities are those of the unweighted classes: the network is trained with class
+weights ``w`` (``train.class_weights``), so its softmax estimates ``p(c | x) w_c`` up to
+normalisation; subtracting ``log w_c`` from the logits (the prior-shift correction)
+gives back ``p(c | x)``, and the thesis's 0.5 threshold means what it says. Without the
+correction, 0.5 on a network trained with broccoli weighted 10x would mean ~0.09.
+
 Instances: broccoli probability >= 0.5, connected components on the grid
 (4-connected, the label-propagation engine), components under 200 points dropped;
 a component's score is its mean probability. Each instance also gets the size
@@ -100,6 +106,12 @@ class CNNModel:
     def config(self) -> CNNDetectorConfig:
         return CNNDetectorConfig.from_dict(self.meta["detector_config"])
 
+    @property
+    def log_prior(self) -> tuple[float, ...]:
+        """``log w_c`` of the class weights the model was trained with (0 if none)."""
+        w = self.meta.get("class_weights")
+        return tuple(float(np.log(v)) for v in w) if w else (0.0, 0.0)
+
 
 def surface_input(xyz, *, config: CNNDetectorConfig):
     """(filtered xyz, normals, f32[H, W, 6] network input) of one frame."""
@@ -121,11 +133,20 @@ def logits(params, x, *, cnn: CNNConfig):
     return out if batched else out[0]
 
 
-def probabilities(params, xyz, *, config: CNNDetectorConfig):
+def broccoli_probability(model: CNNModel, x, *, config: CNNDetectorConfig):
+    """p(broccoli) f32[..., H, W] of inputs ``x`` f32[..., H, W, 6], corrected for the
+    training class weights (module docstring)."""
+    z = logits(model.params, x, cnn=config.cnn) - jnp.asarray(model.log_prior, jnp.float32)
+    return jax.nn.softmax(z, -1)[..., 1]
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def probabilities(model: CNNModel, xyz, *, config: CNNDetectorConfig | None = None):
     """Broccoli probability f32[H, W] of one frame (0 where there is no point)."""
+    config = model.config if config is None else config
     xyz, _, x = surface_input(_xyz(xyz), config=config)
-    p = jax.nn.softmax(logits(params, x, cnn=config.cnn), -1)[..., 1]
-    return jnp.where(jnp.isfinite(xyz).all(-1), p, 0.0)
+    return jnp.where(jnp.isfinite(xyz).all(-1), broccoli_probability(model, x, config=config),
+                     0.0)
 
 
 def instances(prob, xyz, nrm, *, config: CNNDetectorConfig) -> Detections:
@@ -165,8 +186,8 @@ def cnn_detect(cloud, model: CNNModel, config: CNNDetectorConfig | None = None) 
     """
     config = model.config if config is None else config
     xyz, nrm, x = surface_input(_xyz(cloud), config=config)
-    prob = jax.nn.softmax(logits(model.params, x, cnn=config.cnn), -1)[..., 1]
-    prob = jnp.where(jnp.isfinite(xyz).all(-1), prob, 0.0)
+    prob = jnp.where(jnp.isfinite(xyz).all(-1), broccoli_probability(model, x, config=config),
+                     0.0)
     return instances(prob, xyz, nrm, config=config)
 
 

@@ -30,7 +30,7 @@ from flax import serialization
 
 from broccoli_jax.cnn.augment import augment
 from broccoli_jax.cnn.infer import CNNDetectorConfig, CNNModel, logits, surface_input
-from broccoli_jax.cnn.model import SegNet
+from broccoli_jax.cnn.model import SegNet, cnn_input
 from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import InstanceScheme, instance_map
 from broccoli_jax.types import Cloud
@@ -153,8 +153,6 @@ def _loss(params, x, target, valid, weights, cnn):
 
 def _batch_input(key, xyz, nrm, target, *, config: CNNDetectorConfig, tc: TrainConfig):
     """Augmented (and cropped) network inputs of a batch: x, target, valid."""
-    from broccoli_jax.cnn.model import cnn_input
-
     keys = jax.random.split(key, xyz.shape[0])
 
     def one(k, xyz, nrm, target):
@@ -188,12 +186,11 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
 
     @jax.jit
     def eval_step(params, xyz, nrm, target, weights):
-        from broccoli_jax.cnn.model import cnn_input
-
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
         loss = _loss(params, x, target, valid, weights, cnn)
-        pred = jnp.argmax(logits(params, x, cnn=cnn), -1) == 1
+        # The detector's mask: probability >= 0.5 once the class weights are undone.
+        pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(weights), -1) == 1
         truth = target == 1
         inter = jnp.sum(pred & truth & valid)
         union = jnp.sum((pred | truth) & valid)

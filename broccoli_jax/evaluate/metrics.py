@@ -115,6 +115,8 @@ def pr_curve(score, tp, n_gt: int):
       (precision f64[M], recall f64[M], thresholds f64[M]).
     """
     score, tp = np.asarray(score, np.float64), np.asarray(tp, bool)
+    if score.size == 0:  # no candidates: no point on the curve
+        return np.zeros(0), np.zeros(0), np.zeros(0)
     order = np.argsort(-score, kind="stable")
     s, t = score[order], tp[order]
     ctp = np.cumsum(t)

@@ -89,8 +89,9 @@ def plot_pr_curves(records: dict, *, thresholds=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95),
             tp = rec.tp_at(t)
             p, r, _ = pr_curve(rec.score, tp, rec.n_gt)
             ap = average_precision(rec.score, tp, rec.n_gt)
-            ax.step(np.r_[0, r], np.r_[p[:1], p], where="post",
-                    color=cmap(j / max(len(thresholds) - 1, 1)), lw=1.2,
+            # No candidates: no curve, but the legend still says AP 0.
+            x, y = (np.r_[0, r], np.r_[p[:1], p]) if len(p) else ([], [])
+            ax.step(x, y, where="post", color=cmap(j / max(len(thresholds) - 1, 1)), lw=1.2,
                     label=f"IoU {t:.2f}: AP {100 * ap:.1f}")
         ax.set(xlim=(0, 1.02), ylim=(0, 1.02), xlabel="recall", ylabel="precision")
         ax.set_title(name, fontsize=9)

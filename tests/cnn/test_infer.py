@@ -87,3 +87,21 @@ def test_detect_under_vmap_matches_frame_by_frame(tiny_frames):
         np.testing.assert_array_equal(np.asarray(batch.segments[i]), np.asarray(one.segments))
         np.testing.assert_allclose(np.asarray(batch.score[i]), np.asarray(one.score),
                                    rtol=1e-5)
+
+
+def test_probabilities_undo_the_training_class_weights(tiny_frames):
+    """A model trained with broccoli weighted w1 / w0 reports p with odds divided by that
+    ratio: the same weights, the logits shifted by log w, give back the raw softmax."""
+    base = _model()
+    weighted = CNNModel(params=base.params, info=json.dumps(
+        dict(base.meta, class_weights=[0.5, 8.0])))
+    from broccoli_jax.cnn import probabilities
+
+    xyz = tiny_frames[0].xyz
+    p0 = np.asarray(probabilities(base, xyz))
+    p1 = np.asarray(probabilities(weighted, xyz))
+    fin = np.isfinite(np.asarray(xyz)).all(-1)
+    odds0 = p0[fin] / (1 - p0[fin])
+    odds1 = p1[fin] / (1 - p1[fin])
+    np.testing.assert_allclose(odds1, odds0 / 16.0, rtol=1e-3)
+    assert np.all(p1[~fin] == 0)

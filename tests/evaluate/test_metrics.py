@@ -96,3 +96,9 @@ def test_mean_iou_matches_sklearn_jaccard():
     sem = np.asarray(semantic_counts(pred, gt, valid))
     want = jaccard_score(gt[valid], pred[valid], average="macro")
     assert abs(mean_iou(sem) - want) < 1e-9
+
+
+def test_no_candidates_give_an_empty_curve_and_zero_ap():
+    p, r, t = pr_curve(np.zeros(0), np.zeros(0, bool), 5)
+    assert p.shape == r.shape == t.shape == (0,)
+    assert average_precision(np.zeros(0), np.zeros(0, bool), 5) == 0.0
