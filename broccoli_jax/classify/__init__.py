@@ -11,9 +11,12 @@ from broccoli_jax.classify.svm import (
     decision_function,
     fit_svm,
     load_model,
+    read_model_file,
     save_model,
     svm_score,
+    write_model_file,
 )
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "THESIS_C", "THESIS_GAMMA", "ModelError", "SVMModel",
-           "decision_function", "fit_svm", "load_model", "save_model", "svm_score"]
+           "decision_function", "fit_svm", "load_model", "read_model_file", "save_model",
+           "svm_score", "write_model_file"]

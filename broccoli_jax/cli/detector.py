@@ -35,10 +35,11 @@ def _overrides(config, args):
 def _model_format(path) -> str | None:
     """The ``format`` a model file's metadata names (None when it has none we can read;
     the loaders then say what is wrong with it)."""
+    from broccoli_jax.classify import ModelError, read_model_file
+
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return json.loads(bytes(z["meta_json"]).decode()).get("format")
-    except Exception:
+        return read_model_file(path)[1].get("format")
+    except ModelError:
         return None
 
 
@@ -47,21 +48,14 @@ def _model_and_config(args):
     from broccoli_jax.cnn.infer import CNN_FORMAT, load_cnn
     from broccoli_jax.detect import DetectorConfig, default_model
 
-    is_cnn = args.method == "cnn" or (args.model is not None and args.method is None
-                                      and _model_format(args.model) == CNN_FORMAT)
-    if is_cnn:
+    fmt = None if args.model is None else _model_format(args.model)
+    if args.method == "cnn" or (args.method is None and fmt == CNN_FORMAT):
         if args.model is None:
             raise ModelError("--method cnn needs --model: train one with `broccoli-jax train "
                              "--method cnn FRAMES --out MODEL`")
         model = load_cnn(args.model)
-        config = model.config
-        if getattr(args, "threshold", None) is not None:
-            config = config.replace(score_threshold=args.threshold)
-        if getattr(args, "filter_radius", None) is not None:
-            config = config.replace(filter_radius=None if args.filter_radius <= 0
-                                    else args.filter_radius)
-        return model, config, str(args.model)
-    if args.model is not None and _model_format(args.model) == CNN_FORMAT:
+        return model, _overrides(model.config, args), str(args.model)
+    if fmt == CNN_FORMAT:
         raise ModelError(f"{args.model}: a CNN model; use it with --method cnn, not "
                          f"--method {args.method}")
     if args.model is None:
@@ -128,16 +122,15 @@ def cmd_train_cnn(args) -> int:
     validation), trains with checkpoints, reports the test split, writes the model."""
     import dataclasses
 
+    import jax
+
     from broccoli_jax.cnn.infer import CNNDetectorConfig, save_cnn
     from broccoli_jax.cnn.model import CNNConfig
     from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
     from broccoli_jax.evaluate.detection import evaluate_frames
     from broccoli_jax.evaluate.metrics import summary
 
-    config = CNNDetectorConfig(cnn=CNNConfig(width=args.width))
-    if args.filter_radius is not None:
-        config = config.replace(filter_radius=None if args.filter_radius <= 0
-                                else args.filter_radius)
+    config = _overrides(CNNDetectorConfig(cnn=CNNConfig(width=args.width)), args)
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, batch_size=args.batch_size,
                      crop=args.crop or None, patience=args.patience, minutes=args.minutes)
     frames = _Frames(args.inputs)
@@ -153,8 +146,6 @@ def cmd_train_cnn(args) -> int:
     ckpt = Path(args.checkpoint) if args.checkpoint else out.with_name(out.name + ".ckpt")
     print(f"{frames.summary()}: {len(tr)} train, {len(va)} validation, {len(te)} test "
           f"frames; checkpoints in {ckpt}/ (rerun the same command to resume)")
-    import jax
-
     model, rec = train_cnn(jax.random.key(args.seed), data.take(tr), data.take(va),
                            config=config, tc=tc,
                            checkpoint_dir=ckpt, progress=not args.quiet,

@@ -227,6 +227,15 @@ def _save_checkpoint(path: Path, state: dict, meta: dict) -> None:
         f.write(json.dumps(dict(meta, epoch=int(state["epoch"])), indent=1))
 
 
+def _identity(meta: dict, keys) -> dict:
+    """What makes two runs the same run: every entry of the run's metadata, except the
+    budget (epochs, minutes), which a resumed run may extend."""
+    out = {k: meta.get(k) for k in keys}
+    out["train_config"] = {k: v for k, v in (out["train_config"] or {}).items()
+                           if k not in ("epochs", "minutes")}
+    return out
+
+
 def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
     try:
         raw = serialization.msgpack_restore(path.read_bytes())
@@ -235,12 +244,7 @@ def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]
     except Exception as e:  # msgpack, shape or key mismatches all mean "not resumable"
         raise CheckpointError(f"{path}: cannot resume from it ({type(e).__name__}: {e}); "
                               f"delete it or choose another checkpoint folder") from None
-    same = {k: meta.get(k) for k in run if k != "train_config"}
-    want = {k: v for k, v in run.items() if k != "train_config"}
-    tc_old = {k: v for k, v in meta.get("train_config", {}).items() if k not in ("epochs",
-                                                                                  "minutes")}
-    tc_new = {k: v for k, v in run["train_config"].items() if k not in ("epochs", "minutes")}
-    if same != want or tc_old != tc_new:
+    if _identity(meta, run) != _identity(run, run):
         raise CheckpointError(f"{path}: from a run with other settings or frames; delete it "
                               f"or choose another checkpoint folder")
     return state, meta
