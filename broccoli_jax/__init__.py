@@ -3,7 +3,7 @@
 A JAX reimplementation of Montes (2022), "Real-time 3D Detection and Tracking of
 Broccoli Crops for Autonomous Selective Robotic Harvesting". Stages, in the order data
 flows through them: ``io`` -> ``synth`` -> ``geometry`` -> ``segment`` -> ``describe``
--> ``classify`` -> ``detect`` -> ``cnn`` -> ... -> ``evaluate`` -> ``plot`` -> ``cli``.
+-> ``classify`` -> ``detect`` -> ``cnn`` -> ``track`` -> ``evaluate`` -> ``plot`` -> ``cli``.
 """
 
 from broccoli_jax._version import __version__
@@ -44,6 +44,18 @@ from broccoli_jax.io import (
 from broccoli_jax.segment import ClusterConfig, cluster, organized_edges
 from broccoli_jax.segment.overlap import MOSD, InstanceScheme
 from broccoli_jax.synth import PRESETS, FieldPreset, get_preset, render_sequence, write_sequence
+from broccoli_jax.track import (
+    Measurements,
+    Observation,
+    TrackerConfig,
+    TrackFrame,
+    Tracks,
+    detect_and_observe,
+    run_sequence,
+    track_frames,
+    tracker_init,
+    tracker_step,
+)
 from broccoli_jax.types import KINECT_V2, Cloud, Intrinsics
 
 __all__ = [
@@ -52,6 +64,8 @@ __all__ = [
     "summary", "train_detector", "run_detector",
     "CNNConfig", "CNNDetectorConfig", "CNNModel", "TrainConfig", "cnn_detect", "load_cnn",
     "save_cnn", "train_cnn",
+    "Measurements", "Observation", "TrackFrame", "TrackerConfig", "Tracks", "detect_and_observe",
+    "run_sequence", "track_frames", "tracker_init", "tracker_step",
     "__version__", "KINECT_V2", "PRESETS", "Cloud", "ClusterConfig", "FieldPreset", "Intrinsics", "PCDError",
     "chi_square", "cloud_from_depth", "cluster", "organized_edges", "vfh",
     "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",

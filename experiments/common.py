@@ -65,7 +65,9 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
         digest = hashlib.sha1(key.encode()).hexdigest()[:12]
         path = cache / f"{name}_{config.method}_{len(frames)}_{digest}.npz"
         if path.is_file():
-            return CandidateSet.load(path)
+            cset = CandidateSet.load(path)
+            if cset.bbox is not None:  # sets cached before boxes were kept are redone
+                return cset
     cset = candidate_set(_prefilter(frames, config.filter_radius),
                          config=config.replace(filter_radius=None), scheme=scheme,
                          min_gt_points=MIN_GT_POINTS, progress=progress, total=len(frames),

@@ -30,3 +30,18 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"{SHARED_DATA} is absent (only the project's machines have ../shared)")
     return SHARED_DATA
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drops JAX's compiled programs after each test module. Every compiled executable
+    holds a few memory maps; the whole suite compiles thousands of programs, and one
+    process past the kernel's vm.max_map_count (65530) segfaults inside XLA's compiler
+    (measured: 14,858 maps after tests/track + tests/segment alone)."""
+    yield
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()

@@ -31,6 +31,13 @@ def test_randomness_comes_first_as_key_and_options_are_keyword_only():
         params = list(inspect.signature(fn).parameters.values())
         assert params[0].name == "key", fn
         assert all(p.kind is p.KEYWORD_ONLY for p in params if p.default is not p.empty), fn
+    from broccoli_jax import track
+
+    for fn in (track.tracker_step, track.run_sequence, track.track_frames, track.propagate,
+               track.systematic_resample):
+        params = list(inspect.signature(fn).parameters.values())
+        assert params[0].name == "key", fn
+        assert all(p.kind is p.KEYWORD_ONLY for p in params if p.default is not p.empty), fn
     for fn in (broccoli_jax.cloud_from_depth,):
         params = list(inspect.signature(fn).parameters.values())
         assert all(p.kind is p.KEYWORD_ONLY for p in params[2:]), fn
@@ -47,12 +54,14 @@ def test_cloud_is_a_pytree():
 
 
 def test_kernel_options_are_keyword_only():
-    from broccoli_jax.describe import vfh
+    from broccoli_jax.describe import vfh, vfh_points
     from broccoli_jax.geometry import normals, quadratic_filter
     from broccoli_jax.segment import cluster, label_components, organized_edges, segment_table
+    from broccoli_jax.track import particle_weights, window_features
 
     data_args = {normals: 1, organized_edges: 2, vfh: 3, cluster: 4, label_components: 3,
-                 segment_table: 2, quadratic_filter: 4}
+                 segment_table: 2, quadratic_filter: 4, vfh_points: 3, particle_weights: 4,
+                 window_features: 3}
     for fn, n_data in data_args.items():
         params = list(inspect.signature(fn).parameters.values())
         assert all(p.kind is p.POSITIONAL_OR_KEYWORD for p in params[:n_data]), fn

@@ -71,12 +71,13 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", str(path), "--repeats", "1", "--batch", "2", "--json", str(out),
                  "--render", "--render-frames", "2", "--render-repeats", "1", "--presets",
-                 "uk2", "--io", "--methods", "oes", "cnn", "--quiet"]) == 0
+                 "uk2", "--io", "--methods", "oes", "cnn", "track", "--quiet"]) == 0
     report = json.loads(out.read_text())
     stages = report["128x96"]
     for key in ("filter", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
                 "vfh_all_clusters", "chain", "chain_vmap_fps", "detect_oes",
-                "detect_oes_vmap_fps", "cnn_w8_network", "detect_cnn_w8"):
+                "detect_oes_vmap_fps", "cnn_w8_network", "detect_cnn_w8", "track_step_8x100",
+                "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio"):
         assert stages[key] > 0, key
     text = capsys.readouterr().out
     assert "synthetic field rendering" in text and "binary_compressed" in text
@@ -177,3 +178,41 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert main(["detect", str(labelled_folder), "--method", "cnn", "--out",
                  str(tmp_path / "o")]) == 2
     assert "--method cnn needs --model" in capsys.readouterr().err
+
+
+def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
+    import json
+    import shutil
+
+    folder = tmp_path / "frames"
+    shutil.copytree(labelled_folder, folder)
+    (folder / "frame_000003b.pcd").write_bytes(b"not a pcd")  # a bad frame in the folder
+    out = tmp_path / "tracks"
+    assert main(["track", str(folder), "--out", str(out), "--particles", "20",
+                 "--capacity", "12", "--velocity", "21", "0", "--quiet"]) == 0
+    text = capsys.readouterr()
+    assert "frame_000003b.pcd" in text.err and "1 unreadable and skipped" in text.out
+    lines = [json.loads(x) for x in (out / "tracks.jsonl").read_text().splitlines()]
+    assert lines, "no tracks on a labelled uk1 sequence"
+    frames = sorted(p.stem for p in labelled_folder.glob("*.pcd"))
+    for r in lines:
+        assert set(r) >= {"frame", "track_id", "bbox", "centroid", "confirmed"}
+        assert r["frame"] in frames and len(r["bbox"]) == 4 and len(r["centroid"]) == 3
+        assert r["bbox"][0] <= r["bbox"][2] and r["bbox"][1] <= r["bbox"][3]
+    assert (out / "tracks.png").stat().st_size > 1000
+    assert "with the filter" in text.out and "count:" in text.out and "heads counted" in text.out
+    # Detector every second frame: the odd frames' tracks are never confirmed.
+    out2 = tmp_path / "tracks2"
+    assert main(["track", str(labelled_folder), "--out", str(out2), "--particles", "20",
+                 "--detect-every", "2", "--quiet"]) == 0
+    rows = [json.loads(x) for x in (out2 / "tracks.jsonl").read_text().splitlines()]
+    assert not any(r["confirmed"] for r in rows if frames.index(r["frame"]) % 2 == 1)
+
+
+def test_track_errors(labelled_folder, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["track", str(labelled_folder), "--out", str(tmp_path / "file")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["track", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()  # nothing half-written

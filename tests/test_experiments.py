@@ -81,3 +81,40 @@ def test_table_4_small(tmp_path):
     for fig in ("fig_4_5.png", "fig_4_8.png", "fig_4_learning.png"):
         assert (tmp_path / fig).stat().st_size > 10_000, fig
     assert len(list((tmp_path / "cache").glob("cnn_*.npz"))) == 3
+
+
+def test_table_5_small(tmp_path):
+    import table_5
+
+    res = table_5.run(12, ["oes"], tmp_path, cache=True, progress=False)
+    assert len(res) == 9
+    for v in res.values():
+        assert 0 <= v["det"]["f1"] <= 1 and 0 <= v["pf"]["f1"] <= 1
+        assert {"mota", "idf1", "num_switches", "count"} <= set(v["pf"])
+    md = (tmp_path / "table_5.md").read_text()
+    assert "Table 5.1: OES" in md and "(98.1 / 98.5 / 98.3)" in md  # thesis PF uk1 v uk1
+    assert "PF improves F1 in" in md and "count error" in md
+
+
+def test_fig_5_5_small(tmp_path):
+    import fig_5_5
+
+    assert fig_5_5.main(["--frames", "12", "--particles", "10", "40", "--seeds", "2",
+                         "--out", str(tmp_path), "--quiet"]) == 0
+    res = json.loads((tmp_path / "fig_5_5.json").read_text())
+    assert set(res["sweep"]) == {"10", "40"} and res["plateau"] in (10, 40)
+    assert all(len(v["f1"]) == 2 and v["ms_per_frame"] > 0 for v in res["sweep"].values())
+    assert (tmp_path / "fig_5_5.png").stat().st_size > 10_000
+
+
+def test_tracker_speed_small(tmp_path):
+    import tracker_speed
+
+    assert tracker_speed.main(["--repeats", "1", "--tracks", "1", "2", "--particles", "10", "20",
+                               "--loop-tracks", "2", "--sequence-frames", "3", "--out", str(tmp_path),
+                               "--quiet"]) == 0
+    res = json.loads((tmp_path / "tracker_speed.json").read_text())
+    assert set(res["grid"]) == {"1x10", "2x10", "1x20", "2x20"}
+    assert all(v > 0 for v in res["grid"].values()) and res["loop"]["2"]["loop_ratio"] > 0
+    assert (tmp_path / "tracker_speed.png").is_file()
+    assert len(res["sequence"]) == 3 and all(v > 0 for v in res["sequence"].values())

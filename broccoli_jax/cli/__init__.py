@@ -1,4 +1,4 @@
-"""The ``broccoli-jax`` command: synth, show, demo, bench, train, detect, evaluate."""
+"""The ``broccoli-jax`` command: synth, show, demo, bench, train, detect, evaluate, track."""
 
 from __future__ import annotations
 
@@ -112,7 +112,58 @@ def cmd_demo(args) -> int:
     print(f"\ndefault OES model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
           f"score 0.5): precision {scores['precision']:.3f}, recall {scores['recall']:.3f}, "
           f"F1 {scores['f1']:.3f}, AP@0.5 {scores['ap50']:.3f} over {scores['n_gt']} heads")
+    _demo_track(clouds, preset, out, seed=args.seed)
     return 0
+
+
+def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
+    """Tracks the demo's frames with the particle filter (one compiled scan) and prints
+    detector-alone against tracked figures, MOTA/IDF1 and the head count."""
+    import jax
+    import jax.numpy as jnp
+
+    from broccoli_jax.detect import default_model, detector_config_for
+    from broccoli_jax.evaluate.tracking import box_counts, frame_truth, tracking_summary
+    from broccoli_jax.plot.tracks import save_track_map_png
+    from broccoli_jax.track import (
+        TrackerConfig,
+        detect_and_observe,
+        field_velocity_px,
+        run_sequence,
+        tracker_init,
+    )
+
+    model, _ = default_model("oes")
+    config = detector_config_for(preset, method="oes")
+    pairs = [jax.device_get(detect_and_observe(c.xyz, model, config)) for c in clouds]
+    obs = jax.tree.map(lambda *x: jnp.stack(x), *[o for o, _ in pairs])
+    meas = jax.tree.map(lambda *x: jnp.stack(x), *[m for _, m in pairs])
+    tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
+    t0 = time.perf_counter()
+    _, frames = jax.block_until_ready(run_sequence(jax.random.key(seed), tracker_init(tc), obs,
+                                                   meas, config=tc))
+    seconds = time.perf_counter() - t0
+    frames = jax.device_get(frames)
+    truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
+    boxes, valid = np.asarray(meas.box), np.asarray(meas.valid)
+    det = box_counts([boxes[f][valid[f]] for f in range(len(clouds))], truths)
+    s = tracking_summary(frames, truths, min_hits=tc.min_hits)
+    print(f"\nparticle filter ({tc.particles} particles per track, one compiled scan over "
+          f"{len(clouds)} frames in {seconds:.1f} s including compilation), boxes at IoU 0.5:")
+    print(_table([
+        {"": "detector alone", "P": det.precision, "R": det.recall, "F1": det.f1, "MOTA": "",
+         "IDF1": "", "ID switches": ""},
+        {"": "with the filter", "P": s["precision"], "R": s["recall"], "F1": s["f1"],
+         "MOTA": s["mota"], "IDF1": s["idf1"], "ID switches": int(s["num_switches"])}]))
+    c = s["count"]
+    print(f"count: {c['tracks']} tracks for {c['heads']} heads ({100 * c['error']:+.1f}%)")
+    rows = [{"frame": str(f), "track_id": int(frames.id[f, k]), "bbox": frames.box[f, k].tolist(),
+             "velocity": frames.velocity[f, k].tolist()}
+            for f in range(len(clouds)) for k in np.flatnonzero(frames.reported[f])]
+    png = save_track_map_png(rows, out / "tracks.png", frames=[str(f) for f in range(len(clouds))],
+                             min_frames=tc.min_hits, title=f"{c['tracks']} heads tracked, "
+                             f"{c['heads']} in the frames")
+    print(f"map of the tracked heads along the row: {png}")
 
 
 def _demo_detect(clouds, rows, preset):
@@ -230,7 +281,9 @@ def cmd_bench(args) -> int:
           f"chain = filter+normals+edges+OES+VFH, chain_vmap_fps = frames/s of "
           f"vmap(chain) over {args.batch} frames; detect_* = the whole detector with the "
           f"default models (filter 0.84 m), detect_oes_vmap_fps over {args.batch} frames; "
-          f"cnn_w8_* = the width-8 CNN (random weights)")
+          f"cnn_w8_* = the width-8 CNN (random weights); track_* = one tracker step with 8 "
+          f"tracks x 100 particles alive, its filter part, that part as a loop over tracks, "
+          f"and their ratio")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -255,7 +308,9 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
     out = {}
     if "cnn" in methods:
         out.update(_bench_cnn(xyz, repeats=repeats))
-    for method in (m for m in methods if m != "cnn"):
+    if "track" in methods:
+        out.update(_bench_track(xyz, repeats=repeats))
+    for method in (m for m in methods if m not in ("cnn", "track")):
         model, config = default_model(method)
         out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
                                             repeats=repeats)
@@ -287,6 +342,22 @@ def _bench_cnn(xyz, *, repeats: int) -> dict:
     return {"cnn_w8_network": median_ms(net, params, x, repeats=repeats),
             "detect_cnn_w8": median_ms(lambda c: cnn_detect(c, model, config), xyz,
                                        repeats=repeats)}
+
+
+def _bench_track(xyz, *, repeats: int) -> dict:
+    """One tracker step with 8 tracks x 100 particles alive (the thesis's typical frame),
+    on this frame's default-OES observation and detections; and the filter part (motion,
+    VFH weights, resampling) against a Python loop over the 8 tracks."""
+    from broccoli_jax.detect import default_model
+    from broccoli_jax.evaluate.timing import tracker_times
+    from broccoli_jax.track import TrackerConfig, detect_and_observe
+
+    model, config = default_model("oes")
+    obs, meas = detect_and_observe(xyz, model, config)
+    t = tracker_times(obs, meas, config=TrackerConfig(capacity=8, particles=100),
+                      repeats=repeats)
+    return {"track_step_8x100": t["step"], "track_filter_8x100": t["filter"],
+            "track_filter_loop_8x100": t["filter_loop"], "track_loop_ratio": t["loop_ratio"]}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -331,9 +402,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--render-frames", type=int, default=300)
     s.add_argument("--render-repeats", type=int, default=3)
     s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
-    s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn"],
-                   choices=("oes", "fec", "eac", "orgs", "cnn"),
-                   help="detectors to time (cnn: width 8, random weights)")
+    s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn", "track"],
+                   choices=("oes", "fec", "eac", "orgs", "cnn", "track"),
+                   help="detectors to time (cnn: width 8, random weights) and the tracker")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)
@@ -341,6 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     from broccoli_jax.cli.detector import add_commands
 
     add_commands(sub)
+    from broccoli_jax.cli.tracker import add_track_command
+
+    add_track_command(sub)
     return p
 
 

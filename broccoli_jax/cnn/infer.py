@@ -28,10 +28,8 @@ from flax import struct, traverse_util
 from broccoli_jax.classify.svm import ModelError, read_model_file, write_model_file
 from broccoli_jax.cnn.model import CNNConfig, SegNet, cnn_input, pad_to_multiple
 from broccoli_jax.describe.vfh import vfh
-from broccoli_jax.detect.pipeline import Detections, _xyz, vfh_features
+from broccoli_jax.detect.pipeline import Detections, _xyz, filtered_surface, vfh_features
 from broccoli_jax.detect.size import segment_sizes
-from broccoli_jax.geometry.filter import sphere_filter
-from broccoli_jax.geometry.surface import normals
 from broccoli_jax.segment.propagate import label_components
 from broccoli_jax.segment.table import segment_table
 
@@ -115,11 +113,7 @@ class CNNModel:
 
 def surface_input(xyz, *, config: CNNDetectorConfig):
     """(filtered xyz, normals, f32[H, W, 6] network input) of one frame."""
-    if config.filter_radius is not None:
-        xyz = sphere_filter(xyz, config.filter_radius)
-    surf = normals(xyz, method=config.normals_method,
-                   max_depth_change_factor=config.max_depth_change_factor,
-                   smoothing_size=config.smoothing_size)
+    xyz, surf = filtered_surface(xyz, config=config)
     return xyz, surf.normals, cnn_input(xyz, surf.normals)
 
 

@@ -20,8 +20,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["vfh", "chi_square", "VFH_SIZE", "BLOCKS"]
+__all__ = ["vfh", "vfh_points", "chi_square", "VFH_SIZE", "BLOCKS"]
 
 VFH_SIZE = 308
 BLOCKS = {"f1": slice(0, 45), "f2": slice(45, 90), "f3": slice(90, 135), "f4": slice(135, 180),
@@ -31,25 +32,33 @@ BLOCKS = {"f1": slice(0, 45), "f2": slice(45, 90), "f3": slice(90, 135), "f4": s
 def _pair_features(c, nc, p, n):
     """PCL's computePairFeatures between (c, nc) and (p, n); all f32[..., 3].
 
-    Returns (f1, f2, f3, f4, ok) where ok is False where PCL skips the pair.
+    Returns (f1, f2, f3, f4, ok) where ok is False where PCL skips the pair. Written on
+    the x, y, z components separately: a trailing axis of 3 does not vectorise.
     """
-    dp = p - c
-    f4 = jnp.linalg.norm(dp, axis=-1)
+    cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
+    mx, my, mz = nc[..., 0], nc[..., 1], nc[..., 2]
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    dx, dy, dz = p[..., 0] - cx, p[..., 1] - cy, p[..., 2] - cz
+    f4 = jnp.sqrt(dx * dx + dy * dy + dz * dz)
     safe4 = jnp.where(f4 > 0, f4, 1.0)
-    angle1 = jnp.sum(nc * dp, -1) / safe4
-    angle2 = jnp.sum(n * dp, -1) / safe4
+    angle1 = (mx * dx + my * dy + mz * dz) / safe4
+    angle2 = (nx * dx + ny * dy + nz * dz) / safe4
+    # PCL: acos|angle1| > acos|angle2|; acos is decreasing on [0, 1], so compare the
+    # clipped cosines instead (the same test, without two arccos per point).
+    swap = jnp.minimum(jnp.abs(angle1), 1.0) < jnp.minimum(jnp.abs(angle2), 1.0)
     # Use as the frame's origin the one whose normal is more aligned with the line.
-    swap = jnp.arccos(jnp.clip(jnp.abs(angle1), 0, 1)) > jnp.arccos(jnp.clip(jnp.abs(angle2), 0, 1))
-    u = jnp.where(swap[..., None], n, nc)
-    other = jnp.where(swap[..., None], nc, n)
-    dp = jnp.where(swap[..., None], -dp, dp)
+    ux, uy, uz = (jnp.where(swap, a, b) for a, b in ((nx, mx), (ny, my), (nz, mz)))
+    ox, oy, oz = (jnp.where(swap, a, b) for a, b in ((mx, nx), (my, ny), (mz, nz)))
+    sign = jnp.where(swap, -1.0, 1.0)
+    dx, dy, dz = sign * dx, sign * dy, sign * dz
     f3 = jnp.where(swap, -angle2, angle1)
-    v = jnp.cross(dp, u)
-    v_norm = jnp.linalg.norm(v, axis=-1)
-    v = v / jnp.where(v_norm > 0, v_norm, 1.0)[..., None]
-    w = jnp.cross(u, v)
-    f2 = jnp.sum(v * other, -1)
-    f1 = jnp.arctan2(jnp.sum(w * other, -1), jnp.sum(u * other, -1))
+    vx, vy, vz = dy * uz - dz * uy, dz * ux - dx * uz, dx * uy - dy * ux
+    v_norm = jnp.sqrt(vx * vx + vy * vy + vz * vz)
+    inv = 1.0 / jnp.where(v_norm > 0, v_norm, 1.0)
+    vx, vy, vz = vx * inv, vy * inv, vz * inv
+    wx, wy, wz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    f2 = vx * ox + vy * oy + vz * oz
+    f1 = jnp.arctan2(wx * ox + wy * oy + wz * oz, ux * ox + uy * oy + uz * oz)
     return f1, f2, f3, f4, (f4 > 0) & (v_norm > 0)
 
 
@@ -93,6 +102,17 @@ def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
     centroid = jax.ops.segment_sum(p0, seg, num_segments=k1) / jnp.maximum(n, 1)[:, None]
     mean_normal = jax.ops.segment_sum(n0, seg, num_segments=k1) / jnp.maximum(n, 1)[:, None]
 
+    incr_f = jnp.where(n > 1, 100.0 / jnp.maximum(n - 1, 1), 0.0)
+    incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)
+    return _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, k1,
+                      viewpoint=viewpoint, pcl_regression=pcl_regression,
+                      pcl_viewpoint=pcl_viewpoint)[:capacity]
+
+
+def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, *, viewpoint,
+               pcl_regression, pcl_viewpoint):
+    """f32[rows, 308]: point i (p0[i], n0[i], counted where use[i]) adds to row seg[i],
+    paired with that row's centroid and mean normal, by that row's increments."""
     c, nc = centroid[seg], mean_normal[seg]
     f1, f2, f3, _, ok = _pair_features(c, nc, p0, n0)
     ok = ok & use
@@ -104,18 +124,51 @@ def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
     vp = jnp.asarray(viewpoint, jnp.float32) - centroid
     norm2 = jnp.sum(vp * vp, -1, keepdims=True) + (1.0 if pcl_viewpoint else 0.0)
     vp = vp / jnp.sqrt(jnp.maximum(norm2, 1e-24))
-    alpha = (jnp.sum(n0 * vp[seg], -1) + 1.0) * 0.5
+    vs = vp[seg]
+    alpha = (n0[:, 0] * vs[:, 0] + n0[:, 1] * vs[:, 1] + n0[:, 2] * vs[:, 2] + 1.0) * 0.5
     bv = _bin(alpha, 128)
+    inc_f = jnp.where(ok, incr_f[seg], 0.0)
+    # One scatter into the flattened table: the four blocks never share a bin.
+    flat = seg[:, None] * VFH_SIZE + jnp.stack([b1, 45 + b2, 90 + b3, 180 + bv], -1)
+    vals = jnp.stack([inc_f, inc_f, inc_f, jnp.where(use, incr_v[seg], 0.0)], -1)
+    hist = jnp.zeros(rows * VFH_SIZE, jnp.float32).at[flat.ravel()].add(vals.ravel())
+    return hist.reshape(rows, VFH_SIZE)
 
-    incr_f = jnp.where(n > 1, 100.0 / jnp.maximum(n - 1, 1), 0.0)[seg]
-    incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)[seg]
-    hist = jnp.zeros((k1, VFH_SIZE), jnp.float32)
-    rows = seg
-    hist = hist.at[rows, b1].add(jnp.where(ok, incr_f, 0.0))
-    hist = hist.at[rows, 45 + b2].add(jnp.where(ok, incr_f, 0.0))
-    hist = hist.at[rows, 90 + b3].add(jnp.where(ok, incr_f, 0.0))
-    hist = hist.at[rows, 180 + bv].add(jnp.where(use, incr_v, 0.0))
-    return hist[:capacity]
+
+@functools.partial(jax.jit, static_argnames=("pcl_regression", "pcl_viewpoint"))
+def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression: bool = False,
+               pcl_viewpoint: bool = True):
+    """VFH signatures of many small point sets of equal size at once (e.g. the windows of
+    a tracker's particles): the same histogram as ``vfh`` gives a segment of those points.
+
+    Args:
+      xyz, normals: f32[..., N, 3] points (metres) and unit normals of each set.
+      mask: bool[..., N] which of the N points belong to the set (points or normals that
+        are not finite are left out as well).
+      viewpoint, pcl_regression, pcl_viewpoint: as for ``vfh``.
+
+    Returns:
+      f32[..., 308]; zero for sets with fewer than two points.
+    """
+    xyz = jnp.asarray(xyz, jnp.float32)
+    nrm = jnp.asarray(normals, jnp.float32)
+    batch, n_pts = xyz.shape[:-2], xyz.shape[-2]
+    rows = max(int(np.prod(batch)), 1)
+    xyz, nrm = xyz.reshape(rows, n_pts, 3), nrm.reshape(rows, n_pts, 3)
+    use = (jnp.asarray(mask, bool).reshape(rows, n_pts) & jnp.isfinite(nrm).all(-1)
+           & jnp.isfinite(xyz).all(-1))
+    p0 = jnp.where(use[..., None], xyz, 0.0)
+    n0 = jnp.where(use[..., None], nrm, 0.0)
+    n = use.sum(-1).astype(jnp.float32)
+    centroid = p0.sum(-2) / jnp.maximum(n, 1)[:, None]
+    mean_normal = n0.sum(-2) / jnp.maximum(n, 1)[:, None]
+    seg = jnp.repeat(jnp.arange(rows), n_pts)
+    incr_f = jnp.where(n > 1, 100.0 / jnp.maximum(n - 1, 1), 0.0)
+    incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)
+    hist = _histogram(centroid, mean_normal, incr_f, incr_v, p0.reshape(-1, 3),
+                      n0.reshape(-1, 3), use.ravel(), seg, rows, viewpoint=viewpoint,
+                      pcl_regression=pcl_regression, pcl_viewpoint=pcl_viewpoint)
+    return hist.reshape(batch + (VFH_SIZE,))
 
 
 def chi_square(a, b):

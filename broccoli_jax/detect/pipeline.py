@@ -26,7 +26,7 @@ from broccoli_jax.segment.edges import organized_edges
 from broccoli_jax.segment.table import Segments, segment_table
 from broccoli_jax.types import Cloud
 
-__all__ = ["Detections", "Candidates", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
+__all__ = ["Detections", "Candidates", "filtered_surface", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
            "candidates", "detect", "score_candidates"]
 
 # The thesis's 263 used VFH bins (f1, f2, f3, viewpoint; the distance block is off),
@@ -96,14 +96,21 @@ def _xyz(cloud):
     return xyz
 
 
-def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidates:
-    """Filter, normals, clustering, segment table and VFH features of one frame."""
+def filtered_surface(cloud, *, config):
+    """(xyz after the config's sphere filter, its Surface): the first two stages, as
+    every detector and the tracker's observation model read them. ``config`` is any
+    config with the filter and normals fields (DetectorConfig, CNNDetectorConfig)."""
     xyz = _xyz(cloud)
     if config.filter_radius is not None:
         xyz = sphere_filter(xyz, config.filter_radius)
-    surf = normals(xyz, method=config.normals_method,
-                   max_depth_change_factor=config.max_depth_change_factor,
-                   smoothing_size=config.smoothing_size)
+    return xyz, normals(xyz, method=config.normals_method,
+                        max_depth_change_factor=config.max_depth_change_factor,
+                        smoothing_size=config.smoothing_size)
+
+
+def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidates:
+    """Filter, normals, clustering, segment table and VFH features of one frame."""
+    xyz, surf = filtered_surface(cloud, config=config)
     cc = config.cluster
     edges = organized_edges(xyz, surf.normals) if cc.method == "oes" else None
     label = cluster_labels(xyz, surf.normals, surf.curvature, edges, config=cc)

@@ -157,6 +157,9 @@ class CandidateSet:
       ignored: bool[F, K] candidates on an instance too small to count.
       n_gt: i32[F] counted instances per frame.
       method: the clustering.
+      bbox: i32[F, K, 4] image boxes (row0, col0, row1, col1) and centroid: f32[F, K, 3]
+        metres, of each candidate; None in sets saved before they were kept. The
+        tracker's experiments read them.
     """
 
     features: np.ndarray
@@ -165,31 +168,40 @@ class CandidateSet:
     ignored: np.ndarray
     n_gt: np.ndarray
     method: str
+    bbox: np.ndarray | None = None
+    centroid: np.ndarray | None = None
+
+    _FIELDS = ("features", "valid", "iou", "ignored", "n_gt")
+    _OPTIONAL = ("bbox", "centroid")
 
     def take(self, frames) -> CandidateSet:
         """The subset of frames (indices)."""
         idx = np.asarray(frames)
-        return CandidateSet(self.features[idx], self.valid[idx], self.iou[idx],
-                            self.ignored[idx], self.n_gt[idx], self.method)
+        opt = {k: None if getattr(self, k) is None else getattr(self, k)[idx]
+               for k in self._OPTIONAL}
+        return CandidateSet(*(getattr(self, f)[idx] for f in self._FIELDS), self.method, **opt)
 
     @staticmethod
     def concat(sets) -> CandidateSet:
         sets = list(sets)
         if len({s.method for s in sets}) != 1:
             raise ValueError("candidate sets of different methods")
-        return CandidateSet(*(np.concatenate([getattr(s, f) for s in sets]) for f in
-                              ("features", "valid", "iou", "ignored", "n_gt")), sets[0].method)
+        opt = {k: None if any(getattr(s, k) is None for s in sets)
+               else np.concatenate([getattr(s, k) for s in sets]) for k in CandidateSet._OPTIONAL}
+        return CandidateSet(*(np.concatenate([getattr(s, f) for s in sets])
+                              for f in CandidateSet._FIELDS), sets[0].method, **opt)
 
     def save(self, path) -> None:
         with atomic_write(path) as f:
-            np.savez_compressed(f, features=self.features, valid=self.valid, iou=self.iou,
-                                ignored=self.ignored, n_gt=self.n_gt, method=np.array(self.method))
+            arrays = {k: getattr(self, k) for k in self._FIELDS + self._OPTIONAL
+                      if getattr(self, k) is not None}
+            np.savez_compressed(f, method=np.array(self.method), **arrays)
 
     @staticmethod
     def load(path) -> CandidateSet:
         with np.load(path, allow_pickle=False) as z:
-            return CandidateSet(z["features"], z["valid"], z["iou"], z["ignored"], z["n_gt"],
-                                str(z["method"]))
+            opt = {k: z[k] if k in z.files else None for k in CandidateSet._OPTIONAL}
+            return CandidateSet(*(z[f] for f in CandidateSet._FIELDS), str(z["method"]), **opt)
 
 
 def _frame_candidates(cloud, *, config, scheme, min_gt_points):
@@ -198,7 +210,8 @@ def _frame_candidates(cloud, *, config, scheme, min_gt_points):
     iou, ignored, n_gt, _ = ground_truth_overlap(cand.segments.label, valid, cloud.label,
                                                  capacity=config.cluster.capacity,
                                                  scheme=scheme, min_gt_points=min_gt_points)
-    return cand.features, valid, iou, ignored, n_gt
+    return (cand.features, valid, iou, ignored, n_gt, cand.segments.bbox_px,
+            cand.segments.centroid)
 
 
 @functools.lru_cache(maxsize=8)
@@ -220,8 +233,8 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
         parts.append([o[:real] for o in jax.device_get(fn(stacked))])
     if not parts:
         raise ValueError("no frames")
-    cols = [np.concatenate([p[i] for p in parts]) for i in range(5)]
-    return CandidateSet(*cols, method=config.method)
+    cols = [np.concatenate([p[i] for p in parts]) for i in range(7)]
+    return CandidateSet(*cols[:5], method=config.method, bbox=cols[5], centroid=cols[6])
 
 
 @jax.jit

@@ -8,7 +8,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-__all__ = ["median_ms", "kernel_stages", "stage_times"]
+__all__ = ["median_ms", "kernel_stages", "stage_times", "populated_tracks", "tracker_times"]
 
 
 def median_ms(fn, *args, repeats: int = 7, warmup: int = 2) -> float:
@@ -87,4 +87,55 @@ def stage_times(xyz, *, repeats: int = 7, capacity: int = 32) -> dict:
         else:
             args = (xyz,)
         out[name] = median_ms(fn, *args, repeats=repeats)
+    return out
+
+
+def populated_tracks(key, obs, *, config, box: float = 60.0):
+    """A track table with every slot alive, boxes of ``box`` px spread over the frame and
+    references read from the frame: a frame's worth of tracks to time the step on."""
+    from broccoli_jax.track import tracker_init, window_features
+
+    t, p = config.capacity, config.particles
+    h, w = obs.xyz.shape[:2]
+    k1, k2 = jax.random.split(key)
+    corner = jax.random.uniform(k1, (t, 2)) * jnp.asarray([h - box, w - box])
+    boxes = jnp.concatenate([corner, corner + box - 1], -1)
+    ref, _ = window_features(obs.xyz, obs.normals, boxes, samples=config.samples,
+                             viewpoint=config.viewpoint)
+    parts = jnp.concatenate([jnp.broadcast_to(boxes[:, None], (t, p, 4)),
+                             jnp.broadcast_to(jnp.asarray(config.velocity), (t, p, 2))], -1)
+    parts = parts + jax.random.normal(k2, parts.shape) * jnp.asarray([2.0] * 4 + [0.5] * 2)
+    tr = tracker_init(config)
+    return tr.replace(particles=parts, estimate=boxes, reference=ref,
+                      alive=jnp.ones(t, bool), hits=jnp.full(t, 5, jnp.int32),
+                      id=jnp.arange(t, dtype=jnp.int32), next_id=jnp.asarray(t, jnp.int32))
+
+
+def tracker_times(obs, meas, *, config, repeats: int = 5, loop: bool = True) -> dict:
+    """Median ms of one compiled ``tracker_step`` with every slot of ``config`` alive
+    (VFH likelihood, association, births and deletions included) and, with ``loop``, of
+    the same filter part (motion, weights, best particle, resampling) written as a
+    Python loop over tracks, each track one compiled call: {"step", "filter",
+    "filter_loop", "loop_ratio"}."""
+    import functools
+
+    from broccoli_jax.track import tracker_step
+    from broccoli_jax.track.tracker import _predict
+
+    tracks = populated_tracks(jax.random.key(0), obs, config=config)
+    step = jax.jit(functools.partial(tracker_step, config=config))
+    out = {"step": median_ms(step, jax.random.key(1), tracks, obs, meas, repeats=repeats)}
+    one = config.replace(capacity=1)
+    pred_all = jax.jit(lambda k, tr, o: _predict(k, tr, o, config))
+    out["filter"] = median_ms(pred_all, jax.random.key(1), tracks, obs, repeats=repeats)
+    if loop:
+        pred_one = jax.jit(lambda k, tr, o: _predict(k, tr, o, one))
+        singles = [jax.tree.map(lambda x, j=j: x[j:j + 1] if jnp.ndim(x) else x, tracks)
+                   for j in range(config.capacity)]
+
+        def looped(key, o):
+            return [pred_one(jax.random.fold_in(key, j), s, o) for j, s in enumerate(singles)]
+
+        out["filter_loop"] = median_ms(looped, jax.random.key(1), obs, repeats=repeats)
+        out["loop_ratio"] = out["filter_loop"] / out["filter"]
     return out

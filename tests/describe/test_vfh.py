@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from broccoli_jax import read_pcd
-from broccoli_jax.describe import BLOCKS, chi_square, vfh
+from broccoli_jax.describe import BLOCKS, chi_square, vfh, vfh_points
 
 FRAMES = [("test30", "mosd/test/test30.pcd"),
           ("milk_cartoon_all_small_clorox", "pcl_test/milk_cartoon_all_small_clorox.pcd")]
@@ -131,3 +131,30 @@ def test_compiles_once_and_vmaps():
     both = np.asarray(jax.vmap(run)(xyz, nrm, lab))
     for i in range(2):
         np.testing.assert_allclose(one[i], both[i], atol=1e-4)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_vfh_points_is_the_segment_vfh_of_each_set(seed):
+    """Batched equal-size sets (the tracker's windows) against the float64 loop and
+    against ``vfh`` of the same points labelled as one segment."""
+    rng = np.random.default_rng(seed)
+    b, n = 3, 40
+    xyz = (rng.normal(0, 0.03, (b, n, 3)) + [0, 0, 0.8]).astype(np.float32)
+    nrm = rng.normal(0, 0.3, (b, n, 3)) + [0, 0, -1.0]
+    nrm = (nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)).astype(np.float32)
+    mask = rng.random((b, n)) < 0.7
+    mask[2] = False
+    mask[2, 0] = True  # a set of one point gives zeros, as ``vfh`` does
+    nrm[0, 3] = np.nan
+    ours = np.asarray(vfh_points(xyz, nrm, mask))
+    assert ours.shape == (b, 308)
+    for i in range(b):
+        m = mask[i] & np.isfinite(nrm[i]).all(-1)
+        seg = np.asarray(vfh(xyz[i][None], nrm[i][None], m[None].astype(np.int32), capacity=1))[0]
+        np.testing.assert_allclose(ours[i], seg, atol=1e-3)
+        if m.sum() >= 2:
+            ref = reference_vfh(xyz[i][m].astype(np.float64), nrm[i][m].astype(np.float64))
+            assert l1(ours[i], ref) < 1e-3, i
+        else:
+            assert not ours[i].any()

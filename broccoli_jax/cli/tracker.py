@@ -1,0 +1,128 @@
+"""``broccoli-jax track``: detect-and-track (thesis chapter 5) over a folder of frames."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from broccoli_jax.cli._format import _table
+from broccoli_jax.io.atomic import atomic_write
+
+__all__ = ["add_track_command"]
+
+
+def _rows(stem: str, frame) -> list[dict]:
+    rows = []
+    for k in np.flatnonzero(frame.reported):
+        b = [round(float(v), 1) for v in frame.box[k]]
+        c = [None if not np.isfinite(v) else round(float(v), 4) for v in frame.centroid[k]]
+        rows.append({"frame": stem, "track_id": int(frame.id[k]), "bbox": b, "centroid": c,
+                     "confirmed": bool(frame.confirmed[k]),
+                     "velocity": [round(float(v), 2) for v in frame.velocity[k]]})
+    return rows
+
+
+def cmd_track(args) -> int:
+    import jax
+    from tqdm.auto import tqdm
+
+    from broccoli_jax.cli.detector import _Frames, _model_and_config
+    from broccoli_jax.evaluate.tracking import box_counts, frame_truth, tracking_summary
+    from broccoli_jax.plot.tracks import save_track_map_png
+    from broccoli_jax.track import TrackerConfig, track_frames
+
+    model, det_config, source = _model_and_config(args)
+    config = TrackerConfig(capacity=args.capacity, particles=args.particles,
+                           velocity=tuple(args.velocity))
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"{out}: exists and is not a folder")
+    frames = _Frames(args.input)
+    if not frames.paths:
+        raise FileNotFoundError(f"{args.input}: no .pcd frames")
+    stems, clouds_meta, truths, det_boxes = [], [], [], []
+    shape = None
+
+    def clouds():
+        nonlocal shape
+        for path, cloud in frames:
+            if shape is None:
+                shape = cloud.shape
+            elif cloud.shape != shape:
+                frames._skip(f"{path}: {cloud.shape[1]}x{cloud.shape[0]} frame in a "
+                             f"{shape[1]}x{shape[0]} sequence")
+                continue
+            stems.append(path.stem)
+            label = np.asarray(cloud.label)
+            clouds_meta.append(bool((label > 0).any()))
+            truths.append(frame_truth(label, min_gt_points=args.min_gt_points))
+            yield cloud
+
+    rows, outs = [], []
+    t0 = time.perf_counter()
+    stream = track_frames(jax.random.key(args.seed), clouds(), model,
+                          detector_config=det_config, config=config,
+                          detect_every=args.detect_every)
+    for frame, meas in tqdm(stream, total=len(frames.paths), desc="track", unit="frame",
+                            disable=args.quiet):
+        rows.extend(_rows(stems[len(outs)], frame))
+        outs.append(frame)
+        det_boxes.append(meas.box[meas.valid])
+    seconds = time.perf_counter() - t0
+    if not outs:
+        raise ValueError(f"{args.input}: no readable frames ({frames.summary()})")
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out / "tracks.jsonl") as f:
+        f.write("".join(json.dumps(r) + "\n" for r in rows).encode())
+    confirmed_ids = {r["track_id"] for r in rows if r["confirmed"]}
+    counted = {k for k in confirmed_ids
+               if sum(r["track_id"] == k and r["confirmed"] for r in rows) >= config.min_hits}
+    png = save_track_map_png([r for r in rows if r["track_id"] in counted], out / "tracks.png",
+                             frames=stems, title=f"{len(counted)} heads tracked "
+                             f"({len(stems)} frames)")
+    print(f"tracked {len(stems)} frames ({frames.summary()}) with {source} "
+          f"({det_config.method}), {config.particles} particles per track, detector every "
+          f"{args.detect_every} frame(s): {1e3 * seconds / len(stems):.0f} ms per frame "
+          f"including compilation")
+    print(f"{len(counted)} heads counted (tracks confirmed at least {config.min_hits} times)")
+    print(f"wrote {out / 'tracks.jsonl'} ({len(rows)} lines) and {png}")
+    if any(clouds_meta):
+        stacked = jax.tree.map(lambda *x: np.stack(x), *outs)
+        s = tracking_summary(stacked, truths, min_hits=config.min_hits)
+        d = box_counts(det_boxes, truths)
+        every = f" (on the {len(range(0, len(stems), args.detect_every))} frames it ran)" \
+            if args.detect_every > 1 else ""
+        print(f"\nagainst the frames' labels (heads of >= {args.min_gt_points} points, box "
+              f"IoU >= 0.5):")
+        print(_table([
+            {"": f"detector alone{every}", "P": d.precision, "R": d.recall, "F1": d.f1,
+             "MOTA": "", "IDF1": "", "ID switches": ""},
+            {"": "with the filter", "P": s["precision"], "R": s["recall"], "F1": s["f1"],
+             "MOTA": s["mota"], "IDF1": s["idf1"], "ID switches": int(s["num_switches"])}]))
+        c = s["count"]
+        print(f"count: {c['tracks']} tracks for {c['heads']} heads ({100 * c['error']:+.1f}%)")
+    return 0
+
+
+def add_track_command(sub: argparse._SubParsersAction) -> None:
+    from broccoli_jax.cli.detector import _common
+
+    s = sub.add_parser("track", help="detect and track heads along a folder of frames")
+    s.add_argument("input", help="a folder of organised PCD frames (time = name order)")
+    s.add_argument("--out", required=True, help="output folder (tracks.jsonl, tracks.png)")
+    s.add_argument("--particles", type=int, default=100, help="per track (thesis: 100)")
+    s.add_argument("--detect-every", type=int, default=1,
+                   help="run the detector every K-th frame; the filter predicts between")
+    s.add_argument("--capacity", type=int, default=32, help="most tracks at once")
+    s.add_argument("--velocity", type=float, nargs=2, default=(0.0, 0.0),
+                   metavar=("ROWS", "COLS"),
+                   help="px/frame the field moves before it is learned (default 0 0)")
+    s.add_argument("--min-gt-points", type=int, default=200,
+                   help="labelled heads smaller than this are not scored")
+    s.add_argument("--seed", type=int, default=0)
+    _common(s, model=True)
+    s.set_defaults(func=cmd_track)

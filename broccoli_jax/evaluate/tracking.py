@@ -1,0 +1,187 @@
+"""Tracking metrics: the thesis's per-frame box metric (§5.6.2), CLEAR-MOT and
+identity metrics (py-motmetrics), and the head count.
+
+On every frame, an output box is a true positive when it overlaps a ground-truth
+head's box by IoU >= 0.5 (one-to-one, by the Hungarian assignment on IoU); Pr, Rc and
+F1 are summed over frames. Heads smaller than ``min_gt_points`` are not counted:
+boxes on them are neither true nor false positives (as in the detection metrics).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+__all__ = ["FrameTruth", "frame_truth", "box_iou_np", "match_boxes", "TrackingCounts",
+           "box_counts", "mot_metrics", "count_heads", "tracking_summary"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameTruth:
+    """One frame's ground-truth heads: ids i64[G], boxes f32[G, 4] (row0, col0, row1,
+    col1 inclusive px), counted bool[G] (at least ``min_gt_points`` points)."""
+
+    ids: np.ndarray
+    boxes: np.ndarray
+    counted: np.ndarray
+
+
+def frame_truth(label, *, min_gt_points: int = 1) -> FrameTruth:
+    """Boxes of the instances of a label map i32[H, W] (0 = background)."""
+    label = np.asarray(label)
+    h, w = label.shape
+    flat = label.ravel()
+    keep = flat > 0
+    ids, inv, counts = np.unique(flat[keep], return_inverse=True, return_counts=True)
+    rows, cols = np.divmod(np.nonzero(keep)[0], w)
+    g = len(ids)
+    r0 = np.full(g, h, np.int64)
+    c0 = np.full(g, w, np.int64)
+    r1 = np.full(g, -1, np.int64)
+    c1 = np.full(g, -1, np.int64)
+    np.minimum.at(r0, inv, rows)
+    np.minimum.at(c0, inv, cols)
+    np.maximum.at(r1, inv, rows)
+    np.maximum.at(c1, inv, cols)
+    boxes = np.stack([r0, c0, r1, c1], -1).astype(np.float32).reshape(g, 4)
+    return FrameTruth(ids=ids.astype(np.int64), boxes=boxes, counted=counts >= min_gt_points)
+
+
+def box_iou_np(a, b):
+    """f32[N, 4] x f32[M, 4] -> f32[N, M] IoU of inclusive pixel boxes."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)[:, None]
+    b = np.asarray(b, np.float64).reshape(-1, 4)[None]
+    inter = (np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]) + 1, 0, None)
+             * np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]) + 1, 0,
+                       None))
+    area_a = (a[..., 2] - a[..., 0] + 1) * (a[..., 3] - a[..., 1] + 1)
+    area_b = (b[..., 2] - b[..., 0] + 1) * (b[..., 3] - b[..., 1] + 1)
+    union = area_a + area_b - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+def match_boxes(pred, truth: FrameTruth, *, iou: float = 0.5):
+    """One frame: (tp, fp, fn, pairs) with pairs i64[M, 2] (pred index, truth index).
+
+    Pairs come from the assignment maximising total IoU among pairs with IoU >= ``iou``;
+    predictions unmatched to a counted head but overlapping an uncounted one by
+    >= ``iou`` are ignored.
+    """
+    pred = np.asarray(pred, np.float32).reshape(-1, 4)
+    m = box_iou_np(pred, truth.boxes)
+    ok = m >= iou
+    score = np.where(ok & truth.counted[None], m, 0.0)
+    pairs = np.zeros((0, 2), np.int64)
+    if score.size:
+        r, c = linear_sum_assignment(-score)
+        good = score[r, c] > 0
+        pairs = np.stack([r[good], c[good]], -1)
+    matched = np.zeros(len(pred), bool)
+    matched[pairs[:, 0]] = True
+    ignored = ~matched & (ok & ~truth.counted[None]).any(1)
+    tp = int(matched.sum())
+    fp = int((~matched & ~ignored).sum())
+    fn = int(truth.counted.sum()) - tp
+    return tp, fp, fn, pairs
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingCounts:
+    tp: int
+    fp: int
+    fn: int
+
+    @property
+    def precision(self) -> float:
+        return self.tp / max(self.tp + self.fp, 1)
+
+    @property
+    def recall(self) -> float:
+        return self.tp / max(self.tp + self.fn, 1)
+
+    @property
+    def f1(self) -> float:
+        p, r = self.precision, self.recall
+        return 2 * p * r / (p + r) if p + r > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        return {"tp": self.tp, "fp": self.fp, "fn": self.fn, "precision": self.precision,
+                "recall": self.recall, "f1": self.f1}
+
+
+def box_counts(preds: Iterable, truths: Sequence[FrameTruth], *, iou: float = 0.5) -> TrackingCounts:
+    """Summed per-frame TP/FP/FN of box lists (f32[N_f, 4] per frame) against the truth."""
+    tp = fp = fn = 0
+    for p, t in zip(preds, truths, strict=True):
+        a, b, c, _ = match_boxes(p, t, iou=iou)
+        tp, fp, fn = tp + a, fp + b, fn + c
+    return TrackingCounts(tp, fp, fn)
+
+
+def mot_metrics(track_ids: Iterable, track_boxes: Iterable, truths: Sequence[FrameTruth], *,
+                iou: float = 0.5) -> dict:
+    """MOTA, MOTP, IDF1, identity switches and fragmentations (py-motmetrics), with
+    distance 1 - IoU and pairs below ``iou`` not allowed. Uncounted heads, and outputs
+    that overlap only them, are left out of every frame."""
+    import motmetrics as mm
+
+    acc = mm.MOTAccumulator(auto_id=True)
+    for ids, boxes, t in zip(track_ids, track_boxes, truths, strict=True):
+        boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
+        ids = np.asarray(ids).reshape(-1)
+        _, _, _, pairs = match_boxes(boxes, t, iou=iou)
+        m = box_iou_np(boxes, t.boxes)
+        on_ignored = (m >= iou) & ~t.counted[None]
+        drop = on_ignored.any(1)
+        drop[pairs[:, 0]] = False
+        keep_h = ~drop
+        # motmetrics' own iou_matrix needs numpy < 2; this is its rule on pixel boxes.
+        d = 1.0 - box_iou_np(t.boxes[t.counted], boxes[keep_h])
+        dist = np.where(d <= 1.0 - iou, d, np.nan)
+        acc.update(t.ids[t.counted].tolist(), ids[keep_h].tolist(), dist)
+    mh = mm.metrics.create()
+    names = ["mota", "motp", "idf1", "num_switches", "num_fragmentations", "mostly_tracked",
+             "num_unique_objects"]
+    s = mh.compute(acc, metrics=names, name="seq")
+    out = {k: float(s[k].iloc[0]) for k in names}
+    out["motp_iou"] = 1.0 - out.pop("motp") if np.isfinite(out["motp"]) else float("nan")
+    return out
+
+
+def count_heads(track_ids: Iterable, truths: Sequence[FrameTruth]) -> dict:
+    """Distinct output track ids against distinct counted heads of the sequence (the
+    yield count); ``error`` is (tracks - heads) / heads."""
+    tracks = set()
+    for ids in track_ids:
+        tracks.update(int(i) for i in np.asarray(ids).reshape(-1))
+    heads = set()
+    for t in truths:
+        heads.update(int(i) for i in t.ids[t.counted])
+    n_t, n_h = len(tracks), len(heads)
+    return {"tracks": n_t, "heads": n_h, "error": (n_t - n_h) / n_h if n_h else float("nan")}
+
+
+def tracking_summary(frames, truths: Sequence[FrameTruth], *, min_hits: int = 1,
+                     iou: float = 0.5) -> dict:
+    """Everything above for a tracker's output.
+
+    Args:
+      frames: a TrackFrame with [F, T, ...] numpy-convertible leaves (``run_sequence``).
+      truths: F FrameTruth.
+      min_hits: tracks counted as heads are those reported at least this many frames.
+    """
+    reported = np.asarray(frames.reported)
+    boxes = np.asarray(frames.box)
+    ids = np.asarray(frames.id)
+    per_boxes = [boxes[f][reported[f]] for f in range(len(truths))]
+    per_ids = [ids[f][reported[f]] for f in range(len(truths))]
+    counts = box_counts(per_boxes, truths, iou=iou)
+    out = counts.to_dict()
+    out.update(mot_metrics(per_ids, per_boxes, truths, iou=iou))
+    seen, n = np.unique(np.concatenate(per_ids) if per_ids else np.zeros(0, int),
+                        return_counts=True)
+    out["count"] = count_heads([seen[n >= min_hits]], truths)
+    return out

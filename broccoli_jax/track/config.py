@@ -1,0 +1,111 @@
+"""The tracker's parameters (thesis §5.5-5.6), one frozen, hashable dataclass."""
+
+from __future__ import annotations
+
+import dataclasses
+
+__all__ = ["TrackerConfig", "field_velocity_px"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerConfig:
+    """Static configuration of the detect-and-track filter (Algorithm 5.1).
+
+    Units are image pixels (rows, columns) and frames: the thesis moves particles in
+    the organised cloud's index space (eqs. 5.6-5.9).
+
+    Attributes:
+      capacity: T, the most tracks alive at once (slots of the track table).
+      particles: P, particles per track (thesis: 100).
+      velocity: (rows, cols) px/frame given to the first tracks, before any association
+        has measured the field's motion; ``field_velocity_px`` gives a synthetic
+        preset's. Later tracks start at the velocity learned from associations.
+      position_noise: std of epsilon in eqs. 5.6/5.8, px, added to each box corner.
+      velocity_noise: std of xi in eqs. 5.7/5.9, px/frame, added to each particle's
+        velocity every frame.
+      velocity_gain: on association, the fraction of the innovation (detection centre
+        minus predicted centre) added to the particles' velocity.
+      field_gain: how fast the field velocity (given to new tracks) follows the mean
+        velocity of the associated tracks.
+      gate: a detection may confirm a track when their box centres are at most
+        ``gate x sqrt(h w)`` of the detection's box apart.
+      max_misses: O_top, the track survival threshold: a track missed by the detector
+        on more than this many consecutive detection frames is deleted.
+      min_hits: a track is reported between detections once it has been confirmed this
+        many times; a newer (tentative) track is deleted at its first miss. 1 reports
+        every track (the thesis's plain rule).
+      birth_iou: a detection no track took starts a new track only if its box overlaps
+        every alive track's estimate by less than this IoU (no double tracks of a head).
+      likelihood_power: beta in w = (1 / (1 + chi^2))^beta; 1 is the thesis's eq. 5.10.
+        Larger values sharpen a weak appearance model (the ratio of the weights of a
+        well-placed and a displaced window is often only about 2 at beta = 1).
+      estimate: "best", the most likely particle k*_j (the thesis), or "mean", the
+        weighted mean of the particles (the posterior mean: less jitter).
+      samples: the observation model reads each particle's box on a samples x samples
+        grid of pixels (fixed shape, whatever the box size).
+      min_window_points: a particle whose window holds fewer valid points weighs 0.
+      min_visible: "near or beyond the border" (§5.6.1.1): a track whose estimated box
+        keeps less than this fraction of its area inside the frame's data (the bounding
+        box of the pixels with a return, which excludes a sensor's dead bands) is
+        deleted, and so is a track the detector did not confirm this frame once its box
+        crosses that border. Reported boxes are clipped to that region.
+      min_box: smallest box side a particle may shrink to, px.
+      chunk: None computes every particle's likelihood at once; an int computes that
+        many tracks at a time (``lax.map``), bounding memory for large T x P.
+      viewpoint: sensor position for the VFH viewpoint component, metres.
+    """
+
+    capacity: int = 32
+    particles: int = 100
+    velocity: tuple[float, float] = (0.0, 0.0)
+    position_noise: float = 3.0
+    velocity_noise: float = 1.0
+    velocity_gain: float = 0.5
+    field_gain: float = 0.5
+    gate: float = 1.0
+    max_misses: int = 2
+    min_hits: int = 2
+    birth_iou: float = 0.3
+    likelihood_power: float = 5.0
+    estimate: str = "mean"
+    samples: int = 12
+    min_window_points: int = 20
+    min_visible: float = 0.5
+    min_box: float = 8.0
+    chunk: int | None = None
+    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if self.capacity < 1 or self.particles < 1:
+            raise ValueError(f"capacity and particles must be >= 1, got {self.capacity}, "
+                             f"{self.particles}")
+        if self.samples < 2:
+            raise ValueError(f"samples must be >= 2, got {self.samples}")
+        if self.max_misses < 0 or self.min_hits < 1:
+            raise ValueError("max_misses must be >= 0 and min_hits >= 1")
+        if self.estimate not in ("best", "mean"):
+            raise ValueError(f"estimate must be 'best' or 'mean', got {self.estimate!r}")
+        if len(self.velocity) != 2:
+            raise ValueError(f"velocity is (rows, cols) px/frame, got {self.velocity}")
+        object.__setattr__(self, "velocity", tuple(float(v) for v in self.velocity))
+        object.__setattr__(self, "viewpoint", tuple(float(v) for v in self.viewpoint))
+
+    def replace(self, **changes) -> TrackerConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrackerConfig:
+        d = dict(d)
+        for k in ("velocity", "viewpoint"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+def field_velocity_px(preset, *, rows: int = 424) -> tuple[float, float]:
+    """(rows, cols) px/frame at which a synthetic preset's heads cross the image: the
+    travel per frame, (1 - overlap) of the view's height (thesis Table 3.1), in rows."""
+    return ((1.0 - preset.overlap) * rows, 0.0)

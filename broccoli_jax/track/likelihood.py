@@ -1,0 +1,87 @@
+"""The observation model (thesis eqs. 5.10-5.11): a particle's weight is
+1 / (1 + chi^2(VFH of the points in its box, the track's reference VFH)).
+
+Every box is read on the same fixed grid of samples x samples pixels, whatever its
+size, so the VFH of every particle of every track is one fixed-shape computation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from broccoli_jax.describe.vfh import chi_square, vfh_points
+from broccoli_jax.detect.pipeline import vfh_features
+
+__all__ = ["window_pixels", "window_features", "particle_weights", "window_centroid"]
+
+
+def window_pixels(box, shape, samples: int):
+    """Pixel grid of boxes: (rows i32[..., S*S], cols i32[..., S*S], inside bool[..., S*S]).
+
+    Sample (a, b) of box (r0, c0, r1, c1) is the pixel nearest to
+    (r0 + (a + 1/2) (r1 - r0 + 1) / S - 1/2, likewise for columns); samples off the
+    frame are clipped onto it and marked outside.
+    """
+    h, w = shape
+    box = jnp.asarray(box, jnp.float32)
+    t = (jnp.arange(samples, dtype=jnp.float32) + 0.5) / samples
+    r = box[..., 0:1] + t * (box[..., 2:3] - box[..., 0:1] + 1.0) - 0.5
+    c = box[..., 1:2] + t * (box[..., 3:4] - box[..., 1:2] + 1.0) - 0.5
+    r, c = jnp.round(r).astype(jnp.int32), jnp.round(c).astype(jnp.int32)
+    rr = jnp.broadcast_to(r[..., :, None], r.shape + (samples,))
+    cc = jnp.broadcast_to(c[..., None, :], c.shape[:-1] + (samples, samples))
+    rr, cc = rr.reshape(rr.shape[:-2] + (-1,)), cc.reshape(cc.shape[:-2] + (-1,))
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+    return jnp.clip(rr, 0, h - 1), jnp.clip(cc, 0, w - 1), inside
+
+
+def _window(xyz, normals, box, samples):
+    xyz, normals = jnp.asarray(xyz, jnp.float32), jnp.asarray(normals, jnp.float32)
+    rr, cc, inside = window_pixels(box, xyz.shape[:2], samples)
+    p, n = xyz[rr, cc], normals[rr, cc]
+    ok = inside & jnp.isfinite(p).all(-1) & jnp.isfinite(n).all(-1)
+    return p, n, ok
+
+
+def window_features(xyz, normals, box, *, samples: int, viewpoint=(0.0, 0.0, 0.0)):
+    """VFH features (the detector's 263) of the points sampled in boxes f32[..., 4].
+
+    Returns (f32[..., 263], i32[...] number of valid points read)."""
+    p, n, ok = _window(xyz, normals, box, samples)
+    sig = vfh_points(p, n, ok, viewpoint=viewpoint)
+    return vfh_features(sig), ok.sum(-1)
+
+
+def window_centroid(xyz, box, *, samples: int):
+    """f32[..., 3] mean of the valid points sampled in boxes (NaN if none), metres."""
+    xyz = jnp.asarray(xyz, jnp.float32)
+    rr, cc, inside = window_pixels(box, xyz.shape[:2], samples)
+    p = xyz[rr, cc]
+    ok = inside & jnp.isfinite(p).all(-1)
+    s = jnp.where(ok[..., None], p, 0.0).sum(-2)
+    n = ok.sum(-1)[..., None]
+    return jnp.where(n > 0, s / jnp.maximum(n, 1), jnp.nan)
+
+
+def particle_weights(xyz, normals, boxes, reference, *, samples: int, min_points: int,
+                     power: float = 1.0, viewpoint=(0.0, 0.0, 0.0), chunk: int | None = None):
+    """Eq. 5.10 for every particle: f32[T, P] = 1 / (1 + chi^2(H_particle, H_ref)).
+
+    Args:
+      xyz, normals: f32[H, W, 3] the frame (metres; unit normals).
+      boxes: f32[T, P, 4] particle boxes. reference: f32[T, 263] each track's H_r.
+      chunk: None for all tracks at once, else tracks per ``lax.map`` batch.
+
+    Particles whose window holds fewer than ``min_points`` valid points weigh 0;
+    ``power`` raises every weight to that power (1 = eq. 5.10).
+    """
+    def one(args):
+        b, ref = args
+        feat, count = window_features(xyz, normals, b, samples=samples, viewpoint=viewpoint)
+        w = (1.0 + chi_square(feat, ref[None])) ** -power
+        return jnp.where(count >= min_points, w, 0.0)
+
+    if chunk is None:
+        return jax.vmap(one)((boxes, reference))
+    return jax.lax.map(one, (boxes, reference), batch_size=chunk)

@@ -1,0 +1,118 @@
+"""The tracker's state and what it reads and writes each frame: fixed-shape pytrees.
+
+Boxes are f32 ``(row0, col0, row1, col1)``, inclusive image-pixel coordinates (the
+thesis's pair of point indices, eq. 5.6-5.9, written as rows and columns).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from flax import struct
+
+__all__ = ["Tracks", "Observation", "Measurements", "TrackFrame", "STATE"]
+
+# A particle: its box (4) and its velocity (rows, cols) in px/frame (2).
+STATE = 6
+
+
+@struct.dataclass
+class Tracks:
+    """The table of tracks (capacity T, P particles each).
+
+    Attributes:
+      particles: f32[T, P, 6] box (row0, col0, row1, col1) and velocity (drow, dcol).
+      weights: f32[T, P] normalised importance weights of the last frame (eq. 5.10).
+      estimate: f32[T, 4] the track's box: the confirming detection's, else the most
+        likely particle's (k*_j).
+      reference: f32[T, 263] the appearance model H_r: VFH features of the window of
+        the last confirming detection's box.
+      misses: i32[T] O_j, detection frames since the last confirmation.
+      hits: i32[T] confirmations so far (the birth counts as one).
+      age: i32[T] frames since birth.
+      id: i32[T] stable identity, -1 in free slots.
+      alive: bool[T] the slot holds a track.
+      next_id: i32[] the id the next new track gets.
+      field_velocity: f32[2] px/frame given to new tracks, learned from associations.
+    """
+
+    particles: jnp.ndarray
+    weights: jnp.ndarray
+    estimate: jnp.ndarray
+    reference: jnp.ndarray
+    misses: jnp.ndarray
+    hits: jnp.ndarray
+    age: jnp.ndarray
+    id: jnp.ndarray
+    alive: jnp.ndarray
+    next_id: jnp.ndarray
+    field_velocity: jnp.ndarray
+
+    @property
+    def velocity(self):
+        """f32[T, 2] the weighted mean velocity of each track's particles, px/frame."""
+        return jnp.sum(self.weights[..., None] * self.particles[..., 4:], -2)
+
+
+@struct.dataclass
+class Observation:
+    """What the observation model reads from a frame: f32[H, W, 3] points (metres, NaN
+    = no return, after the detector's filter) and unit normals (NaN = undefined)."""
+
+    xyz: jnp.ndarray
+    normals: jnp.ndarray
+
+
+@struct.dataclass
+class Measurements:
+    """A frame's detections as the tracker sees them (capacity K; any detector).
+
+    Attributes:
+      box: f32[K, 4] detection boxes (row0, col0, row1, col1), inclusive px.
+      centroid: f32[K, 3] metres.
+      valid: bool[K] rows that are detections.
+      detected: bool[] the detector ran on this frame; False between detections (the
+        filter only predicts, and misses are not counted).
+    """
+
+    box: jnp.ndarray
+    centroid: jnp.ndarray
+    valid: jnp.ndarray
+    detected: jnp.ndarray
+
+    @classmethod
+    def from_detections(cls, det, *, detected=True) -> Measurements:
+        """From a ``Detections`` (SVM or CNN): its positive rows."""
+        return cls(box=jnp.asarray(det.bbox_px, jnp.float32),
+                   centroid=jnp.asarray(det.centroid, jnp.float32),
+                   valid=jnp.asarray(det.positive, bool) & jnp.asarray(detected, bool),
+                   detected=jnp.asarray(detected, bool))
+
+    @classmethod
+    def empty(cls, capacity: int) -> Measurements:
+        """No detector output (a frame between detections)."""
+        return cls(box=jnp.zeros((capacity, 4), jnp.float32),
+                   centroid=jnp.zeros((capacity, 3), jnp.float32),
+                   valid=jnp.zeros(capacity, bool), detected=jnp.asarray(False))
+
+
+@struct.dataclass
+class TrackFrame:
+    """What the tracker reports for one frame, per slot (capacity T).
+
+    Attributes:
+      box: f32[T, 4] the estimate, clipped to the frame.
+      centroid: f32[T, 3] metres: the detection's, else the mean of the window's points.
+      velocity: f32[T, 2] px/frame.
+      id: i32[T]; alive: bool[T].
+      confirmed: bool[T] a detection confirmed the track this frame (or started it).
+      reported: bool[T] the track is an output of the filter this frame: confirmed, or
+        alive with at least ``min_hits`` confirmations.
+    """
+
+    box: jnp.ndarray
+    centroid: jnp.ndarray
+    velocity: jnp.ndarray
+    id: jnp.ndarray
+    alive: jnp.ndarray
+    confirmed: jnp.ndarray
+    reported: jnp.ndarray

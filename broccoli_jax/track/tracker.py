@@ -1,0 +1,206 @@
+"""The detect-and-track filter of thesis Algorithm 5.1 as one compiled step over every
+track and particle at once, and a ``lax.scan`` of it over a sequence."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from broccoli_jax.detect.pipeline import FEATURES
+from broccoli_jax.track.association import box_centre, box_iou, greedy_assign
+from broccoli_jax.track.config import TrackerConfig
+from broccoli_jax.track.likelihood import particle_weights, window_centroid, window_features
+from broccoli_jax.track.particles import normalise, propagate, systematic_resample
+from broccoli_jax.track.state import STATE, Measurements, Observation, TrackFrame, Tracks
+
+__all__ = ["tracker_init", "tracker_step", "run_sequence", "data_region"]
+
+
+def tracker_init(config: TrackerConfig = TrackerConfig()) -> Tracks:
+    """An empty track table of ``config.capacity`` slots."""
+    t, p = config.capacity, config.particles
+    return Tracks(
+        particles=jnp.zeros((t, p, STATE), jnp.float32),
+        weights=jnp.full((t, p), 1.0 / p, jnp.float32),
+        estimate=jnp.zeros((t, 4), jnp.float32),
+        reference=jnp.zeros((t, FEATURES), jnp.float32),
+        misses=jnp.zeros(t, jnp.int32), hits=jnp.zeros(t, jnp.int32),
+        age=jnp.zeros(t, jnp.int32), id=jnp.full(t, -1, jnp.int32),
+        alive=jnp.zeros(t, bool), next_id=jnp.asarray(0, jnp.int32),
+        field_velocity=jnp.asarray(config.velocity, jnp.float32))
+
+
+def data_region(xyz):
+    """f32[4] (row0, col0, row1, col1): the bounding box of the pixels with a return
+    (the whole frame if there are none)."""
+    ok = jnp.isfinite(xyz).all(-1)
+    h, w = ok.shape
+
+    def span(any_, n):
+        idx = jnp.arange(n)
+        lo = jnp.min(jnp.where(any_, idx, n))
+        hi = jnp.max(jnp.where(any_, idx, -1))
+        return jnp.where(any_.any(), lo, 0), jnp.where(any_.any(), hi, n - 1)
+
+    r0, r1 = span(ok.any(1), h)
+    c0, c1 = span(ok.any(0), w)
+    return jnp.stack([r0, c0, r1, c1]).astype(jnp.float32)
+
+
+def _clip(box, region):
+    return jnp.clip(box, jnp.tile(region[:2], 2), jnp.tile(region[2:], 2))
+
+
+def _area(box):
+    return jnp.clip(box[..., 2] - box[..., 0] + 1, 0) * jnp.clip(box[..., 3] - box[..., 1] + 1, 0)
+
+
+def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig):
+    """Step 6a: motion model, observation model, best particle, SIR resampling."""
+    k_move, k_res = jax.random.split(key)
+    t = config.capacity
+    parts = jax.vmap(functools.partial(
+        propagate, position_noise=config.position_noise, velocity_noise=config.velocity_noise,
+        min_box=config.min_box))(jax.random.split(k_move, t), tracks.particles)
+    w = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
+                         samples=config.samples, min_points=config.min_window_points,
+                         power=config.likelihood_power, viewpoint=config.viewpoint,
+                         chunk=config.chunk)
+    w = jnp.where(tracks.alive[:, None], w, 0.0)
+    wn = normalise(w)
+    best = jnp.argmax(w, -1)
+    estimate = jnp.take_along_axis(parts[..., :4], best[:, None, None], 1)[:, 0]
+    # With no valid window at all, the weighted mean (the motion model alone) stands.
+    mean = jnp.sum(wn[..., None] * parts[..., :4], 1)
+    if config.estimate == "mean":
+        estimate = mean
+    estimate = jnp.where((w.max(-1) > 0)[:, None], estimate, mean)
+    idx = jax.vmap(systematic_resample)(jax.random.split(k_res, t), wn)
+    parts = jnp.take_along_axis(parts, idx[..., None], 1)
+    return parts, wn, estimate
+
+
+def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
+                 config: TrackerConfig = TrackerConfig()) -> tuple[Tracks, TrackFrame]:
+    """One frame of Algorithm 5.1 for every track at once (pure; jit it with
+    ``config`` static, or use ``run_sequence``).
+
+    Args:
+      key: PRNG key, the only randomness.
+      tracks: the table from the previous frame (``tracker_init`` at the start).
+      obs: the frame's points and normals (the observation model reads them).
+      meas: the frame's detections (``Measurements.empty`` between detections).
+
+    Returns:
+      (tracks, TrackFrame) after prediction, confirmation, births and deletions.
+    """
+    region = data_region(obs.xyz)
+    t, p = config.capacity, config.particles
+    alive = tracks.alive
+    parts, wn, estimate = _predict(key, tracks, obs, config)
+
+    # 6b-ii: confirm each track by the detection nearest to its best particle (gated).
+    det_ok = meas.valid & meas.detected
+    det_c = box_centre(meas.box)
+    dist = jnp.linalg.norm(box_centre(estimate)[:, None] - det_c[None], axis=-1)
+    scale = jnp.sqrt(jnp.clip(meas.box[:, 2] - meas.box[:, 0] + 1, 1)
+                     * jnp.clip(meas.box[:, 3] - meas.box[:, 1] + 1, 1))
+    allowed = alive[:, None] & det_ok[None] & (dist <= config.gate * scale[None])
+    assign = greedy_assign(dist, allowed)
+    assoc = assign >= 0
+    j = jnp.maximum(assign, 0)
+    det_box = meas.box[j]
+    det_feat, _ = window_features(obs.xyz, obs.normals, meas.box, samples=config.samples,
+                                  viewpoint=config.viewpoint)
+    innovation = box_centre(det_box) - box_centre(estimate)
+    moved = parts.at[..., :4].add((det_box - estimate)[:, None])
+    moved = moved.at[..., 4:].add(config.velocity_gain * innovation[:, None])
+    parts = jnp.where(assoc[:, None, None], moved, parts)
+    estimate = jnp.where(assoc[:, None], det_box, estimate)
+    reference = jnp.where(assoc[:, None], det_feat[j], tracks.reference)
+    misses = jnp.where(assoc, 0, tracks.misses + (alive & meas.detected).astype(jnp.int32))
+    hits = tracks.hits + assoc.astype(jnp.int32)
+
+    # The field's motion, learned from the tracks just confirmed, for new tracks.
+    vel = parts[..., 4:].mean(1)
+    n_assoc = assoc.sum()
+    mean_vel = jnp.sum(jnp.where(assoc[:, None], vel, 0.0), 0) / jnp.maximum(n_assoc, 1)
+    field = jnp.where(n_assoc > 0, tracks.field_velocity
+                      + config.field_gain * (mean_vel - tracks.field_velocity),
+                      tracks.field_velocity)
+
+    # 6b-iv: delete tracks lost for more than O_top detection frames, tentative tracks
+    # at their first miss, and tracks near or beyond the border of the frame's data.
+    # A track the detector did not confirm is deleted as soon as its box crosses that
+    # border: off the data, the window sees less of the head than the reference did
+    # and the weights would hold the particles back inside the frame.
+    visible = _area(_clip(estimate, region)) / jnp.maximum(_area(estimate), 1.0)
+    inside = (visible >= config.min_visible) & (assoc | (visible >= 1.0))
+    keep = (alive & inside & (misses <= config.max_misses)
+            & ~((hits < config.min_hits) & (misses > 0)))
+
+    # 6b-iii: a new track for each detection no track took that overlaps none.
+    taken = jnp.zeros(meas.box.shape[0] + 1, bool).at[jnp.where(assoc, assign, -1)].set(
+        True)[:-1]
+    overlap = jnp.where(keep[:, None], box_iou(estimate[:, None], meas.box[None]), 0.0)
+    birth = det_ok & ~taken & (overlap.max(0) < config.birth_iou)
+    free = ~keep
+    free_slots = jnp.argsort(~free, stable=True)  # free slots first, in slot order
+    rank = jnp.cumsum(birth) - 1
+    fits = birth & (rank < free.sum())
+    slot = jnp.where(fits, free_slots[jnp.clip(rank, 0, t - 1)], t)
+    src = jnp.full(t + 1, -1, jnp.int32).at[slot].set(jnp.arange(meas.box.shape[0]))[:t]
+    born = src >= 0
+    s = jnp.maximum(src, 0)
+    new_parts = jnp.concatenate(
+        [jnp.broadcast_to(meas.box[s][:, None], (t, p, 4)),
+         jnp.broadcast_to(field, (t, p, 2))], -1)
+    new_id = tracks.next_id + jnp.cumsum(born) - 1
+
+    parts = jnp.where(born[:, None, None], new_parts, parts)
+    wn = jnp.where(born[:, None], 1.0 / p, wn)
+    estimate = jnp.where(born[:, None], meas.box[s], estimate)
+    reference = jnp.where(born[:, None], det_feat[s], reference)
+    misses = jnp.where(born, 0, misses)
+    hits = jnp.where(born, 1, hits)
+    alive_new = keep | born
+    age = jnp.where(born, 0, jnp.where(keep, tracks.age + 1, 0))
+    ids = jnp.where(born, new_id, jnp.where(keep, tracks.id, -1))
+    hits = jnp.where(alive_new, hits, 0)
+
+    new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
+                 misses=misses, hits=hits, age=age, id=ids, alive=alive_new,
+                 next_id=tracks.next_id + born.sum().astype(jnp.int32), field_velocity=field)
+    confirmed = alive_new & (born | (assoc & keep))
+    centroid = jnp.where(assoc[:, None] & keep[:, None], meas.centroid[j],
+                         window_centroid(obs.xyz, estimate, samples=config.samples))
+    centroid = jnp.where(born[:, None], meas.centroid[s], centroid)
+    frame = TrackFrame(box=_clip(estimate, region), centroid=centroid, velocity=new.velocity,
+                       id=ids, alive=alive_new, confirmed=confirmed,
+                       reported=alive_new & (confirmed | (hits >= config.min_hits)))
+    return new, frame
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def run_sequence(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
+                 config: TrackerConfig = TrackerConfig()) -> tuple[Tracks, TrackFrame]:
+    """``tracker_step`` over frames stacked on a leading axis F: one compiled program.
+
+    Args:
+      key: PRNG key (split once per frame).
+      tracks: the starting table (``tracker_init(config)``).
+      obs: Observation with f32[F, H, W, 3] leaves; meas: Measurements with [F, K, ...]
+        leaves and ``detected`` bool[F].
+
+    Returns:
+      (final tracks, TrackFrame with [F, T, ...] leaves).
+    """
+    keys = jax.random.split(key, obs.xyz.shape[0])
+
+    def body(tr, x):
+        k, o, m = x
+        return tracker_step(k, tr, o, m, config=config)
+
+    return jax.lax.scan(body, tracks, (keys, obs, meas))

@@ -1,0 +1,163 @@
+"""Tables 5.1-5.4: precision, recall and F1 of each detector alone (Det) and with the
+particle filter (PF), for every train x test pair of uk1, uk2, spain; plus MOTA, IDF1,
+identity switches and the head count, which the thesis did not report.
+
+Same set: the SVM is trained on the first 75% of the sequence and tracks the last 25%
+(a contiguous run, as tracking needs); across sets it trains on all of one sequence
+and tracks all of the other. Boxes are scored per frame at IoU >= 0.5 (§5.6.2).
+
+    .venv/bin/python experiments/table_5.py [--frames 300] [--methods oes fec eac orgs]
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import thesis  # noqa: E402
+
+SETS = ("uk1", "uk2", "spain")
+CAPACITY = 16  # track slots; the synthetic fields show at most ~10 heads a frame
+
+
+def tracker_config(preset: str, **changes):
+    from broccoli_jax.synth import get_preset
+    from broccoli_jax.track import TrackerConfig, field_velocity_px
+
+    return TrackerConfig(capacity=CAPACITY, velocity=field_velocity_px(get_preset(preset)),
+                         **changes)
+
+
+def observations(frames, preset: str, *, progress: bool):
+    """Observation stacked over frames (the detector config's filter and normals)."""
+    import jax
+    import jax.numpy as jnp
+    from tqdm.auto import tqdm
+
+    from broccoli_jax.detect import detector_config_for
+    from broccoli_jax.track import observation
+
+    cfg = detector_config_for(preset)
+    obs = [jax.device_get(observation(c.xyz, cfg))
+           for c in tqdm(frames, desc=f"normals {preset}", disable=not progress)]
+    return jax.tree.map(lambda *x: jnp.asarray(np.stack(x)), *obs)
+
+
+def measurements(cset, idx, model):
+    """Measurements [F, K] of the cached candidates of frames ``idx`` scored by model."""
+    import jax.numpy as jnp
+
+    from broccoli_jax.classify.svm import svm_score
+    from broccoli_jax.track import Measurements
+
+    score = np.asarray(svm_score(model, jnp.asarray(cset.features[idx])))
+    valid = cset.valid[idx] & (score >= 0.5)
+    return Measurements(box=jnp.asarray(cset.bbox[idx], jnp.float32),
+                        centroid=jnp.asarray(cset.centroid[idx], jnp.float32),
+                        valid=jnp.asarray(valid), detected=jnp.ones(len(idx), bool))
+
+
+def evaluate(key, obs, meas, truths, config):
+    """(Det counts, PF summary, ms per frame of the whole compiled sequence)."""
+    import jax
+
+    from broccoli_jax.evaluate.tracking import box_counts, tracking_summary
+    from broccoli_jax.track import run_sequence, tracker_init
+
+    boxes, valid = np.asarray(meas.box), np.asarray(meas.valid)
+    det = box_counts([boxes[f][valid[f]] for f in range(len(truths))], truths)
+    t0 = time.perf_counter()
+    _, frames = jax.block_until_ready(run_sequence(key, tracker_init(config), obs, meas,
+                                                   config=config))
+    ms = 1000 * (time.perf_counter() - t0) / len(truths)
+    return det, tracking_summary(jax.device_get(frames), truths, min_hits=config.min_hits), ms
+
+
+def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True) -> dict:
+    import jax
+
+    from broccoli_jax.evaluate.tracking import frame_truth
+
+    data = {p: common.render(p, frames, progress=progress) for p in SETS}
+    cut = int(round(0.75 * frames))
+    index = {p: np.arange(frames) for p in SETS}
+    results, cells = {}, {}
+    obs_all = {}
+    truth_all = {p: [frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
+                     for c in data[p]] for p in SETS}
+    for method in methods:
+        C, gamma = common.hyperparameters(method)
+        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress)
+        for train in SETS:
+            for test in SETS:
+                tr_idx = index[train][:cut] if train == test else index[train]
+                te_idx = index[test][cut:] if train == test else index[test]
+                model = common.fit(sets[train].take(tr_idx), C=C, gamma=gamma)
+                if test not in obs_all:
+                    obs_all[test] = observations(data[test], test, progress=progress)
+                obs = jax.tree.map(lambda x, i=te_idx: x[i], obs_all[test])
+                meas = measurements(sets[test], te_idx, model)
+                truths = [truth_all[test][i] for i in te_idx]
+                det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
+                                       tracker_config(test))
+                cells[(method, test, train)] = (det, pf)
+                results[f"{method} {train} v {test}"] = {"det": det.to_dict(), "pf": pf,
+                                                         "ms_per_frame": ms}
+                common.log(f"{method} train {train} test {test}: Det F1 {det.f1:.3f} PF F1 "
+                           f"{pf['f1']:.3f} IDF1 {pf['idf1']:.3f} count {pf['count']}")
+    text = common.header("Tables 5.1-5.4: detector alone (Det) and with the particle filter "
+                         "(PF), synthetic fields")
+    text += (f"\n{frames} frames per preset (seeds {common.SEEDS}); columns: training set, "
+             f"rows: test set; same set = train on the first {cut} frames, track the last "
+             f"{frames - cut}. Boxes at IoU >= 0.5 per frame, heads of >= "
+             f"{common.MIN_GT_POINTS} points. TrackerConfig defaults except capacity "
+             f"{CAPACITY} and the preset's field velocity. Each cell: Pr / Rc / F1 ours "
+             f"(thesis, real data).\n")
+    for method in methods:
+        text += f"\n## Table {thesis.TABLE_5_NUMBER[method]}: {method.upper()}\n\n"
+        rows = []
+        for test in SETS:
+            for kind in ("Det", "PF"):
+                row = [test, kind]
+                for train in SETS:
+                    det, pf = cells[(method, test, train)]
+                    ref = thesis.TABLE_5[(method, test, train)][0 if kind == "Det" else 1]
+                    p, r, f = ((det.precision, det.recall, det.f1) if kind == "Det"
+                               else (pf["precision"], pf["recall"], pf["f1"]))
+                    gain = f"; gain {100 * (pf['f1'] - det.f1):+.1f}" if kind == "PF" else ""
+                    row.append(f"{common.pct(p)} / {common.pct(r)} / {common.pct(f)} "
+                               f"({ref[0]:.1f} / {ref[1]:.1f} / {ref[2]:.1f}){gain}")
+                rows.append(row)
+        text += common.md_table(["test", ""] + [f"train {t}" for t in SETS], rows)
+        f1s = [cells[(method, te, tr)][1]["f1"] for te in SETS for tr in SETS]
+        gains = [cells[(method, te, tr)][1]["f1"] - cells[(method, te, tr)][0].f1
+                 for te in SETS for tr in SETS]
+        ref_f1 = [thesis.TABLE_5[(method, te, tr)][1][2] for te in SETS for tr in SETS]
+        ref_gain = [thesis.TABLE_5[(method, te, tr)][1][2] - thesis.TABLE_5[(method, te, tr)][0][2]
+                    for te in SETS for tr in SETS]
+        text += (f"\nAverage PF F1 / gain: ours {common.pct(np.mean(f1s))} / "
+                 f"{100 * np.mean(gains):+.1f}; thesis {np.mean(ref_f1):.1f} / "
+                 f"{np.mean(ref_gain):+.1f}. PF improves F1 in "
+                 f"{sum(g > 0 for g in gains)} of 9 combinations.\n\n")
+        rows = []
+        for test in SETS:
+            for train in SETS:
+                pf = cells[(method, test, train)][1]
+                c = pf["count"]
+                rows.append([f"{train} v {test}", f"{pf['mota']:.3f}", f"{pf['idf1']:.3f}",
+                             int(pf["num_switches"]), f"{c['tracks']} / {c['heads']}",
+                             f"{100 * c['error']:+.1f}%"])
+        text += common.md_table(["train v test", "MOTA", "IDF1", "ID switches",
+                                 "tracks / heads", "count error"], rows)
+    common.publish(out, "table_5", text, results)
+    return results
+
+
+if __name__ == "__main__":
+    sys.exit(common.synthetic_main(__doc__, run))

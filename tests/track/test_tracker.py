@@ -1,0 +1,135 @@
+"""Algorithm 5.1 end to end on the moving-domes scene (tests/track/conftest.py)."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import numpy as np
+import pytest
+
+from broccoli_jax.evaluate.tracking import box_iou_np, frame_truth, tracking_summary
+from broccoli_jax.track import (
+    Measurements,
+    TrackerConfig,
+    run_sequence,
+    tracker_init,
+    tracker_step,
+)
+from broccoli_jax.track.tracker import data_region
+
+CFG = TrackerConfig(capacity=6, particles=50)
+
+
+@pytest.fixture(scope="module")
+def tracked(moving_domes):
+    obs, meas, labels, speed = moving_domes
+    tracks, frames = run_sequence(jax.random.key(0), tracker_init(CFG), obs, meas, config=CFG)
+    return jax.device_get(tracks), jax.device_get(frames), labels, speed
+
+
+def test_one_track_per_head_with_stable_ids(tracked):
+    _, fr, labels, _ = tracked
+    truths = [frame_truth(lab) for lab in labels]
+    ids_of_head = {}
+    for f, t in enumerate(truths):
+        rep = fr.reported[f]
+        m = box_iou_np(fr.box[f][rep], t.boxes)
+        for a, tid in enumerate(fr.id[f][rep]):
+            if m.shape[1] and m[a].max() >= 0.5:
+                ids_of_head.setdefault(int(t.ids[m[a].argmax()]), set()).add(int(tid))
+    assert ids_of_head == {1: {0}, 2: {1}}  # each head keeps the one id it was born with
+    s = tracking_summary(fr, truths, min_hits=CFG.min_hits)
+    assert s["count"] == {"tracks": 2, "heads": 2, "error": 0.0}
+    assert s["num_switches"] == 0 and s["idf1"] > 0.9
+
+
+def test_missed_detections_are_bridged_by_the_filter(tracked):
+    """The detector misses head 1 on frames 7 and 8: the filter still reports it there,
+    on the head (IoU >= 0.5), unconfirmed."""
+    _, fr, labels, _ = tracked
+    for f in (7, 8):
+        slot = int(np.nonzero(fr.id[f] == 0)[0][0])
+        assert fr.reported[f, slot] and not fr.confirmed[f, slot]
+        truth = frame_truth(labels[f])
+        iou = box_iou_np(fr.box[f, slot][None], truth.boxes[truth.ids == 1])[0, 0]
+        assert iou >= 0.5, (f, iou)
+
+
+def test_false_positive_starts_a_tentative_track_that_dies(tracked):
+    _, fr, _, _ = tracked
+    assert 2 in fr.id[9] and fr.reported[9][fr.id[9] == 2].all()  # born, reported once
+    assert 2 not in fr.id[10]  # deleted at its first miss (hits < min_hits)
+    assert not (fr.id[10:] == 2).any()
+
+
+def test_velocity_is_learned_and_tracks_leave_at_the_border(tracked):
+    tracks, fr, _, speed = tracked
+    # Started at 0 px/frame (the config's default); the associations teach the speed.
+    assert abs(float(tracks.field_velocity[0]) - speed) < 2.0
+    slot = int(np.nonzero(fr.id[11] == 1)[0][0])
+    assert abs(fr.velocity[11, slot, 0] - speed) < 2.0
+    # Head 1 leaves through the bottom: its track is gone by the last frame.
+    assert 0 in fr.id[12] and 0 not in fr.id[-1]
+    region = np.asarray(data_region(np.zeros((120, 96, 3), np.float32)))
+    assert (fr.box[fr.alive][:, 2] <= region[2]).all()  # reported boxes stay on the data
+
+
+def test_scan_equals_stepping_and_compiles_once(moving_domes, tracked):
+    obs, meas, _, _ = moving_domes
+    _, fr_scan, _, _ = tracked
+    chex.clear_trace_counter()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(key, tr, o, m):
+        return tracker_step(key, tr, o, m, config=CFG)
+
+    tracks = tracker_init(CFG)
+    keys = jax.random.split(jax.random.key(0), obs.xyz.shape[0])
+    for f in range(obs.xyz.shape[0]):
+        tracks, out = step(keys[f], tracks, jax.tree.map(lambda x, f=f: x[f], obs),
+                           jax.tree.map(lambda x, f=f: x[f], meas))
+        np.testing.assert_array_equal(np.asarray(out.id), fr_scan.id[f])
+        np.testing.assert_allclose(np.asarray(out.box), fr_scan.box[f], atol=1e-3)
+
+
+def test_randomness_only_from_the_key(moving_domes):
+    obs, meas, _, _ = moving_domes
+    a = run_sequence(jax.random.key(3), tracker_init(CFG), obs, meas, config=CFG)[1]
+    b = run_sequence(jax.random.key(3), tracker_init(CFG), obs, meas, config=CFG)[1]
+    c = run_sequence(jax.random.key(4), tracker_init(CFG), obs, meas, config=CFG)[1]
+    np.testing.assert_array_equal(np.asarray(a.box), np.asarray(b.box))
+    assert not np.array_equal(np.asarray(a.box), np.asarray(c.box))
+
+
+def test_frames_without_detection_only_predict(moving_domes):
+    """Detector on every second frame: misses are not counted in between, so no track
+    dies for lack of detections, and the heads are still followed."""
+    obs, meas, labels, _ = moving_domes
+    every2 = np.arange(obs.xyz.shape[0]) % 2 == 0
+    m2 = Measurements(box=meas.box, centroid=meas.centroid,
+                      valid=np.asarray(meas.valid) & every2[:, None], detected=every2)
+    tracks, fr = run_sequence(jax.random.key(0), tracker_init(CFG), obs, m2, config=CFG)
+    fr = jax.device_get(fr)
+    assert not fr.confirmed[~every2].any()
+    assert set(fr.id[9][fr.reported[9]]) >= {0, 1}  # predicted through the odd frames
+    truths = [frame_truth(lab) for lab in labels]
+    assert tracking_summary(fr, truths, min_hits=CFG.min_hits)["recall"] > 0.7
+
+
+def test_capacity_bounds_births():
+    """More detections than free slots: the table fills, nothing overflows."""
+    import jax.numpy as jnp
+
+    from broccoli_jax.geometry import normals
+    from broccoli_jax.track import Observation
+    from tests.track.conftest import dome_scene
+
+    cfg = TrackerConfig(capacity=2, particles=8)
+    xyz, _, boxes = dome_scene([(30, 20), (30, 70), (90, 20), (90, 70)])
+    obs = Observation(xyz=jnp.asarray(xyz), normals=normals(xyz).normals)
+    meas = Measurements(box=jnp.asarray(boxes), centroid=jnp.zeros((4, 3)),
+                        valid=jnp.ones(4, bool), detected=jnp.asarray(True))
+    tracks, out = tracker_step(jax.random.key(0), tracker_init(cfg), obs, meas, config=cfg)
+    assert np.asarray(tracks.alive).all() and sorted(np.asarray(tracks.id)) == [0, 1]
+    assert int(tracks.next_id) == 2
