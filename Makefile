@@ -25,7 +25,7 @@ bench: $(STAMP)
 
 # The chapter-3 and chapter-4 tables and figures at the thesis's size (300 frames per
 # preset; ~35 min on 2 cores for chapter 3, plus 3 x CNN_MINUTES + ~15 min for the CNN
-# and 10 min for the mOSD CNN, plus TRACKING_MINUTES for chapter 5): results/table_3_2.md,
+# and 10 min for the mOSD CNN, plus about 35 + 30 + 8 min for chapter 5): results/table_3_2.md,
 # table_3_3.md, fig_3_12.png, fig_3_15.md, table_4.md, fig_4_5.png, fig_4_8.png, mosd.md,
 # table_5.md, fig_5_5.png, tracker_speed.md.
 FRAMES ?= 300

@@ -2,7 +2,7 @@
 particles per track (10 to 10,000), OES detector, uk1 (train on the first 75% of the
 sequence, track the last 25%). Several seeds per count run as one vmapped program.
 
-    .venv/bin/python experiments/fig_5_5.py [--frames 300] [--seeds 3]
+    .venv/bin/python experiments/fig_5_5.py [--frames 300] [--seeds 2] [--sweep-frames 25]
         [--particles 10 20 50 100 200 500 1000 2000 5000 10000]
 """
 
@@ -60,7 +60,11 @@ def plateau(res, tol: float = 0.005):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--sweep-frames", type=int, default=25,
+                    help="track only the first N frames of the test run (the cost grows "
+                    "with frames x seeds x particles: 10,000 particles take about 1 s a "
+                    "frame here)")
     ap.add_argument("--particles", type=int, nargs="+", default=list(PARTICLES))
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
@@ -83,7 +87,7 @@ def main(argv=None) -> int:
                                  progress=progress)[preset]
     C, gamma = common.hyperparameters("oes")
     model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
-    te = np.arange(cut, args.frames)
+    te = np.arange(cut, min(args.frames, cut + args.sweep_frames))
     obs = jax.tree.map(lambda x: x[te], table_5.observations(frames, preset, progress=progress))
     meas = table_5.measurements(cset, te, model)
     truths = [frame_truth(np.asarray(frames[i].label), min_gt_points=common.MIN_GT_POINTS)
@@ -114,7 +118,7 @@ def main(argv=None) -> int:
 
     text = common.header("Figures 5.5/5.6: tracking F1 and time against particles")
     text += (f"\nOES, uk1 ({args.frames} frames, seed {common.SEEDS[preset]}): trained on "
-             f"frames 0-{cut - 1}, tracking frames {cut}-{args.frames - 1}; {args.seeds} "
+             f"frames 0-{cut - 1}, tracking frames {cut}-{te[-1]}; {args.seeds} "
              f"seeds per count, one vmapped program each; capacity {table_5.CAPACITY} "
              f"tracks. ms: the whole compiled sequence per frame per seed (tracker only, "
              f"detections cached). Detector alone: F1 {common.pct(det.f1)}.\n\n")

@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 import thesis  # noqa: E402
 
-TRACKS = (1, 4, 8, 16, 32, 64, 100)
+TRACKS = (1, 8, 32, 100)
 PARTICLES = (10, 100, 1000, 10000)
 
 
@@ -90,8 +90,9 @@ def main(argv=None) -> int:
     for t, p in tqdm(cells, desc="tracks x particles", disable=args.quiet):
         chunk = None if t * p <= 100_000 else max(1, 100_000 // p)
         tc = TrackerConfig(capacity=t, particles=p, chunk=chunk)
-        reps = 1 if t * p >= 500_000 else args.repeats
-        grid[(t, p)] = tracker_times(obs, meas, config=tc, repeats=reps, loop=False)["step"]
+        big = t * p >= 100_000
+        grid[(t, p)] = tracker_times(obs, meas, config=tc, repeats=1 if big else args.repeats,
+                                     warmup=1 if big else 2, loop=False)["step"]
         common.log(f"{t} tracks x {p} particles: {grid[(t, p)]:.1f} ms")
     loops = {t: tracker_times(obs, meas, config=TrackerConfig(capacity=t, particles=100),
                               repeats=args.repeats) for t in args.loop_tracks}
@@ -118,7 +119,7 @@ def main(argv=None) -> int:
     text += ("\nms per tracker step, every slot alive (VFH likelihood of every particle on "
              "a 12 x 12 window grid, resampling, association, births, deletions), synthetic "
              "uk1 frame 0 with its default-OES detections; median of warm compiled runs "
-             f"({args.repeats}, 1 at 500,000 particles and more). Thesis: the filter added "
+             f"({args.repeats}; one, after one warm-up, from 100,000 particles). Thesis: the filter added "
              f"{thesis.PF_EXTRA_MS['every frame']:.0f} ms a frame (100 particles per track, "
              "PCL, 3.7 GHz i7).\n\n")
     text += common.md_table(["tracks \\ particles"] + [str(p) for p in args.particles],

@@ -111,7 +111,8 @@ def populated_tracks(key, obs, *, config, box: float = 60.0):
                       id=jnp.arange(t, dtype=jnp.int32), next_id=jnp.asarray(t, jnp.int32))
 
 
-def tracker_times(obs, meas, *, config, repeats: int = 5, loop: bool = True) -> dict:
+def tracker_times(obs, meas, *, config, repeats: int = 5, warmup: int = 2,
+                  loop: bool = True) -> dict:
     """Median ms of one compiled ``tracker_step`` with every slot of ``config`` alive
     (VFH likelihood, association, births and deletions included) and, with ``loop``, of
     the same filter part (motion, weights, best particle, resampling) written as a
@@ -124,10 +125,12 @@ def tracker_times(obs, meas, *, config, repeats: int = 5, loop: bool = True) -> 
 
     tracks = populated_tracks(jax.random.key(0), obs, config=config)
     step = jax.jit(functools.partial(tracker_step, config=config))
-    out = {"step": median_ms(step, jax.random.key(1), tracks, obs, meas, repeats=repeats)}
+    out = {"step": median_ms(step, jax.random.key(1), tracks, obs, meas, repeats=repeats,
+                             warmup=warmup)}
     one = config.replace(capacity=1)
     pred_all = jax.jit(lambda k, tr, o: _predict(k, tr, o, config))
-    out["filter"] = median_ms(pred_all, jax.random.key(1), tracks, obs, repeats=repeats)
+    out["filter"] = median_ms(pred_all, jax.random.key(1), tracks, obs, repeats=repeats,
+                              warmup=warmup)
     if loop:
         pred_one = jax.jit(lambda k, tr, o: _predict(k, tr, o, one))
         singles = [jax.tree.map(lambda x, j=j: x[j:j + 1] if jnp.ndim(x) else x, tracks)
@@ -136,6 +139,7 @@ def tracker_times(obs, meas, *, config, repeats: int = 5, loop: bool = True) -> 
         def looped(key, o):
             return [pred_one(jax.random.fold_in(key, j), s, o) for j, s in enumerate(singles)]
 
-        out["filter_loop"] = median_ms(looped, jax.random.key(1), obs, repeats=repeats)
+        out["filter_loop"] = median_ms(looped, jax.random.key(1), obs, repeats=repeats,
+                                       warmup=warmup)
         out["loop_ratio"] = out["filter_loop"] / out["filter"]
     return out
