@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from broccoli_jax.evaluate.tracking import box_counts, frame_truth
+    from broccoli_jax.evaluate.tracking import detector_counts, frame_truth
 
     preset, progress = "uk1", not args.quiet
     frames = common.render(preset, args.frames, progress=progress)
@@ -92,8 +92,7 @@ def main(argv=None) -> int:
     meas = table_5.measurements(cset, te, model)
     truths = [frame_truth(np.asarray(frames[i].label), min_gt_points=common.MIN_GT_POINTS)
               for i in te]
-    boxes, valid = np.asarray(meas.box), np.asarray(meas.valid)
-    det = box_counts([boxes[f][valid[f]] for f in range(len(te))], truths)
+    det = detector_counts(meas, truths)
     res = sweep(obs, meas, truths, args.particles, seeds=args.seeds, preset=preset,
                 progress=progress)
     knee = plateau(res)

@@ -67,11 +67,10 @@ def evaluate(key, obs, meas, truths, config):
     """(Det counts, PF summary, ms per frame of the whole compiled sequence)."""
     import jax
 
-    from broccoli_jax.evaluate.tracking import box_counts, tracking_summary
+    from broccoli_jax.evaluate.tracking import detector_counts, tracking_summary
     from broccoli_jax.track import run_sequence, tracker_init
 
-    boxes, valid = np.asarray(meas.box), np.asarray(meas.valid)
-    det = box_counts([boxes[f][valid[f]] for f in range(len(truths))], truths)
+    det = detector_counts(meas, truths)
     t0 = time.perf_counter()
     _, frames = jax.block_until_ready(run_sequence(key, tracker_init(config), obs, meas,
                                                    config=config))

@@ -123,7 +123,7 @@ def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
     import jax.numpy as jnp
 
     from broccoli_jax.detect import default_model, detector_config_for
-    from broccoli_jax.evaluate.tracking import box_counts, frame_truth, tracking_summary
+    from broccoli_jax.evaluate.tracking import detector_counts, frame_truth, tracking_summary
     from broccoli_jax.plot.tracks import save_track_map_png
     from broccoli_jax.track import (
         TrackerConfig,
@@ -145,8 +145,7 @@ def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
     seconds = time.perf_counter() - t0
     frames = jax.device_get(frames)
     truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
-    boxes, valid = np.asarray(meas.box), np.asarray(meas.valid)
-    det = box_counts([boxes[f][valid[f]] for f in range(len(clouds))], truths)
+    det = detector_counts(meas, truths)
     s = tracking_summary(frames, truths, min_hits=tc.min_hits)
     print(f"\nparticle filter ({tc.particles} particles per track, one compiled scan over "
           f"{len(clouds)} frames in {seconds:.1f} s including compilation), boxes at IoU 0.5:")

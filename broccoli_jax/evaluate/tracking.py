@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 __all__ = ["FrameTruth", "frame_truth", "box_iou_np", "match_boxes", "TrackingCounts",
-           "box_counts", "mot_metrics", "count_heads", "tracking_summary"]
+           "box_counts", "detector_counts", "mot_metrics", "count_heads", "tracking_summary"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +119,13 @@ def box_counts(preds: Iterable, truths: Sequence[FrameTruth], *, iou: float = 0.
         a, b, c, _ = match_boxes(p, t, iou=iou)
         tp, fp, fn = tp + a, fp + b, fn + c
     return TrackingCounts(tp, fp, fn)
+
+
+def detector_counts(meas, truths: Sequence[FrameTruth], *, iou: float = 0.5) -> TrackingCounts:
+    """``box_counts`` of the detector alone: the valid boxes of stacked Measurements
+    ([F, K] leaves) against the F frames' truth."""
+    boxes, valid = np.asarray(meas.box), np.asarray(meas.valid)
+    return box_counts([boxes[f][valid[f]] for f in range(len(truths))], truths, iou=iou)
 
 
 def mot_metrics(track_ids: Iterable, track_boxes: Iterable, truths: Sequence[FrameTruth], *,

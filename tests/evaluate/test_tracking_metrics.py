@@ -89,3 +89,15 @@ def test_count_heads():
     truths = [truth([[0, 0, 9, 9]], ids=[4]), truth([[0, 0, 9, 9], [9, 9, 19, 19]],
                                                    ids=[4, 5], counted=[True, False])]
     assert count_heads([[1, 2], [2, 3]], truths) == {"tracks": 3, "heads": 1, "error": 2.0}
+
+
+def test_detector_counts_take_the_valid_rows():
+    from types import SimpleNamespace
+
+    from broccoli_jax.evaluate.tracking import detector_counts
+
+    t = truth([[0, 0, 9, 9]])
+    meas = SimpleNamespace(box=np.asarray([[[0, 0, 9, 9], [40, 40, 49, 49]]] * 2, np.float32),
+                           valid=np.asarray([[True, True], [False, False]]))
+    c = detector_counts(meas, [t, t])
+    assert (c.tp, c.fp, c.fn) == (1, 1, 1)
