@@ -22,11 +22,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["vfh", "vfh_points", "chi_square", "VFH_SIZE", "BLOCKS"]
+__all__ = ["vfh", "vfh_points", "soft_bins", "chi_square", "VFH_SIZE", "BLOCKS"]
 
 VFH_SIZE = 308
 BLOCKS = {"f1": slice(0, 45), "f2": slice(45, 90), "f3": slice(90, 135), "f4": slice(135, 180),
           "viewpoint": slice(180, 308)}
+
+
+def _safe_norm(x, y, z):
+    """sqrt(x^2 + y^2 + z^2) with a zero (not NaN) gradient at the origin."""
+    r2 = x * x + y * y + z * z
+    return jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)
 
 
 def _pair_features(c, nc, p, n):
@@ -39,7 +45,7 @@ def _pair_features(c, nc, p, n):
     mx, my, mz = nc[..., 0], nc[..., 1], nc[..., 2]
     nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
     dx, dy, dz = p[..., 0] - cx, p[..., 1] - cy, p[..., 2] - cz
-    f4 = jnp.sqrt(dx * dx + dy * dy + dz * dz)
+    f4 = _safe_norm(dx, dy, dz)
     safe4 = jnp.where(f4 > 0, f4, 1.0)
     angle1 = (mx * dx + my * dy + mz * dz) / safe4
     angle2 = (nx * dx + ny * dy + nz * dz) / safe4
@@ -53,12 +59,14 @@ def _pair_features(c, nc, p, n):
     dx, dy, dz = sign * dx, sign * dy, sign * dz
     f3 = jnp.where(swap, -angle2, angle1)
     vx, vy, vz = dy * uz - dz * uy, dz * ux - dx * uz, dx * uy - dy * ux
-    v_norm = jnp.sqrt(vx * vx + vy * vy + vz * vz)
+    v_norm = _safe_norm(vx, vy, vz)
     inv = 1.0 / jnp.where(v_norm > 0, v_norm, 1.0)
     vx, vy, vz = vx * inv, vy * inv, vz * inv
     wx, wy, wz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
     f2 = vx * ox + vy * oy + vz * oz
-    f1 = jnp.arctan2(wx * ox + wy * oy + wz * oz, ux * ox + uy * oy + uz * oz)
+    y, x = wx * ox + wy * oy + wz * oz, ux * ox + uy * oy + uz * oz
+    nz = x * x + y * y > 0  # arctan2's gradient at (0, 0) is NaN (masked points)
+    f1 = jnp.where(nz, jnp.arctan2(jnp.where(nz, y, 0.0), jnp.where(nz, x, 1.0)), 0.0)
     return f1, f2, f3, f4, (f4 > 0) & (v_norm > 0)
 
 
@@ -66,9 +74,21 @@ def _bin(x, bins):
     return jnp.clip(jnp.floor(x * bins).astype(jnp.int32), 0, bins - 1)
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "pcl_regression", "pcl_viewpoint"))
+def soft_bins(x, bins: int, temperature: float):
+    """f32[..., bins] kernel-density bin weights of values x in [0, 1] (each row sums
+    to 1): a Gaussian of width ``temperature`` (in bins) around x * bins, normalised
+    over the bin centres. As the temperature goes to 0 it becomes the one-hot of
+    ``floor(x * bins)`` clipped to the bins, the hard histogram's bin."""
+    centres = jnp.arange(bins, dtype=jnp.float32) + 0.5
+    z = (x[..., None] * bins - centres) / temperature
+    return jax.nn.softmax(-0.5 * z * z, axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("capacity", "pcl_regression", "pcl_viewpoint",
+                                             "temperature"))
 def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
-        pcl_regression: bool = False, pcl_viewpoint: bool = True):
+        pcl_regression: bool = False, pcl_viewpoint: bool = True,
+        temperature: float | None = None):
     """VFH signatures of segments 1..capacity of ``label``, all at once (segment sums).
 
     Only points with a finite normal count (as PCL is given them). Rows of segments
@@ -86,6 +106,10 @@ def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
         sqrt(|v - c|^2 + 1) and squeezes the viewpoint block toward its middle. On by
         default: the thesis's SVM was trained on such features. False uses the unit
         direction.
+      temperature: None for PCL's hard histogram (piecewise constant in the points: its
+        gradient is zero); a width in bins for the soft histogram of ``soft_bins``,
+        which is differentiable in the points and tends to the hard one as the
+        temperature goes to 0.
 
     Returns:
       f32[K, 308].
@@ -106,38 +130,45 @@ def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
     incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)
     return _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, k1,
                       viewpoint=viewpoint, pcl_regression=pcl_regression,
-                      pcl_viewpoint=pcl_viewpoint)[:capacity]
+                      pcl_viewpoint=pcl_viewpoint, temperature=temperature)[:capacity]
 
 
 def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, *, viewpoint,
-               pcl_regression, pcl_viewpoint):
+               pcl_regression, pcl_viewpoint, temperature=None):
     """f32[rows, 308]: point i (p0[i], n0[i], counted where use[i]) adds to row seg[i],
-    paired with that row's centroid and mean normal, by that row's increments."""
+    paired with that row's centroid and mean normal, by that row's increments; into
+    one bin per block, or spread by ``soft_bins`` when a temperature is given."""
     c, nc = centroid[seg], mean_normal[seg]
     f1, f2, f3, _, ok = _pair_features(c, nc, p0, n0)
     ok = ok & use
-    b1 = _bin((f1 + jnp.pi) / (2 * jnp.pi), 45)
+    u1 = (f1 + jnp.pi) / (2 * jnp.pi)
     if pcl_regression:
-        b2, b3 = _bin((f2 + jnp.pi) / (2 * jnp.pi), 45), _bin((f3 + jnp.pi) / (2 * jnp.pi), 45)
+        u2, u3 = (f2 + jnp.pi) / (2 * jnp.pi), (f3 + jnp.pi) / (2 * jnp.pi)
     else:
-        b2, b3 = _bin((f2 + 1.0) * 0.5, 45), _bin((f3 + 1.0) * 0.5, 45)
+        u2, u3 = (f2 + 1.0) * 0.5, (f3 + 1.0) * 0.5
     vp = jnp.asarray(viewpoint, jnp.float32) - centroid
     norm2 = jnp.sum(vp * vp, -1, keepdims=True) + (1.0 if pcl_viewpoint else 0.0)
     vp = vp / jnp.sqrt(jnp.maximum(norm2, 1e-24))
     vs = vp[seg]
     alpha = (n0[:, 0] * vs[:, 0] + n0[:, 1] * vs[:, 1] + n0[:, 2] * vs[:, 2] + 1.0) * 0.5
-    bv = _bin(alpha, 128)
     inc_f = jnp.where(ok, incr_f[seg], 0.0)
+    inc_v = jnp.where(use, incr_v[seg], 0.0)
+    if temperature is not None:
+        f = [soft_bins(u, 45, temperature) * inc_f[:, None] for u in (u1, u2, u3)]
+        dense = jnp.concatenate(f + [jnp.zeros_like(f[0]),
+                                     soft_bins(alpha, 128, temperature) * inc_v[:, None]], -1)
+        return jax.ops.segment_sum(dense, seg, num_segments=rows)
+    b1, b2, b3, bv = _bin(u1, 45), _bin(u2, 45), _bin(u3, 45), _bin(alpha, 128)
     # One scatter into the flattened table: the four blocks never share a bin.
     flat = seg[:, None] * VFH_SIZE + jnp.stack([b1, 45 + b2, 90 + b3, 180 + bv], -1)
-    vals = jnp.stack([inc_f, inc_f, inc_f, jnp.where(use, incr_v[seg], 0.0)], -1)
+    vals = jnp.stack([inc_f, inc_f, inc_f, inc_v], -1)
     hist = jnp.zeros(rows * VFH_SIZE, jnp.float32).at[flat.ravel()].add(vals.ravel())
     return hist.reshape(rows, VFH_SIZE)
 
 
-@functools.partial(jax.jit, static_argnames=("pcl_regression", "pcl_viewpoint"))
+@functools.partial(jax.jit, static_argnames=("pcl_regression", "pcl_viewpoint", "temperature"))
 def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression: bool = False,
-               pcl_viewpoint: bool = True):
+               pcl_viewpoint: bool = True, temperature: float | None = None):
     """VFH signatures of many small point sets of equal size at once (e.g. the windows of
     a tracker's particles): the same histogram as ``vfh`` gives a segment of those points.
 
@@ -145,7 +176,7 @@ def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression:
       xyz, normals: f32[..., N, 3] points (metres) and unit normals of each set.
       mask: bool[..., N] which of the N points belong to the set (points or normals that
         are not finite are left out as well).
-      viewpoint, pcl_regression, pcl_viewpoint: as for ``vfh``.
+      viewpoint, pcl_regression, pcl_viewpoint, temperature: as for ``vfh``.
 
     Returns:
       f32[..., 308]; zero for sets with fewer than two points.
@@ -167,7 +198,8 @@ def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression:
     incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)
     hist = _histogram(centroid, mean_normal, incr_f, incr_v, p0.reshape(-1, 3),
                       n0.reshape(-1, 3), use.ravel(), seg, rows, viewpoint=viewpoint,
-                      pcl_regression=pcl_regression, pcl_viewpoint=pcl_viewpoint)
+                      pcl_regression=pcl_regression, pcl_viewpoint=pcl_viewpoint,
+                      temperature=temperature)
     return hist.reshape(batch + (VFH_SIZE,))
 
 

@@ -113,14 +113,19 @@ def smallest_eigenpair(c):
     alpha_3 = jnp.minimum((c1 - c2 * c2_3) / 3.0, 0.0)
     half_b = 0.5 * (c0 + c2_3 * (2.0 * c2_3 * c2_3 - c1))
     q = jnp.minimum(half_b * half_b + alpha_3 * alpha_3 * alpha_3, 0.0)
-    rho = jnp.sqrt(-alpha_3)
-    theta = jnp.arctan2(jnp.sqrt(-q), half_b) / 3.0
+    # sqrt has an infinite slope at 0 (repeated roots, empty windows): the floor keeps
+    # gradients finite and moves no value by more than 1e-15 of the scaled matrix.
+    rho = jnp.sqrt(jnp.maximum(-alpha_3, 1e-30))
+    theta = jnp.arctan2(jnp.sqrt(jnp.maximum(-q, 1e-30)), half_b) / 3.0
     cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
     sqrt3 = jnp.sqrt(jnp.float32(3.0))
-    roots = jnp.stack([c2_3 + 2.0 * rho * cos_t,
-                       c2_3 - rho * (cos_t + sqrt3 * sin_t),
-                       c2_3 - rho * (cos_t - sqrt3 * sin_t)], -1)
-    lam = jnp.min(roots, axis=-1)
+    r0 = c2_3 + 2.0 * rho * cos_t
+    r1 = c2_3 - rho * (cos_t + sqrt3 * sin_t)
+    r2 = c2_3 - rho * (cos_t - sqrt3 * sin_t)
+    # The minimum by selects, not jnp.min: min's derivative divides by the count of
+    # entries equal to the result, which is 0 (NaN) when XLA recomputes the roots in
+    # another fusion with different rounding.
+    lam = jnp.where((r0 <= r1) & (r0 <= r2), r0, jnp.where(r1 <= r2, r1, r2))
     # Materialise the eigenvalue: otherwise XLA re-runs the trigonometry inside each
     # of its consumers below.
     lam, a00, a01, a02, a11, a12, a22 = jax.lax.optimization_barrier(
@@ -141,6 +146,48 @@ def smallest_eigenpair(c):
 
 
 QUANTUM = 2.0 ** -13  # metres per fixed-point unit (0.12 mm) in the covariance sums
+
+
+def _direct_covariance(xyz, finite, y0, x0, y1, x1, *, max_width: int):
+    """The same window covariance as ``_window_covariance`` (QUANTUM^2 units), in
+    float32 from each window's own points, centred on the window's mean: [H, W, 6].
+
+    Reads up to max_width x max_width neighbours per pixel, so it costs far more than
+    the summed-area tables; it is only the derivative of the covariance (the exact
+    forward value comes from the integer sums)."""
+    h, w, _ = xyz.shape
+    x = jnp.where(finite[..., None], xyz, 0.0) / QUANTUM
+    offs = jnp.arange(max_width)
+    rr = jnp.clip(y0[..., None] + offs, 0, h - 1)  # [H, W, K]
+    cc = jnp.clip(x0[..., None] + offs, 0, w - 1)
+    in_r = (y0[..., None] + offs) < y1[..., None]
+    in_c = (x0[..., None] + offs) < x1[..., None]
+    pts = x[rr[..., :, None], cc[..., None, :]]  # [H, W, K, K, 3]
+    m = (in_r[..., :, None] & in_c[..., None, :]
+         & finite[rr[..., :, None], cc[..., None, :]])[..., None]
+    n = m.sum((2, 3, 4)).astype(jnp.float32)
+    mean = jnp.where(m, pts, 0.0).sum((2, 3)) / jnp.maximum(n, 1.0)[..., None]
+    d = jnp.where(m, pts - mean[..., None, None, :], 0.0)
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    return jnp.stack([n * jnp.sum(d[..., i] * d[..., j], (2, 3)) for i, j in pairs], -1)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(6,))
+def _covariance(xyz, finite, y0, x0, y1, x1, max_width):
+    """The exact integer-sum covariance, differentiable: its derivative with respect to
+    the points is that of ``_direct_covariance`` (the same function, computed without
+    fixed point; the rounding to QUANTUM is not differentiated)."""
+    return _window_covariance(xyz, finite, y0, x0, y1, x1)
+
+
+@_covariance.defjvp
+def _covariance_jvp(max_width, primals, tangents):
+    xyz, finite, y0, x0, y1, x1 = primals
+    out = _window_covariance(xyz, finite, y0, x0, y1, x1)
+    dxyz = jnp.where(finite[..., None], tangents[0], 0.0)
+    _, dm = jax.jvp(lambda p: _direct_covariance(p, finite, y0, x0, y1, x1, max_width=max_width),
+                    (jnp.where(finite[..., None], xyz, 0.0),), (dxyz,))
+    return out, (dm, jnp.zeros_like(out[1]))
 
 
 def _window_covariance(xyz, finite, y0, x0, y1, x1):
@@ -242,10 +289,11 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     finite = jnp.isfinite(xyz).all(-1)
 
     if method == COVARIANCE:
-        cov, count = _window_covariance(xyz, finite, y0, x0, y1, x1)
+        cov, count = _covariance(xyz, finite, y0, x0, y1, x1, max(border, 3))
         lam, vec = jax.lax.optimization_barrier(smallest_eigenpair(cov))
         trace = cov[..., 0] + cov[..., 3] + cov[..., 5]
-        curv = jnp.where(lam > 0, jnp.abs(lam / trace), 0.0)
+        # Guarded divisor: a 0/0 in the branch not taken would still poison gradients.
+        curv = jnp.where(lam > 0, jnp.abs(lam / jnp.where(trace > 0, trace, 1.0)), 0.0)
         # A negative diagonal means the fixed-point sums overflowed (a window whose
         # points spread over more than ~5 cm standard deviation): no normal there.
         ok = ok & (count > 0) & (cov[..., 0] >= 0) & (cov[..., 3] >= 0) & (cov[..., 5] >= 0)
