@@ -7,7 +7,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["propagate", "systematic_resample", "normalise", "effective_sample_size"]
+__all__ = ["propagate", "systematic_resample", "resampled_weights", "normalise",
+           "effective_sample_size"]
 
 
 def propagate(key, particles, *, position_noise: float, velocity_noise: float,
@@ -55,3 +56,22 @@ def systematic_resample(key, weights):
     cdf = jnp.cumsum(normalise(weights))
     u = (jax.random.uniform(key, ()) + jnp.arange(p, dtype=cdf.dtype)) / p
     return jnp.clip(jnp.searchsorted(cdf, u, side="right"), 0, p - 1).astype(jnp.int32)
+
+
+def resampled_weights(weights, index):
+    """The weights after resampling: f32[..., P], 1/P each, but carrying the gradient of
+    the resampled particles' weights (stop-gradient resampling, Scibior & Wood 2021):
+    ``w[a] / stop_gradient(w[a]) / P`` for the drawn indices a.
+
+    The forward pass is the ordinary filter's, so parameters fitted through it mean
+    the same in the plain filter; the gradient is the score-function (REINFORCE)
+    estimate of how the parameters change which particles survive, which the index
+    draw itself cannot pass.
+
+    Args:
+      weights: f32[..., P] normalised weights before resampling.
+      index: i32[..., P] the drawn particles (``systematic_resample``).
+    """
+    w = jnp.take_along_axis(weights, index, -1)
+    sg = jax.lax.stop_gradient(w)
+    return jnp.where(sg > 0, w / jnp.where(sg > 0, sg, 1.0), 1.0) / weights.shape[-1]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
-__all__ = ["Tracks", "Observation", "Measurements", "TrackFrame", "STATE"]
+__all__ = ["Tracks", "Observation", "Measurements", "TrackFrame", "TrackerParams", "STATE"]
 
 # A particle: its box (4) and its velocity (rows, cols) in px/frame (2).
 STATE = 6
@@ -21,7 +21,9 @@ class Tracks:
 
     Attributes:
       particles: f32[T, P, 6] box (row0, col0, row1, col1) and velocity (drow, dcol).
-      weights: f32[T, P] normalised importance weights of the last frame (eq. 5.10).
+      weights: f32[T, P] the particles' weights after the last resampling: 1/P each in
+        value (they multiply the next frame's likelihoods), carrying gradients through
+        the resampling (``particles.resampled_weights``).
       estimate: f32[T, 4] the track's box: the confirming detection's, else the most
         likely particle's (k*_j).
       reference: f32[T, 263] the appearance model H_r: VFH features of the window of
@@ -107,6 +109,10 @@ class TrackFrame:
       confirmed: bool[T] a detection confirmed the track this frame (or started it).
       reported: bool[T] the track is an output of the filter this frame: confirmed, or
         alive with at least ``min_hits`` confirmations.
+      predicted: f32[T, 4] the filter's box before this frame's detections (motion and
+        observation model only): what a tracking loss scores.
+      predicted_valid: bool[T] the slot held a track before this frame, so
+        ``predicted`` is a prediction.
     """
 
     box: jnp.ndarray
@@ -116,3 +122,32 @@ class TrackFrame:
     alive: jnp.ndarray
     confirmed: jnp.ndarray
     reported: jnp.ndarray
+    predicted: jnp.ndarray
+    predicted_valid: jnp.ndarray
+
+
+@struct.dataclass
+class TrackerParams:
+    """The tracker's continuous parameters as arrays f32[], so that ``jax.grad`` can fit
+    them (``track.learn``); ``TrackerConfig`` holds the same values as static floats.
+
+    Attributes:
+      position_noise: px, std of epsilon (eqs. 5.6/5.8).
+      velocity_noise: px/frame, std of xi (eqs. 5.7/5.9).
+      likelihood_power: beta, the likelihood's inverse temperature.
+    """
+
+    position_noise: jnp.ndarray
+    velocity_noise: jnp.ndarray
+    likelihood_power: jnp.ndarray
+
+    @classmethod
+    def from_config(cls, config) -> TrackerParams:
+        """The values a ``TrackerConfig`` sets."""
+        return cls(position_noise=jnp.asarray(config.position_noise, jnp.float32),
+                   velocity_noise=jnp.asarray(config.velocity_noise, jnp.float32),
+                   likelihood_power=jnp.asarray(config.likelihood_power, jnp.float32))
+
+    def to_dict(self) -> dict:
+        return {k: float(getattr(self, k)) for k in
+                ("position_noise", "velocity_noise", "likelihood_power")}

@@ -12,8 +12,10 @@ from broccoli_jax.detect.pipeline import FEATURES
 from broccoli_jax.track.association import box_centre, box_iou, greedy_assign
 from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.likelihood import particle_weights, window_centroid, window_features
-from broccoli_jax.track.particles import normalise, propagate, systematic_resample
-from broccoli_jax.track.state import STATE, Measurements, Observation, TrackFrame, Tracks
+from broccoli_jax.track.particles import (normalise, propagate, resampled_weights,
+                                          systematic_resample)
+from broccoli_jax.track.state import (STATE, Measurements, Observation, TrackerParams,
+                                      TrackFrame, Tracks)
 
 __all__ = ["tracker_init", "tracker_step", "run_sequence", "data_region"]
 
@@ -57,18 +59,22 @@ def _area(box):
     return jnp.clip(box[..., 2] - box[..., 0] + 1, 0) * jnp.clip(box[..., 3] - box[..., 1] + 1, 0)
 
 
-def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig):
-    """Step 6a: motion model, observation model, best particle, SIR resampling."""
+def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
+             params: TrackerParams):
+    """Step 6a: motion model, observation model, estimate, SIR resampling.
+
+    Returns (resampled particles, their weights, the estimate)."""
     k_move, k_res = jax.random.split(key)
-    t = config.capacity
+    t, p = config.capacity, config.particles
     parts = jax.vmap(functools.partial(
-        propagate, position_noise=config.position_noise, velocity_noise=config.velocity_noise,
+        propagate, position_noise=params.position_noise, velocity_noise=params.velocity_noise,
         min_box=config.min_box))(jax.random.split(k_move, t), tracks.particles)
-    w = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
-                         samples=config.samples, min_points=config.min_window_points,
-                         power=config.likelihood_power, viewpoint=config.viewpoint,
-                         chunk=config.chunk)
-    w = jnp.where(tracks.alive[:, None], w, 0.0)
+    lik = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
+                           samples=config.samples, min_points=config.min_window_points,
+                           power=params.likelihood_power, viewpoint=config.viewpoint,
+                           chunk=config.chunk)
+    # The carried weights are 1 / P in value: they only pass gradients on.
+    w = jnp.where(tracks.alive[:, None], lik * (p * tracks.weights), 0.0)
     wn = normalise(w)
     best = jnp.argmax(w, -1)
     estimate = jnp.take_along_axis(parts[..., :4], best[:, None, None], 1)[:, 0]
@@ -77,13 +83,14 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig):
     if config.estimate == "mean":
         estimate = mean
     estimate = jnp.where((w.max(-1) > 0)[:, None], estimate, mean)
-    idx = jax.vmap(systematic_resample)(jax.random.split(k_res, t), wn)
+    idx = jax.vmap(systematic_resample)(jax.random.split(k_res, t), jax.lax.stop_gradient(wn))
     parts = jnp.take_along_axis(parts, idx[..., None], 1)
-    return parts, wn, estimate
+    return parts, resampled_weights(wn, idx), estimate
 
 
 def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
-                 config: TrackerConfig = TrackerConfig()) -> tuple[Tracks, TrackFrame]:
+                 config: TrackerConfig = TrackerConfig(),
+                 params: TrackerParams | None = None) -> tuple[Tracks, TrackFrame]:
     """One frame of Algorithm 5.1 for every track at once (pure; jit it with
     ``config`` static, or use ``run_sequence``).
 
@@ -92,14 +99,19 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
       tracks: the table from the previous frame (``tracker_init`` at the start).
       obs: the frame's points and normals (the observation model reads them).
       meas: the frame's detections (``Measurements.empty`` between detections).
+      params: the continuous parameters as arrays (to differentiate with respect to
+        them); None takes ``config``'s values.
 
     Returns:
       (tracks, TrackFrame) after prediction, confirmation, births and deletions.
     """
+    if params is None:
+        params = TrackerParams.from_config(config)
     region = data_region(obs.xyz)
     t, p = config.capacity, config.particles
     alive = tracks.alive
-    parts, wn, estimate = _predict(key, tracks, obs, config)
+    parts, wn, estimate = _predict(key, tracks, obs, config, params)
+    predicted = estimate
 
     # 6b-ii: confirm each track by the detection nearest to its best particle (gated).
     det_ok = meas.valid & meas.detected
@@ -179,13 +191,15 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     centroid = jnp.where(born[:, None], meas.centroid[s], centroid)
     frame = TrackFrame(box=_clip(estimate, region), centroid=centroid, velocity=new.velocity,
                        id=ids, alive=alive_new, confirmed=confirmed,
-                       reported=alive_new & (confirmed | (hits >= config.min_hits)))
+                       reported=alive_new & (confirmed | (hits >= config.min_hits)),
+                       predicted=jnp.where(alive[:, None], predicted, 0.0), predicted_valid=alive)
     return new, frame
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@functools.partial(jax.jit, static_argnames=("config", "remat"))
 def run_sequence(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
-                 config: TrackerConfig = TrackerConfig()) -> tuple[Tracks, TrackFrame]:
+                 config: TrackerConfig = TrackerConfig(), params: TrackerParams | None = None,
+                 remat: bool = False) -> tuple[Tracks, TrackFrame]:
     """``tracker_step`` over frames stacked on a leading axis F: one compiled program.
 
     Args:
@@ -193,6 +207,10 @@ def run_sequence(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
       tracks: the starting table (``tracker_init(config)``).
       obs: Observation with f32[F, H, W, 3] leaves; meas: Measurements with [F, K, ...]
         leaves and ``detected`` bool[F].
+      params: as for ``tracker_step`` (None: config's values).
+      remat: recompute each frame's step in the backward pass instead of storing its
+        intermediates (``jax.checkpoint``): less memory for ``jax.grad`` over long
+        sequences, for about one more forward pass.
 
     Returns:
       (final tracks, TrackFrame with [F, T, ...] leaves).
@@ -201,6 +219,9 @@ def run_sequence(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
 
     def body(tr, x):
         k, o, m = x
-        return tracker_step(k, tr, o, m, config=config)
+        return tracker_step(k, tr, o, m, config=config, params=params)
+
+    if remat:
+        body = jax.checkpoint(body)
 
     return jax.lax.scan(body, tracks, (keys, obs, meas))

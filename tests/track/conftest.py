@@ -37,11 +37,16 @@ def moving_domes():
     and 8 and reports one false positive on the bare plane at frame 9.
 
     Returns (Observation [F], Measurements [F, K=4], labels [F, H, W], speed)."""
+    return domes_sequence(16)
+
+
+def domes_sequence(n: int, *, speed: float = 8.0):
+    """``moving_domes`` with n frames (domes past the bottom leave the image)."""
     import jax.numpy as jnp
 
     from broccoli_jax.track import Measurements, Observation
 
-    speed, k, n = 8.0, 4, 16
+    k = 4
     xyzs, nrms, labels, boxes, valid = [], [], [], [], []
     for f in range(n):
         centres = [(20 + speed * f, 30), (-4 + speed * max(f - 4, 0) if f >= 4 else -40, 66)]

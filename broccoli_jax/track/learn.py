@@ -1,0 +1,143 @@
+"""Fitting the tracker's continuous parameters by gradient descent (past the thesis,
+which set them by hand).
+
+The filter is differentiable in its motion noise and likelihood power: the motion
+noise enters the particles by reparameterisation (box + sigma * epsilon), the power
+enters the weights, and resampling passes gradients by the stop-gradient estimator
+(``particles.resampled_weights``; Scibior & Wood 2021), which leaves the forward pass
+unchanged. Reading a box's window rounds it to pixels, so the likelihood passes no
+gradient to the particles' positions.
+
+The loss scores the filter's prediction (before each frame's detections) against the
+ground-truth head boxes: 1 - IoU with the best-overlapping head, 1 where none
+overlaps by ``min_iou``, averaged over the tracks alive before the frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from broccoli_jax.track.config import TrackerConfig
+from broccoli_jax.track.state import Measurements, Observation, TrackerParams
+from broccoli_jax.track.tracker import run_sequence, tracker_init
+
+__all__ = ["box_iou_soft", "prediction_loss", "sequence_loss", "FitResult", "fit_tracker"]
+
+
+def box_iou_soft(a, b):
+    """IoU of inclusive pixel boxes f32[..., 4], continuous (differentiable) in the
+    corners; broadcasts."""
+    inter_r = jnp.clip(jnp.minimum(a[..., 2], b[..., 2]) - jnp.maximum(a[..., 0], b[..., 0]) + 1,
+                       0)
+    inter_c = jnp.clip(jnp.minimum(a[..., 3], b[..., 3]) - jnp.maximum(a[..., 1], b[..., 1]) + 1,
+                       0)
+    inter = inter_r * inter_c
+
+    def area(x):
+        return jnp.clip(x[..., 2] - x[..., 0] + 1, 0) * jnp.clip(x[..., 3] - x[..., 1] + 1, 0)
+
+    union = area(a) + area(b) - inter
+    return jnp.where(union > 0, inter / jnp.where(union > 0, union, 1.0), 0.0)
+
+
+def prediction_loss(predicted, predicted_valid, truth_box, truth_valid, *, min_iou: float = 0.1):
+    """Mean over predicted tracks of 1 - IoU(prediction, its best-overlapping head).
+
+    Args:
+      predicted: f32[F, T, 4] and predicted_valid bool[F, T] (``TrackFrame.predicted``).
+      truth_box: f32[F, G, 4] ground-truth head boxes; truth_valid: bool[F, G].
+      min_iou: a prediction overlapping no head by this much scores 1 (a lost track).
+    Returns:
+      f32[] in [0, 1].
+    """
+    iou = box_iou_soft(predicted[:, :, None], truth_box[:, None])  # [F, T, G]
+    iou = jnp.where(truth_valid[:, None], iou, 0.0)
+    best = jnp.argmax(jax.lax.stop_gradient(iou), -1)
+    matched = jnp.take_along_axis(iou, best[..., None], -1)[..., 0]
+    hit = jax.lax.stop_gradient(matched) >= min_iou
+    per_track = jnp.where(hit, 1.0 - matched, 1.0)
+    n = predicted_valid.sum()
+    return jnp.sum(jnp.where(predicted_valid, per_track, 0.0)) / jnp.maximum(n, 1)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "min_iou", "remat"))
+def sequence_loss(params: TrackerParams, key, obs: Observation, meas: Measurements, truth_box,
+                  truth_valid, *, config: TrackerConfig, min_iou: float = 0.1,
+                  remat: bool = True):
+    """``prediction_loss`` of ``run_sequence`` over one stacked sequence (F frames)."""
+    _, frames = run_sequence(key, tracker_init(config), obs, meas, config=config,
+                             params=params, remat=remat)
+    return prediction_loss(frames.predicted, frames.predicted_valid, truth_box, truth_valid,
+                           min_iou=min_iou)
+
+
+_NAMES = ("position_noise", "velocity_noise", "likelihood_power")
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What ``fit_tracker`` learned: the parameters, and per step the mean training
+    loss and the parameters before that step's update (``history``)."""
+
+    params: TrackerParams
+    losses: np.ndarray
+    history: dict
+
+    def config(self, base: TrackerConfig) -> TrackerConfig:
+        """``base`` with the fitted values."""
+        return base.replace(**self.params.to_dict())
+
+
+def fit_tracker(key, sequences, *, config: TrackerConfig, steps: int = 30,
+                learning_rate: float = 0.1, init: TrackerParams | None = None,
+                min_iou: float = 0.1, progress: bool = False) -> FitResult:
+    """Adam on the logarithms of the parameters (they stay positive), the gradient of
+    the mean ``sequence_loss`` over the training sequences, fresh noise every step.
+
+    Args:
+      key: PRNG key.
+      sequences: list of (Observation, Measurements, truth_box f32[F, G, 4],
+        truth_valid bool[F, G]) of equal shapes.
+      config: the static part (capacity, particles, ...) and, without ``init``, the
+        starting values.
+    """
+    if not sequences:
+        raise ValueError("fit_tracker needs at least one training sequence")
+    params = TrackerParams.from_config(config) if init is None else init
+    theta = jax.tree.map(jnp.log, params)
+    opt = optax.adam(learning_rate)
+    state = opt.init(theta)
+
+    def loss_of(th, k, seq):
+        return sequence_loss(jax.tree.map(jnp.exp, th), k, *seq, config=config, min_iou=min_iou)
+
+    grad_fn = jax.jit(jax.value_and_grad(loss_of))
+    losses, history = [], {k: [] for k in _NAMES}
+    it = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(it, desc="fit tracker", unit="step")
+    for step in it:
+        cur = jax.tree.map(jnp.exp, theta)
+        for k in _NAMES:
+            history[k].append(float(getattr(cur, k)))
+        total, grads = 0.0, jax.tree.map(jnp.zeros_like, theta)
+        for i, seq in enumerate(sequences):
+            val, g = grad_fn(theta, jax.random.fold_in(jax.random.fold_in(key, step), i), seq)
+            total += float(val)
+            grads = jax.tree.map(jnp.add, grads, g)
+        grads = jax.tree.map(lambda g: g / len(sequences), grads)
+        if not all(bool(jnp.isfinite(g)) for g in jax.tree.leaves(grads)):
+            raise FloatingPointError(f"fit_tracker: non-finite gradient at step {step}")
+        losses.append(total / len(sequences))
+        updates, state = opt.update(grads, state)
+        theta = optax.apply_updates(theta, updates)
+    return FitResult(params=jax.tree.map(jnp.exp, theta), losses=np.asarray(losses),
+                     history={k: np.asarray(v) for k, v in history.items()})

@@ -1,0 +1,175 @@
+"""The tracker's motion noise and likelihood power fitted by gradient descent, against
+the hand-set values, on held-out frames (past the thesis, which set them by hand).
+
+The SVM (OES) and the fit use the first 75% of the uk1 sequence: the filter runs on
+windows of it and Adam follows the gradient of the prediction loss
+(``track.learn``). The fitted, the hand-set (``TrackerConfig`` defaults) and the thesis's
+eq. 5.10 (likelihood power 1, the fit's start) parameters then track the last 25%,
+which neither saw, with several seeds each: F1 (boxes at IoU >= 0.5), IDF1, the
+prediction loss and the head count.
+
+    .venv/bin/python experiments/fit_tracker.py [--frames 300] [--steps 30] [--windows 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import table_5  # noqa: E402
+
+G = 16  # ground-truth box slots per frame
+
+
+def truth_arrays(truths):
+    """(f32[F, G, 4], bool[F, G]) of FrameTruths (counted heads only)."""
+    import jax.numpy as jnp
+
+    boxes = np.zeros((len(truths), G, 4), np.float32)
+    valid = np.zeros((len(truths), G), bool)
+    for f, t in enumerate(truths):
+        keep = np.flatnonzero(t.counted)[:G]
+        boxes[f, :len(keep)], valid[f, :len(keep)] = t.boxes[keep], True
+    return jnp.asarray(boxes), jnp.asarray(valid)
+
+
+def evaluate(obs, meas, truths, config, *, seeds: int) -> dict:
+    """Mean and std over seeds of F1, IDF1, prediction loss and count error."""
+    import jax
+
+    from broccoli_jax.evaluate.tracking import tracking_summary
+    from broccoli_jax.track import run_sequence, tracker_init
+    from broccoli_jax.track.learn import prediction_loss
+
+    tb, tv = truth_arrays(truths)
+    rows = {"f1": [], "idf1": [], "loss": [], "count_error": [], "num_switches": []}
+    for s in range(seeds):
+        _, fr = run_sequence(jax.random.key(100 + s), tracker_init(config), obs, meas,
+                             config=config)
+        fr = jax.device_get(fr)
+        summ = tracking_summary(fr, truths, min_hits=config.min_hits)
+        rows["f1"].append(summ["f1"])
+        rows["idf1"].append(summ["idf1"])
+        rows["num_switches"].append(summ["num_switches"])
+        rows["count_error"].append(summ["count"]["error"])
+        rows["loss"].append(float(prediction_loss(fr.predicted, fr.predicted_valid, tb, tv)))
+    return {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "values": v}
+            for k, v in rows.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="uk1")
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--windows", type=int, default=4, help="training windows")
+    ap.add_argument("--window", type=int, default=20, help="frames per training window")
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--lr", type=float, default=0.1)
+    ap.add_argument("--seeds", type=int, default=3, help="held-out runs per parameter set")
+    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from broccoli_jax.evaluate.tracking import frame_truth
+    from broccoli_jax.track.learn import fit_tracker
+
+    preset, progress = args.preset, not args.quiet
+    frames = common.render(preset, args.frames, progress=progress)
+    cut = int(round(0.75 * args.frames))
+    cset = common.synthetic_sets({preset: frames}, "oes", args.out, cache=not args.no_cache,
+                                 progress=progress)[preset]
+    C, gamma = common.hyperparameters("oes")
+    model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
+    obs_all = table_5.observations(frames, preset, progress=progress)
+    truths = [frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
+              for c in frames]
+
+    if args.window * args.windows > cut:
+        raise SystemExit(f"{args.windows} windows of {args.window} frames do not fit in the "
+                         f"{cut} training frames")
+    starts = np.linspace(0, cut - args.window, args.windows).astype(int)
+    train = []
+    for s in starts:
+        idx = np.arange(s, s + args.window)
+        train.append((jax.tree.map(lambda x, i=idx: x[i], obs_all),
+                      table_5.measurements(cset, idx, model),
+                      *truth_arrays([truths[i] for i in idx])))
+    hand = table_5.tracker_config(preset)
+    thesis_cfg = hand.replace(likelihood_power=1.0)
+    t0 = time.perf_counter()
+    fit = fit_tracker(jax.random.key(0), train, config=thesis_cfg, steps=args.steps,
+                      learning_rate=args.lr, progress=progress)
+    fit_s = time.perf_counter() - t0
+    fitted_cfg = fit.config(thesis_cfg)
+
+    te = np.arange(cut, args.frames)
+    obs = jax.tree.map(lambda x: x[te], obs_all)
+    meas = table_5.measurements(cset, te, model)
+    held = [truths[i] for i in te]
+    sets = {"thesis eq. 5.10 (fit start)": thesis_cfg, "hand-set (TrackerConfig defaults)": hand,
+            "fitted by gradient": fitted_cfg}
+    res = {}
+    for name, cfg in sets.items():
+        res[name] = evaluate(obs, meas, held, cfg, seeds=args.seeds)
+        common.log(f"{name}: F1 {res[name]['f1']['mean']:.3f} IDF1 "
+                   f"{res[name]['idf1']['mean']:.3f} loss {res[name]['loss']['mean']:.3f}")
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    a.plot(np.arange(len(fit.losses)), fit.losses, marker=".")
+    a.set(xlabel="Adam step", ylabel="training loss (1 - IoU of predictions)",
+          title=f"Learning curve ({args.windows} x {args.window} frames, {preset})")
+    for k, v in fit.history.items():
+        b.plot(np.arange(len(v)), v / v[0], label=f"{k} (start {v[0]:g})")
+    b.set(xlabel="Adam step", ylabel="value / start", title="Parameters")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    args.out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out / "fit_tracker.png", dpi=120)
+    plt.close(fig)
+
+    text = common.header("Tracker parameters fitted by gradient descent")
+    text += (f"\nOES on {preset} ({args.frames} frames, seed {common.SEEDS[preset]}). Fit: "
+             f"{args.windows} windows of {args.window} frames from frames 0-{cut - 1} (the "
+             f"SVM's training frames), {args.steps} Adam steps at learning rate {args.lr} "
+             f"on the log-parameters, starting from the thesis's likelihood power 1 with "
+             f"our noise values; {fit_s:.0f} s. Held out: frames {cut}-{args.frames - 1}, "
+             f"{args.seeds} seeds each; mean ± std. Loss: 1 - IoU of the filter's "
+             f"predictions (before each frame's detections) with the nearest head.\n\n")
+    rows = []
+    for name, cfg in sets.items():
+        r = res[name]
+        rows.append([name, f"{cfg.position_noise:.2f}", f"{cfg.velocity_noise:.2f}",
+                     f"{cfg.likelihood_power:.2f}",
+                     f"{r['loss']['mean']:.3f} ± {r['loss']['std']:.3f}",
+                     f"{common.pct(r['f1']['mean'])} ± {common.pct(r['f1']['std'])}",
+                     f"{common.pct(r['idf1']['mean'])} ± {common.pct(r['idf1']['std'])}",
+                     f"{np.mean(r['num_switches']['values']):.1f}",
+                     f"{100 * r['count_error']['mean']:+.1f}%"])
+    text += common.md_table(["parameters", "position noise (px)", "velocity noise (px/frame)",
+                             "likelihood power", "held-out loss", "F1 (%)", "IDF1 (%)",
+                             "ID switches", "count error"], rows)
+    text += (f"\nTraining loss {fit.losses[0]:.3f} at the start, {fit.losses[-1]:.3f} at the "
+             f"last step. Figure: fit_tracker.png.\n")
+    common.publish(args.out, "fit_tracker", text, {
+        "fit": {"params": fit.params.to_dict(), "losses": fit.losses.tolist(),
+                "history": {k: v.tolist() for k, v in fit.history.items()}, "seconds": fit_s},
+        "held_out": res, "configs": {k: v.to_dict() for k, v in sets.items()}})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
