@@ -201,12 +201,28 @@ def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
         assert r["bbox"][0] <= r["bbox"][2] and r["bbox"][1] <= r["bbox"][3]
     assert (out / "tracks.png").stat().st_size > 1000
     assert "with the filter" in text.out and "count:" in text.out and "heads counted" in text.out
-    # Detector every second frame: the odd frames' tracks are never confirmed.
+    # The synthetic folder's scene.json gives the travel: a graded field map.
+    import csv
+
+    heads = list(csv.DictReader((out / "field_map.csv").open()))
+    assert heads and set(heads[0]) >= {"track_id", "diameter_m", "grade", "field_y_m"}
+    assert {h["grade"] for h in heads} <= {"immature", "harvestable", "oversized", "unknown"}
+    confirmed = [r for r in lines if r["confirmed"]]
+    assert all(r["diameter_m"] is None or 0.01 < r["diameter_m"] < 0.5 for r in confirmed)
+    assert any(r["diameter_m"] for r in confirmed)
+    assert (out / "field_map.png").stat().st_size > 1000 and "yield per grade" in text.out
+    # Detector every second frame: the odd frames' tracks are never confirmed. Without
+    # scene.json nor --travel there is no field map, and the output says so.
+    plain = tmp_path / "plain"
+    shutil.copytree(labelled_folder, plain)
+    (plain / "scene.json").unlink()
     out2 = tmp_path / "tracks2"
-    assert main(["track", str(labelled_folder), "--out", str(out2), "--particles", "20",
+    assert main(["track", str(plain), "--out", str(out2), "--particles", "20",
                  "--detect-every", "2", "--quiet"]) == 0
     rows = [json.loads(x) for x in (out2 / "tracks.jsonl").read_text().splitlines()]
     assert not any(r["confirmed"] for r in rows if frames.index(r["frame"]) % 2 == 1)
+    assert all(r["diameter_m"] is None for r in rows if frames.index(r["frame"]) % 2 == 1)
+    assert "no field map" in capsys.readouterr().out and not (out2 / "field_map.csv").exists()
 
 
 def test_track_errors(labelled_folder, tmp_path, capsys):

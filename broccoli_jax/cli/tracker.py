@@ -22,7 +22,9 @@ def _rows(stem: str, frame) -> list[dict]:
         c = [None if not np.isfinite(v) else round(float(v), 4) for v in frame.centroid[k]]
         rows.append({"frame": stem, "track_id": int(frame.id[k]), "bbox": b, "centroid": c,
                      "confirmed": bool(frame.confirmed[k]),
-                     "velocity": [round(float(v), 2) for v in frame.velocity[k]]})
+                     "velocity": [round(float(v), 2) for v in frame.velocity[k]],
+                     "diameter_m": (round(float(frame.diameter[k]), 4)
+                                    if np.isfinite(frame.diameter[k]) else None)})
     return rows
 
 
@@ -90,6 +92,22 @@ def cmd_track(args) -> int:
           f"including compilation")
     print(f"{len(counted)} heads counted (tracks confirmed at least {config.min_hits} times)")
     print(f"wrote {out / 'tracks.jsonl'} ({len(rows)} lines) and {png}")
+    travel = _travel(args, frames, stems)
+    if travel is None:
+        print("no field map: give --travel M (metres per frame), or a scene.json with "
+              "camera_y_m beside the frames")
+    else:
+        from broccoli_jax.plot.harvest import save_field_map_png
+        from broccoli_jax.track.harvest import harvest_table, write_field_map_csv, yield_counts
+
+        heads = harvest_table([r for r in rows if r["track_id"] in counted], frames=stems,
+                              travel_m=travel, min_frames=1)
+        csv_path = write_field_map_csv(out / "field_map.csv", heads)
+        y = yield_counts(heads)
+        map_png = save_field_map_png(heads, out / "field_map.png",
+                                     title=f"{len(heads)} heads along the row")
+        print("yield per grade: " + ", ".join(f"{k} {v}" for k, v in y.items()))
+        print(f"wrote {csv_path} and {map_png}")
     if any(clouds_meta):
         stacked = jax.tree.map(lambda *x: np.stack(x), *outs)
         s = tracking_summary(stacked, truths, min_hits=config.min_hits)
@@ -108,12 +126,30 @@ def cmd_track(args) -> int:
     return 0
 
 
+def _travel(args, frames, stems):
+    """The sensor's travel at each kept frame (metres): --travel per frame, else the
+    folder's scene.json (synthetic sequences), else None."""
+    if args.travel is not None:
+        return float(args.travel) * np.arange(len(stems))
+    scene = Path(args.input) / "scene.json"
+    if not scene.is_file():
+        return None
+    try:
+        meta = json.loads(scene.read_text())
+        by_name = dict(zip((Path(f).stem for f in meta["frame_files"]), meta["camera_y_m"]))
+        return np.array([by_name[s] for s in stems], np.float64)
+    except (KeyError, ValueError, TypeError) as e:
+        print(f"{scene}: no camera travel read ({type(e).__name__}: {e}); no field map")
+        return None
+
+
 def add_track_command(sub: argparse._SubParsersAction) -> None:
     from broccoli_jax.cli.detector import _common
 
     s = sub.add_parser("track", help="detect and track heads along a folder of frames")
     s.add_argument("input", help="a folder of organised PCD frames (time = name order)")
-    s.add_argument("--out", required=True, help="output folder (tracks.jsonl, tracks.png)")
+    s.add_argument("--out", required=True, help="output folder (tracks.jsonl, tracks.png, "
+                   "field_map.csv, field_map.png)")
     s.add_argument("--particles", type=int, default=100, help="per track (thesis: 100)")
     s.add_argument("--detect-every", type=int, default=1,
                    help="run the detector every K-th frame; the filter predicts between")
@@ -123,6 +159,9 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
                    help="px/frame the field moves before it is learned (default 0 0)")
     s.add_argument("--min-gt-points", type=int, default=200,
                    help="labelled heads smaller than this are not scored")
+    s.add_argument("--travel", type=float, default=None, metavar="M",
+                   help="the sensor's travel per frame in metres, for the field map "
+                   "(default: scene.json's camera track when the folder has one)")
     s.add_argument("--seed", type=int, default=0)
     _common(s, model=True)
     s.set_defaults(func=cmd_track)

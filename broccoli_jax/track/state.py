@@ -74,12 +74,15 @@ class Measurements:
       valid: bool[K] rows that are detections.
       detected: bool[] the detector ran on this frame; False between detections (the
         filter only predicts, and misses are not counted).
+      diameter: f32[K] head diameters, metres (NaN unknown), or None: carried onto the
+        tracks they confirm, for grading over a whole track (``track.harvest``).
     """
 
     box: jnp.ndarray
     centroid: jnp.ndarray
     valid: jnp.ndarray
     detected: jnp.ndarray
+    diameter: jnp.ndarray | None = None
 
     @classmethod
     def from_detections(cls, det, *, detected=True) -> Measurements:
@@ -87,14 +90,16 @@ class Measurements:
         return cls(box=jnp.asarray(det.bbox_px, jnp.float32),
                    centroid=jnp.asarray(det.centroid, jnp.float32),
                    valid=jnp.asarray(det.positive, bool) & jnp.asarray(detected, bool),
-                   detected=jnp.asarray(detected, bool))
+                   detected=jnp.asarray(detected, bool),
+                   diameter=jnp.asarray(det.diameter_hull, jnp.float32))
 
     @classmethod
     def empty(cls, capacity: int) -> Measurements:
         """No detector output (a frame between detections)."""
         return cls(box=jnp.zeros((capacity, 4), jnp.float32),
                    centroid=jnp.zeros((capacity, 3), jnp.float32),
-                   valid=jnp.zeros(capacity, bool), detected=jnp.asarray(False))
+                   valid=jnp.zeros(capacity, bool), detected=jnp.asarray(False),
+                   diameter=jnp.full(capacity, jnp.nan, jnp.float32))
 
 
 @struct.dataclass
@@ -113,6 +118,8 @@ class TrackFrame:
         observation model only): what a tracking loss scores.
       predicted_valid: bool[T] the slot held a track before this frame, so
         ``predicted`` is a prediction.
+      diameter: f32[T] metres: the confirming detection's diameter (NaN when no
+        detection confirmed the track, or the detector gives none).
     """
 
     box: jnp.ndarray
@@ -124,6 +131,7 @@ class TrackFrame:
     reported: jnp.ndarray
     predicted: jnp.ndarray
     predicted_valid: jnp.ndarray
+    diameter: jnp.ndarray
 
 
 @struct.dataclass

@@ -189,10 +189,14 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     centroid = jnp.where(assoc[:, None] & keep[:, None], meas.centroid[j],
                          window_centroid(obs.xyz, estimate, samples=config.samples))
     centroid = jnp.where(born[:, None], meas.centroid[s], centroid)
+    det_d = (jnp.full(meas.box.shape[0], jnp.nan, jnp.float32) if meas.diameter is None
+             else meas.diameter)
+    diameter = jnp.where(born, det_d[s], jnp.where(assoc & keep, det_d[j], jnp.nan))
     frame = TrackFrame(box=_clip(estimate, region), centroid=centroid, velocity=new.velocity,
                        id=ids, alive=alive_new, confirmed=confirmed,
                        reported=alive_new & (confirmed | (hits >= config.min_hits)),
-                       predicted=jnp.where(alive[:, None], predicted, 0.0), predicted_valid=alive)
+                       predicted=jnp.where(alive[:, None], predicted, 0.0), predicted_valid=alive,
+                       diameter=diameter)
     return new, frame
 
 

@@ -1,0 +1,120 @@
+"""Harvest grading and the field map (past the thesis; its chapter 6 asks for size
+and yield): each tracked head's diameter over its whole track, its grade, and its
+place along the row in field coordinates.
+
+Works on the rows of ``tracks.jsonl`` (one per track per reported frame; see
+``broccoli-jax track``): numpy, after tracking.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["GRADES", "HARVEST_RANGE", "grade", "HeadRecord", "harvest_table", "yield_counts",
+           "write_field_map_csv"]
+
+GRADES = ("immature", "harvestable", "oversized")
+HARVEST_RANGE = (0.10, 0.15)  # metres: the harvestable diameter (Blok 2020, thesis §1)
+
+
+def grade(diameter_m: float, *, harvest: tuple[float, float] = HARVEST_RANGE) -> str:
+    """'immature' below harvest[0], 'oversized' above harvest[1], else 'harvestable';
+    'unknown' for a NaN diameter."""
+    if not np.isfinite(diameter_m):
+        return "unknown"
+    lo, hi = harvest
+    return GRADES[0] if diameter_m < lo else GRADES[2] if diameter_m > hi else GRADES[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class HeadRecord:
+    """One tracked head.
+
+    Attributes:
+      track_id: the tracker's id.
+      frames: frames on which the track was reported; sized: of them, frames with a
+        detection diameter.
+      diameter_m: median of those diameters (NaN if none); grade: from it.
+      field_x_m: across the row (the sensor's x), field_y_m: along the row (the
+        travel), metres; medians over the track's frames.
+    """
+
+    track_id: int
+    frames: int
+    sized: int
+    diameter_m: float
+    grade: str
+    field_x_m: float
+    field_y_m: float
+
+
+def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
+                  min_frames: int = 2,
+                  harvest: tuple[float, float] = HARVEST_RANGE) -> list[HeadRecord]:
+    """Every track reported on at least ``min_frames`` frames, graded and placed.
+
+    Args:
+      rows: ``tracks.jsonl`` rows (``frame``, ``track_id``, ``centroid`` [x, y, z] in the
+        sensor frame, ``diameter_m`` or None).
+      frames: the frame names in time order.
+      travel_m: the sensor's travel along the row at each frame, metres (f[len(frames)]),
+        or one float, the travel per frame. The sensor looks down with image y
+        against the travel (the synthetic fields' and the thesis's rig), so a point's
+        position along the row is travel - y.
+    """
+    order = {f: i for i, f in enumerate(frames)}
+    travel = np.asarray(travel_m, np.float64)
+    travel = travel * np.arange(len(frames)) if travel.ndim == 0 else travel
+    if len(travel) != len(frames):
+        raise ValueError(f"travel_m has {len(travel)} entries for {len(frames)} frames")
+    per: dict[int, list] = {}
+    for r in rows:
+        if r["frame"] not in order:
+            raise ValueError(f"row for frame {r['frame']!r}, which is not in frames")
+        per.setdefault(int(r["track_id"]), []).append(r)
+    out = []
+    for tid, rs in sorted(per.items()):
+        if len(rs) < min_frames:
+            continue
+        d = np.array([r.get("diameter_m") for r in rs], dtype=float)
+        d = d[np.isfinite(d)]
+        xy = np.array([(r["centroid"][0], travel[order[r["frame"]]] - r["centroid"][1])
+                       for r in rs if r["centroid"][0] is not None
+                       and r["centroid"][1] is not None], dtype=float).reshape(-1, 2)
+        dm = float(np.median(d)) if len(d) else float("nan")
+        fx, fy = (np.median(xy, 0) if len(xy) else (np.nan, np.nan))
+        out.append(HeadRecord(track_id=tid, frames=len(rs), sized=len(d), diameter_m=dm,
+                              grade=grade(dm, harvest=harvest), field_x_m=float(fx),
+                              field_y_m=float(fy)))
+    return out
+
+
+def yield_counts(records: Sequence[HeadRecord]) -> dict[str, int]:
+    """Heads per grade (and 'unknown' for heads never sized)."""
+    counts = {g: 0 for g in (*GRADES, "unknown")}
+    for r in records:
+        counts[r.grade] += 1
+    return counts
+
+
+def write_field_map_csv(path, records: Sequence[HeadRecord]) -> Path:
+    """Writes the records as CSV (one head per line, metres), atomically."""
+    from broccoli_jax.io.atomic import atomic_write
+
+    buf = io.StringIO()
+    fields = [f.name for f in dataclasses.fields(HeadRecord)]
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    for r in records:
+        d = dataclasses.asdict(r)
+        w.writerow({k: (round(v, 4) if isinstance(v, float) else v) for k, v in d.items()})
+    path = Path(path)
+    with atomic_write(path) as f:
+        f.write(buf.getvalue().encode())
+    return path

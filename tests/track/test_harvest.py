@@ -1,0 +1,82 @@
+"""Harvest grading over whole tracks, the field map, and the diameters the tracker
+carries from the detections it associates."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from broccoli_jax.track import TrackerConfig, run_sequence, tracker_init
+from broccoli_jax.track.harvest import grade, harvest_table, write_field_map_csv, yield_counts
+
+
+@pytest.mark.parametrize("d, g", [(0.05, "immature"), (0.0999, "immature"),
+                                  (0.10, "harvestable"), (0.15, "harvestable"),
+                                  (0.1501, "oversized"), (float("nan"), "unknown")])
+def test_grade_boundaries(d, g):
+    assert grade(d) == g
+
+
+def _rows():
+    # track 1: three frames, one unsized; track 2: one frame (dropped by min_frames=2);
+    # track 3: sized once as oversized.
+    return [
+        {"frame": "a", "track_id": 1, "centroid": [0.10, 0.20, 0.8], "diameter_m": 0.12},
+        {"frame": "b", "track_id": 1, "centroid": [0.10, 0.05, 0.8], "diameter_m": None},
+        {"frame": "c", "track_id": 1, "centroid": [0.12, -0.10, 0.8], "diameter_m": 0.09},
+        {"frame": "b", "track_id": 2, "centroid": [0.0, 0.0, 0.8], "diameter_m": 0.11},
+        {"frame": "b", "track_id": 3, "centroid": [-0.2, 0.3, 0.8], "diameter_m": 0.20},
+        {"frame": "c", "track_id": 3, "centroid": [-0.2, 0.15, 0.8], "diameter_m": None},
+    ]
+
+
+def test_harvest_table_median_diameter_and_field_position(tmp_path):
+    heads = harvest_table(_rows(), frames=["a", "b", "c"], travel_m=0.15)
+    assert [h.track_id for h in heads] == [1, 3]
+    h1, h3 = heads
+    assert h1.frames == 3 and h1.sized == 2
+    assert h1.diameter_m == pytest.approx(0.105) and h1.grade == "harvestable"
+    # along the row = travel - y: 0 - 0.2, 0.15 - 0.05, 0.30 + 0.10 -> median 0.1
+    assert h1.field_y_m == pytest.approx(0.10) and h1.field_x_m == pytest.approx(0.10)
+    assert h3.grade == "oversized" and h3.field_y_m == pytest.approx(0.0, abs=1e-9)
+    assert yield_counts(heads) == {"immature": 0, "harvestable": 1, "oversized": 1,
+                                   "unknown": 0}
+    path = write_field_map_csv(tmp_path / "map.csv", heads)
+    back = list(csv.DictReader(path.open()))
+    assert [int(r["track_id"]) for r in back] == [1, 3]
+    assert float(back[0]["diameter_m"]) == pytest.approx(0.105)
+
+
+def test_harvest_table_per_frame_travel_and_errors():
+    heads = harvest_table(_rows(), frames=["a", "b", "c"], travel_m=[0.0, 1.0, 2.0],
+                          min_frames=1)
+    assert len(heads) == 3 and heads[1].field_y_m == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="3 frames"):
+        harvest_table(_rows(), frames=["a", "b", "c"], travel_m=[0.0, 1.0])
+    with pytest.raises(ValueError, match="'c'"):
+        harvest_table(_rows(), frames=["a", "b"], travel_m=0.1)
+    unsized = [dict(r, diameter_m=None) for r in _rows()]
+    assert all(math.isnan(h.diameter_m) and h.grade == "unknown"
+               for h in harvest_table(unsized, frames=["a", "b", "c"], travel_m=0.1))
+
+
+def test_tracker_carries_the_confirming_detections_diameter(moving_domes):
+    obs, meas, _, speed = moving_domes
+    diam = jnp.broadcast_to(jnp.array([0.11, 0.13, 0.0, 0.30]), meas.valid.shape)
+    meas = meas.replace(diameter=diam)
+    cfg = TrackerConfig(capacity=4, particles=32, velocity=(speed, 0.0), samples=8,
+                        min_window_points=10)
+    _, fr = run_sequence(jax.random.key(0), tracker_init(cfg), obs, meas, config=cfg)
+    conf, d = np.asarray(fr.confirmed), np.asarray(fr.diameter)
+    assert np.isnan(d[~conf]).all()
+    assert np.isfinite(d[conf]).all() and conf.sum() > 10
+    # dome 1 (0.11 m) is the first track, dome 2 (0.13 m) the second
+    ids = np.asarray(fr.id)
+    for tid, want in ((0, 0.11), (1, 0.13)):
+        got = d[conf & (ids == tid)]
+        assert len(got) and np.allclose(got, want)
