@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["GRADES", "HARVEST_RANGE", "grade", "HeadRecord", "harvest_table", "yield_counts",
-           "write_field_map_csv"]
+           "fit_size_calibration", "write_field_map_csv"]
 
 GRADES = ("immature", "harvestable", "oversized")
 HARVEST_RANGE = (0.10, 0.15)  # metres: the harvestable diameter (Blok 2020, thesis §1)
@@ -54,9 +54,24 @@ class HeadRecord:
     field_y_m: float
 
 
+def fit_size_calibration(measured, true) -> tuple[float, float]:
+    """(scale, offset) of the least-squares line true ~ scale * measured + offset, metres.
+
+    A detection sees the top of a head, cut by leaves and by the segmentation's edges,
+    so measured diameters are biased; fit the line on a field with known sizes (for
+    example a synthetic development field) and pass it to ``harvest_table``."""
+    m, t = np.asarray(measured, np.float64).ravel(), np.asarray(true, np.float64).ravel()
+    ok = np.isfinite(m) & np.isfinite(t)
+    if ok.sum() < 2 or np.ptp(m[ok]) == 0:
+        raise ValueError(f"a size calibration needs at least two distinct measured sizes, "
+                         f"got {int(ok.sum())} pairs")
+    scale, offset = np.polyfit(m[ok], t[ok], 1)
+    return float(scale), float(offset)
+
+
 def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
-                  min_frames: int = 2,
-                  harvest: tuple[float, float] = HARVEST_RANGE) -> list[HeadRecord]:
+                  min_frames: int = 2, harvest: tuple[float, float] = HARVEST_RANGE,
+                  calibration: tuple[float, float] = (1.0, 0.0)) -> list[HeadRecord]:
     """Every track reported on at least ``min_frames`` frames, graded and placed.
 
     Args:
@@ -67,6 +82,8 @@ def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
         or one float, the travel per frame. The sensor looks down with image y
         against the travel (the synthetic fields' and the thesis's rig), so a point's
         position along the row is travel - y.
+      calibration: (scale, offset) applied to the track's median diameter before
+        grading (``fit_size_calibration``); the default leaves it as measured.
     """
     order = {f: i for i, f in enumerate(frames)}
     travel = np.asarray(travel_m, np.float64)
@@ -87,7 +104,7 @@ def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
         xy = np.array([(r["centroid"][0], travel[order[r["frame"]]] - r["centroid"][1])
                        for r in rs if r["centroid"][0] is not None
                        and r["centroid"][1] is not None], dtype=float).reshape(-1, 2)
-        dm = float(np.median(d)) if len(d) else float("nan")
+        dm = (calibration[0] * float(np.median(d)) + calibration[1]) if len(d) else float("nan")
         fx, fy = (np.median(xy, 0) if len(xy) else (np.nan, np.nan))
         out.append(HeadRecord(track_id=tid, frames=len(rs), sized=len(d), diameter_m=dm,
                               grade=grade(dm, harvest=harvest), field_x_m=float(fx),

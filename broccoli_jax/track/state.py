@@ -76,6 +76,9 @@ class Measurements:
         filter only predicts, and misses are not counted).
       diameter: f32[K] head diameters, metres (NaN unknown), or None: carried onto the
         tracks they confirm, for grading over a whole track (``track.harvest``).
+        ``from_detections`` takes the extent along the sensor's x axis
+        (``Detections.diameter_bbox``), which on the synthetic fields is biased less
+        than the hull diameter (-2.3 cm against -5.3 cm, experiments/harvest.py).
     """
 
     box: jnp.ndarray
@@ -91,7 +94,7 @@ class Measurements:
                    centroid=jnp.asarray(det.centroid, jnp.float32),
                    valid=jnp.asarray(det.positive, bool) & jnp.asarray(detected, bool),
                    detected=jnp.asarray(detected, bool),
-                   diameter=jnp.asarray(det.diameter_hull, jnp.float32))
+                   diameter=jnp.asarray(det.diameter_bbox, jnp.float32))
 
     @classmethod
     def empty(cls, capacity: int) -> Measurements:

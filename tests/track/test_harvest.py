@@ -80,3 +80,18 @@ def test_tracker_carries_the_confirming_detections_diameter(moving_domes):
     for tid, want in ((0, 0.11), (1, 0.13)):
         got = d[conf & (ids == tid)]
         assert len(got) and np.allclose(got, want)
+
+
+def test_size_calibration_recovers_a_line_and_is_applied():
+    rng = np.random.default_rng(0)
+    true = rng.uniform(0.05, 0.17, 200)
+    measured = (true - 0.02) / 1.1 + rng.normal(0, 0.002, 200)
+    from broccoli_jax.track.harvest import fit_size_calibration
+
+    scale, offset = fit_size_calibration(measured, true)
+    assert scale == pytest.approx(1.1, rel=0.03) and offset == pytest.approx(0.02, abs=0.003)
+    heads = harvest_table(_rows(), frames=["a", "b", "c"], travel_m=0.1,
+                          calibration=(2.0, 0.01))
+    assert heads[0].diameter_m == pytest.approx(2 * 0.105 + 0.01) and heads[0].grade == "oversized"
+    with pytest.raises(ValueError, match="two distinct"):
+        fit_size_calibration([0.1, 0.1], [0.1, 0.12])
