@@ -53,6 +53,15 @@ class TrackerConfig:
       chunk: None computes every particle's likelihood at once; an int computes that
         many tracks at a time (``lax.map``), bounding memory for large T x P.
       viewpoint: sensor position for the VFH viewpoint component, metres.
+      reid_frames: re-identification (past the thesis; its chapter 6): a confirmed
+        track deleted for missing more than O_top detections is kept this many frames
+        as lost, its box moving at its velocity; a detection that would start a new
+        track instead revives it, with its old id, when it lies within ``reid_gate``
+        of the lost box's predicted position and its appearance is within
+        ``reid_max_chi2``. 0 turns it off (the thesis's rule: a new id).
+      reid_gate: as ``gate``, for revivals (the prediction has drifted for longer).
+      reid_max_chi2: the largest chi-square distance (eq. 5.11) between the detection's
+        window features and the lost track's reference that revives it.
     """
 
     capacity: int = 32
@@ -74,6 +83,9 @@ class TrackerConfig:
     min_box: float = 8.0
     chunk: int | None = None
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    reid_frames: int = 0
+    reid_gate: float = 1.5
+    reid_max_chi2: float = 1.0
 
     def __post_init__(self):
         if self.capacity < 1 or self.particles < 1:
@@ -83,6 +95,8 @@ class TrackerConfig:
             raise ValueError(f"samples must be >= 2, got {self.samples}")
         if self.max_misses < 0 or self.min_hits < 1:
             raise ValueError("max_misses must be >= 0 and min_hits >= 1")
+        if self.reid_frames < 0:
+            raise ValueError(f"reid_frames must be >= 0, got {self.reid_frames}")
         if self.estimate not in ("best", "mean"):
             raise ValueError(f"estimate must be 'best' or 'mean', got {self.estimate!r}")
         if len(self.velocity) != 2:

@@ -23,27 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from broccoli_jax.track.association import box_iou
 from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.state import Measurements, Observation, TrackerParams
 from broccoli_jax.track.tracker import run_sequence, tracker_init
 
-__all__ = ["box_iou_soft", "prediction_loss", "sequence_loss", "FitResult", "fit_tracker"]
-
-
-def box_iou_soft(a, b):
-    """IoU of inclusive pixel boxes f32[..., 4], continuous (differentiable) in the
-    corners; broadcasts."""
-    inter_r = jnp.clip(jnp.minimum(a[..., 2], b[..., 2]) - jnp.maximum(a[..., 0], b[..., 0]) + 1,
-                       0)
-    inter_c = jnp.clip(jnp.minimum(a[..., 3], b[..., 3]) - jnp.maximum(a[..., 1], b[..., 1]) + 1,
-                       0)
-    inter = inter_r * inter_c
-
-    def area(x):
-        return jnp.clip(x[..., 2] - x[..., 0] + 1, 0) * jnp.clip(x[..., 3] - x[..., 1] + 1, 0)
-
-    union = area(a) + area(b) - inter
-    return jnp.where(union > 0, inter / jnp.where(union > 0, union, 1.0), 0.0)
+__all__ = ["prediction_loss", "sequence_loss", "FitResult", "fit_tracker"]
 
 
 def prediction_loss(predicted, predicted_valid, truth_box, truth_valid, *, min_iou: float = 0.1):
@@ -56,7 +41,7 @@ def prediction_loss(predicted, predicted_valid, truth_box, truth_valid, *, min_i
     Returns:
       f32[] in [0, 1].
     """
-    iou = box_iou_soft(predicted[:, :, None], truth_box[:, None])  # [F, T, G]
+    iou = box_iou(predicted[:, :, None], truth_box[:, None])  # [F, T, G], smooth in corners
     iou = jnp.where(truth_valid[:, None], iou, 0.0)
     best = jnp.argmax(jax.lax.stop_gradient(iou), -1)
     matched = jnp.take_along_axis(iou, best[..., None], -1)[..., 0]

@@ -9,10 +9,33 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
-__all__ = ["Tracks", "Observation", "Measurements", "TrackFrame", "TrackerParams", "STATE"]
+__all__ = ["Tracks", "LostTracks", "Observation", "Measurements", "TrackFrame", "TrackerParams",
+           "STATE"]
 
 # A particle: its box (4) and its velocity (rows, cols) in px/frame (2).
 STATE = 6
+
+
+@struct.dataclass
+class LostTracks:
+    """Tracks deleted for missing detections, kept for re-identification (capacity L;
+    ``TrackerConfig.reid_frames``).
+
+    Attributes:
+      box: f32[L, 4] the box predicted for the current frame (moved by ``velocity``
+        every frame since the track was lost).
+      velocity: f32[L, 2] px/frame. reference: f32[L, 263] the appearance model.
+      id: i32[L]; hits: i32[L] confirmations before it was lost.
+      age: i32[L] frames since it was lost. valid: bool[L] the slot holds one.
+    """
+
+    box: jnp.ndarray
+    velocity: jnp.ndarray
+    reference: jnp.ndarray
+    id: jnp.ndarray
+    hits: jnp.ndarray
+    age: jnp.ndarray
+    valid: jnp.ndarray
 
 
 @struct.dataclass
@@ -35,6 +58,7 @@ class Tracks:
       alive: bool[T] the slot holds a track.
       next_id: i32[] the id the next new track gets.
       field_velocity: f32[2] px/frame given to new tracks, learned from associations.
+      lost: LostTracks, the tracks that re-identification may revive.
     """
 
     particles: jnp.ndarray
@@ -48,6 +72,7 @@ class Tracks:
     alive: jnp.ndarray
     next_id: jnp.ndarray
     field_velocity: jnp.ndarray
+    lost: LostTracks
 
     @property
     def velocity(self):

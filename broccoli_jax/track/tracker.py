@@ -14,8 +14,9 @@ from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.likelihood import particle_weights, window_centroid, window_features
 from broccoli_jax.track.particles import (normalise, propagate, resampled_weights,
                                           systematic_resample)
-from broccoli_jax.track.state import (STATE, Measurements, Observation, TrackerParams,
-                                      TrackFrame, Tracks)
+from broccoli_jax.describe.vfh import chi_square
+from broccoli_jax.track.state import (STATE, LostTracks, Measurements, Observation,
+                                      TrackerParams, TrackFrame, Tracks)
 
 __all__ = ["tracker_init", "tracker_step", "run_sequence", "data_region"]
 
@@ -31,7 +32,27 @@ def tracker_init(config: TrackerConfig = TrackerConfig()) -> Tracks:
         misses=jnp.zeros(t, jnp.int32), hits=jnp.zeros(t, jnp.int32),
         age=jnp.zeros(t, jnp.int32), id=jnp.full(t, -1, jnp.int32),
         alive=jnp.zeros(t, bool), next_id=jnp.asarray(0, jnp.int32),
-        field_velocity=jnp.asarray(config.velocity, jnp.float32))
+        field_velocity=jnp.asarray(config.velocity, jnp.float32), lost=_no_lost(config))
+
+
+def _no_lost(config: TrackerConfig) -> LostTracks:
+    n = config.capacity if config.reid_frames > 0 else 1  # a stub slot when it is off
+    return LostTracks(box=jnp.zeros((n, 4), jnp.float32), velocity=jnp.zeros((n, 2), jnp.float32),
+                      reference=jnp.zeros((n, FEATURES), jnp.float32),
+                      id=jnp.full(n, -1, jnp.int32), hits=jnp.zeros(n, jnp.int32),
+                      age=jnp.zeros(n, jnp.int32), valid=jnp.zeros(n, bool))
+
+
+def _slots(want, free):
+    """Scatter plan: the i-th True of ``want`` [N] goes to the i-th True slot of
+    ``free`` [S] while there are some. Returns (src i32[S], -1 where none; placed bool[N])."""
+    n, size = want.shape[0], free.shape[0]
+    order = jnp.argsort(~free, stable=True)  # free slots first, in slot order
+    rank = jnp.cumsum(want) - 1
+    fits = want & (rank < free.sum())
+    slot = jnp.where(fits, order[jnp.clip(rank, 0, size - 1)], size)
+    src = jnp.full(size + 1, -1, jnp.int32).at[slot].set(jnp.arange(n, dtype=jnp.int32))[:size]
+    return src, fits
 
 
 def data_region(xyz):
@@ -153,38 +174,72 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     keep = (alive & inside & (misses <= config.max_misses)
             & ~((hits < config.min_hits) & (misses > 0)))
 
+    estimate_old, reference_old = estimate, reference
+
     # 6b-iii: a new track for each detection no track took that overlaps none.
     taken = jnp.zeros(meas.box.shape[0] + 1, bool).at[jnp.where(assoc, assign, -1)].set(
         True)[:-1]
     overlap = jnp.where(keep[:, None], box_iou(estimate[:, None], meas.box[None]), 0.0)
     birth = det_ok & ~taken & (overlap.max(0) < config.birth_iou)
-    free = ~keep
-    free_slots = jnp.argsort(~free, stable=True)  # free slots first, in slot order
-    rank = jnp.cumsum(birth) - 1
-    fits = birth & (rank < free.sum())
-    slot = jnp.where(fits, free_slots[jnp.clip(rank, 0, t - 1)], t)
-    src = jnp.full(t + 1, -1, jnp.int32).at[slot].set(jnp.arange(meas.box.shape[0]))[:t]
+    src, _ = _slots(birth, ~keep)
     born = src >= 0
     s = jnp.maximum(src, 0)
+
+    # Re-identification: a birth near a lost track's predicted box that looks like it
+    # revives that track (its id, hits and velocity) instead of starting a new one.
+    lost = tracks.lost
+    if config.reid_frames > 0:
+        l_box = lost.box + jnp.tile(lost.velocity, 2)
+        l_age = lost.age + 1
+        l_vis = _area(_clip(l_box, region)) / jnp.maximum(_area(l_box), 1.0)
+        l_ok = lost.valid & (l_age <= config.reid_frames) & (l_vis >= config.min_visible)
+        d_l = jnp.linalg.norm(det_c[:, None] - box_centre(l_box)[None], axis=-1)  # [K, L]
+        chi = chi_square(det_feat[:, None], lost.reference[None])
+        ok_l = (birth[:, None] & l_ok[None] & (d_l <= config.reid_gate * scale[:, None])
+                & (chi <= config.reid_max_chi2))
+        match = greedy_assign(d_l, ok_l)  # [K] lost slot per detection, -1 none
+        m = jnp.where(born, match[s], -1)  # [T] per new slot
+        revived = m >= 0
+        r = jnp.maximum(m, 0)
+        used = jnp.zeros(l_ok.shape[0] + 1, bool).at[jnp.where(revived, m, -1)].set(True)[:-1]
+        l_ok = l_ok & ~used
+    else:
+        revived = jnp.zeros(t, bool)
+        r = jnp.zeros(t, jnp.int32)
+    start_vel = jnp.where(revived[:, None], lost.velocity[r], field)
     new_parts = jnp.concatenate(
         [jnp.broadcast_to(meas.box[s][:, None], (t, p, 4)),
-         jnp.broadcast_to(field, (t, p, 2))], -1)
-    new_id = tracks.next_id + jnp.cumsum(born) - 1
+         jnp.broadcast_to(start_vel[:, None], (t, p, 2))], -1)
+    fresh = born & ~revived
+    new_id = jnp.where(revived, lost.id[r], tracks.next_id + jnp.cumsum(fresh) - 1)
 
     parts = jnp.where(born[:, None, None], new_parts, parts)
     wn = jnp.where(born[:, None], 1.0 / p, wn)
     estimate = jnp.where(born[:, None], meas.box[s], estimate)
     reference = jnp.where(born[:, None], det_feat[s], reference)
     misses = jnp.where(born, 0, misses)
-    hits = jnp.where(born, 1, hits)
+    hits = jnp.where(born, jnp.where(revived, lost.hits[r] + 1, 1), hits)
     alive_new = keep | born
     age = jnp.where(born, 0, jnp.where(keep, tracks.age + 1, 0))
     ids = jnp.where(born, new_id, jnp.where(keep, tracks.id, -1))
     hits = jnp.where(alive_new, hits, 0)
 
+    if config.reid_frames > 0:
+        # Confirmed tracks deleted for their misses (not at the border) become lost.
+        gone = alive & ~keep & inside & (tracks.hits >= config.min_hits)
+        lsrc, _ = _slots(gone, ~l_ok)
+        into = lsrc >= 0
+        g = jnp.maximum(lsrc, 0)
+        pick = functools.partial(jnp.where, into[:, None])
+        lost = LostTracks(box=pick(estimate_old[g], l_box), velocity=pick(vel[g], lost.velocity),
+                          reference=pick(reference_old[g], lost.reference),
+                          id=jnp.where(into, tracks.id[g], lost.id),
+                          hits=jnp.where(into, tracks.hits[g], lost.hits),
+                          age=jnp.where(into, 0, l_age), valid=l_ok | into)
     new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
                  misses=misses, hits=hits, age=age, id=ids, alive=alive_new,
-                 next_id=tracks.next_id + born.sum().astype(jnp.int32), field_velocity=field)
+                 next_id=tracks.next_id + fresh.sum().astype(jnp.int32), field_velocity=field,
+                 lost=lost)
     confirmed = alive_new & (born | (assoc & keep))
     centroid = jnp.where(assoc[:, None] & keep[:, None], meas.centroid[j],
                          window_centroid(obs.xyz, estimate, samples=config.samples))

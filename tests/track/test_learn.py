@@ -10,7 +10,8 @@ import pytest
 
 from broccoli_jax.evaluate.tracking import frame_truth
 from broccoli_jax.track import TrackerConfig, run_sequence, tracker_init
-from broccoli_jax.track.learn import box_iou_soft, fit_tracker, prediction_loss, sequence_loss
+from broccoli_jax.track.association import box_iou
+from broccoli_jax.track.learn import fit_tracker, prediction_loss, sequence_loss
 from broccoli_jax.track.particles import resampled_weights, systematic_resample
 from broccoli_jax.track.state import TrackerParams
 from tests.track.conftest import domes_sequence
@@ -84,11 +85,11 @@ def test_grad_of_a_whole_20_frame_sequence(twenty_frames):
     assert leaves["position_noise"] != 0.0 and leaves["likelihood_power"] != 0.0, leaves
 
 
-def test_box_iou_soft_and_prediction_loss():
+def test_box_iou_gradient_and_prediction_loss():
     a = jnp.array([[0.0, 0.0, 9.0, 9.0]])
     b = jnp.array([[0.0, 5.0, 9.0, 14.0]])
-    assert float(box_iou_soft(a, b)[0]) == pytest.approx(50 / 150)
-    g = jax.grad(lambda x: box_iou_soft(x, b).sum())(a)
+    assert float(box_iou(a, b)[0]) == pytest.approx(50 / 150)
+    g = jax.grad(lambda x: box_iou(x, b).sum())(a)
     assert float(g[0, 3]) > 0   # widening toward b raises the IoU
     pred = jnp.stack([a, a + 100])[:, :1]           # [F=2, T=1, 4]
     truth = jnp.stack([b, b])                      # [F=2, G=1, 4]
