@@ -113,13 +113,19 @@ def run_preset(preset: str, frames: int, *, calib, progress: bool) -> dict:
             conf[GRADES.index(grade(true_d)), GRADES.index(h.grade)] += 1
             pos_err.append(np.hypot(h.field_x_m - truth[g]["x"], h.field_y_m - truth[g]["y"]))
         frame_err = cal[0] * frame_pairs[:, 0] + cal[1] - frame_pairs[:, 1]
+        # one frame against the whole track, head by head: the mean over each
+        # graded track of its single detections' absolute errors
+        per_track = [np.mean(np.abs(cal[0] * np.array(d) + cal[1] - truth[match[h.track_id]][
+            "diameter"])) for h in heads if h.track_id in match
+            for d in [[r["diameter_m"] for r in rows if r["track_id"] == h.track_id
+                       and r["diameter_m"] is not None]] if d]
         track_err = np.asarray(track_err)
         out["tracks"] = len(heads)
         out[name] = {
             "heads": heads, "yield": yield_counts(heads),
             "track_mae_cm": 100 * float(np.mean(np.abs(track_err))),
             "track_bias_cm": 100 * float(np.mean(track_err)),
-            "frame_mae_cm": 100 * float(np.mean(np.abs(frame_err))),
+            "frame_mae_cm": 100 * float(np.mean(per_track)),
             "frame_bias_cm": 100 * float(np.mean(frame_err)),
             "graded": int(conf.sum()), "grade_accuracy": float(np.trace(conf) / max(conf.sum(), 1)),
             "confusion": conf.tolist(), "position_error_cm": 100 * float(np.median(pos_err))}
@@ -167,17 +173,19 @@ def main(argv=None) -> int:
     text += (f"\nShipped OES model, TrackerConfig defaults (capacity {table_5.CAPACITY}), "
              f"first {args.frames} frames of each preset (seeds {common.SEEDS}). Sizes: "
              "the extent along the sensor's x of each confirming detection; a track's size "
-             "is their median, a single frame's is one of them. Calibrated: the line "
-             f"true ~ a * measured + b fitted on the same preset's development field (seed "
-             f"{DEV_SEED}, the first {args.frames} frames), then applied unchanged. Heads of "
+             "is their median; single frame: each of those detections on its own (the "
+             "absolute error per track, then the mean over tracks, as for the track's size; "
+             "the bias over all detections). Calibrated: the offset b = median(true - "
+             "measured) over the confirming detections on the same preset's development "
+             f"field (seed {DEV_SEED}, the first {args.frames} frames), then applied "
+             "unchanged. Heads of "
              f">= {common.MIN_GT_POINTS} points on some frame are counted as seen.\n\n")
     rows = []
     for p in args.presets:
         r = res[p]
         for name in ("raw", "calibrated"):
             c = r[name]
-            cal = "" if name == "raw" else " (a {:.2f}, b {:+.1f} cm)".format(
-                r["calibration"][0], 100 * r["calibration"][1])
+            cal = "" if name == "raw" else f" (b {100 * r['calibration'][1]:+.1f} cm)"
             rows.append([p, name + cal, f"{r['tracks']} / {r['heads_seen']}",
                          f"{c['track_mae_cm']:.2f} ({c['track_bias_cm']:+.2f})",
                          f"{c['frame_mae_cm']:.2f} ({c['frame_bias_cm']:+.2f})",

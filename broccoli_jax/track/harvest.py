@@ -54,14 +54,24 @@ class HeadRecord:
     field_y_m: float
 
 
-def fit_size_calibration(measured, true) -> tuple[float, float]:
-    """(scale, offset) of the least-squares line true ~ scale * measured + offset, metres.
+def fit_size_calibration(measured, true, *, fit_scale: bool = False) -> tuple[float, float]:
+    """(scale, offset), metres, such that true ~ scale * measured + offset.
 
     A detection sees the top of a head, cut by leaves and by the segmentation's edges,
-    so measured diameters are biased; fit the line on a field with known sizes (for
-    example a synthetic development field) and pass it to ``harvest_table``."""
+    so measured diameters are biased; fit this on a field with known sizes (for
+    example a synthetic development field) and pass it to ``harvest_table``.
+
+    By default only the offset is fitted, as the median of true - measured (robust to
+    the odd merged or clipped segment). ``fit_scale`` fits the least-squares line
+    instead; with noisy measurements of a narrow range of sizes its slope shrinks
+    toward 0 (regression dilution) and pulls every grade toward the mean size.
+    """
     m, t = np.asarray(measured, np.float64).ravel(), np.asarray(true, np.float64).ravel()
     ok = np.isfinite(m) & np.isfinite(t)
+    if not fit_scale:
+        if not ok.any():
+            raise ValueError("a size calibration needs at least one (measured, true) pair")
+        return 1.0, float(np.median(t[ok] - m[ok]))
     if ok.sum() < 2 or np.ptp(m[ok]) == 0:
         raise ValueError(f"a size calibration needs at least two distinct measured sizes, "
                          f"got {int(ok.sum())} pairs")

@@ -88,10 +88,15 @@ def test_size_calibration_recovers_a_line_and_is_applied():
     measured = (true - 0.02) / 1.1 + rng.normal(0, 0.002, 200)
     from broccoli_jax.track.harvest import fit_size_calibration
 
-    scale, offset = fit_size_calibration(measured, true)
+    scale, offset = fit_size_calibration(measured, true, fit_scale=True)
     assert scale == pytest.approx(1.1, rel=0.03) and offset == pytest.approx(0.02, abs=0.003)
+    biased = true - 0.02 + rng.normal(0, 0.002, 200)
+    biased[:10] = 0.01  # a few clipped segments do not move the median offset
+    assert fit_size_calibration(biased, true) == (1.0, pytest.approx(0.02, abs=0.002))
     heads = harvest_table(_rows(), frames=["a", "b", "c"], travel_m=0.1,
                           calibration=(2.0, 0.01))
     assert heads[0].diameter_m == pytest.approx(2 * 0.105 + 0.01) and heads[0].grade == "oversized"
     with pytest.raises(ValueError, match="two distinct"):
-        fit_size_calibration([0.1, 0.1], [0.1, 0.12])
+        fit_size_calibration([0.1, 0.1], [0.1, 0.12], fit_scale=True)
+    with pytest.raises(ValueError, match="one"):
+        fit_size_calibration([np.nan], [0.1])

@@ -1,0 +1,162 @@
+"""Re-identification after long occlusions (past the thesis; its chapter 6): identity
+switches, IDF1 and the head count with and without it, on synthetic sequences where
+heads are hidden for several frames.
+
+For each preset the SVM (OES) trains on the first 75% of the sequence and the filter
+tracks the last 25%. Half the heads (drawn by a fixed seed) are occluded once, from
+when their centre passes a third of the image height, for 40% of the frames a head
+takes to cross the image: their points are removed (no return) and the detector's
+boxes on them dropped; the ground truth leaves them out on those frames.
+
+    .venv/bin/python experiments/reid.py [--frames 300] [--presets uk1 uk2 spain]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import table_5  # noqa: E402
+
+REID_FRAMES = 20
+
+
+def occlude(obs, meas, labels, *, velocity_rows: float, seed: int = 0, fraction: float = 0.5):
+    """(obs, meas, labels) with occlusions, and the list of (head, first, last) frames."""
+    import jax.numpy as jnp
+
+    from broccoli_jax.evaluate.tracking import box_iou_np, frame_truth
+
+    labels = np.array(labels)
+    xyz, nrm = np.array(obs.xyz), np.array(obs.normals)
+    valid, boxes = np.array(meas.valid), np.asarray(meas.box)
+    h = labels.shape[1]
+    length = max(1, int(round(0.4 * h / velocity_rows)))
+    rng = np.random.default_rng(seed)
+    heads = np.unique(labels[labels > 0])
+    chosen = heads[rng.uniform(size=len(heads)) < fraction]
+    events = []
+    for g in chosen:
+        frames = [f for f in range(len(labels)) if (labels[f] == g).sum() >= common.MIN_GT_POINTS]
+        start = next((f for f in frames
+                      if np.nonzero(labels[f] == g)[0].mean() >= h / 3), None)
+        if start is None or start + length >= len(labels):
+            continue
+        for f in range(start, start + length):
+            hide = labels[f] == g
+            if not hide.any():
+                continue
+            gt = frame_truth(np.where(hide, 1, 0)).boxes
+            drop = box_iou_np(boxes[f], gt)[:, 0] >= 0.3
+            valid[f] &= ~drop
+            xyz[f][hide], nrm[f][hide] = np.nan, np.nan
+            labels[f][hide] = 0
+        events.append((int(g), start, start + length - 1))
+    obs = obs.replace(xyz=jnp.asarray(xyz), normals=jnp.asarray(nrm))
+    return obs, meas.replace(valid=jnp.asarray(valid)), labels, events
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--presets", nargs="+", default=["uk1", "uk2", "spain"])
+    ap.add_argument("--seeds", type=int, default=3, help="tracker seeds per setting")
+    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from broccoli_jax.evaluate.tracking import frame_truth, tracking_summary
+    from broccoli_jax.track import run_sequence, tracker_init
+
+    progress = not args.quiet
+    cut = int(round(0.75 * args.frames))
+    settings = {"no re-identification (thesis)": {},
+                f"re-identification ({REID_FRAMES} frames)": {"reid_frames": REID_FRAMES}}
+    res, events_all = {}, {}
+    for p in args.presets:
+        frames = common.render(p, args.frames, progress=progress)
+        cset = common.synthetic_sets({p: frames}, "oes", args.out, cache=not args.no_cache,
+                                     progress=progress)[p]
+        C, gamma = common.hyperparameters("oes")
+        model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
+        te = np.arange(cut, args.frames)
+        obs = jax.tree.map(lambda x: x[te], table_5.observations([frames[i] for i in te], p,
+                                                                 progress=progress))
+        meas = table_5.measurements(cset, te, model)
+        base = table_5.tracker_config(p)
+        obs, meas, labels, events = occlude(obs, meas, [frames[i].label for i in te],
+                                            velocity_rows=base.velocity[0])
+        events_all[p] = events
+        truths = [frame_truth(lab, min_gt_points=common.MIN_GT_POINTS) for lab in labels]
+        for name, change in settings.items():
+            cfg = base.replace(**change)
+            runs = []
+            for s in range(args.seeds):
+                _, fr = run_sequence(jax.random.key(s), tracker_init(cfg), obs, meas, config=cfg)
+                runs.append(tracking_summary(jax.device_get(fr), truths, min_hits=cfg.min_hits))
+            res[(p, name)] = {
+                "f1": float(np.mean([r["f1"] for r in runs])),
+                "idf1": float(np.mean([r["idf1"] for r in runs])),
+                "switches": float(np.mean([r["num_switches"] for r in runs])),
+                "tracks": float(np.mean([r["count"]["tracks"] for r in runs])),
+                "heads": runs[0]["count"]["heads"],
+                "count_error": float(np.mean([r["count"]["error"] for r in runs]))}
+            common.log(f"{p} {name}: {res[(p, name)]}")
+
+    names = list(settings)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    x = np.arange(len(args.presets))
+    for i, n in enumerate(names):
+        a.bar(x + (i - 0.5) * 0.38, [res[(p, n)]["switches"] for p in args.presets], 0.38,
+              label=n)
+        b.bar(x + (i - 0.5) * 0.38, [100 * res[(p, n)]["count_error"] for p in args.presets],
+              0.38, label=n)
+    for ax, yl in ((a, "identity switches"), (b, "count error (%)")):
+        ax.set_xticks(x, args.presets)
+        ax.set(ylabel=yl)
+        ax.axhline(0, color="black", lw=0.6)
+    a.legend(fontsize=8)
+    a.set_title("Identity switches with long occlusions")
+    b.set_title("Distinct tracks vs heads")
+    fig.tight_layout()
+    args.out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out / "reid.png", dpi=120)
+    plt.close(fig)
+
+    text = common.header("Re-identification after long occlusions")
+    text += (f"\nOES; SVM on the first {cut} frames of each preset, tracking the last "
+             f"{args.frames - cut}, with occlusions as in the module docstring "
+             f"({', '.join(f'{p}: {len(events_all[p])} events' for p in args.presets)}). "
+             f"TrackerConfig defaults (O_top {table_5.tracker_config('uk1').max_misses}) "
+             f"and the preset's field velocity; re-identification: reid_frames "
+             f"{REID_FRAMES}, reid_gate {base.reid_gate}, reid_max_chi2 "
+             f"{base.reid_max_chi2} (defaults, set before this run). Mean of "
+             f"{args.seeds} tracker seeds.\n\n")
+    rows = [[p, n, f"{common.pct(res[(p, n)]['f1'])}", f"{common.pct(res[(p, n)]['idf1'])}",
+             f"{res[(p, n)]['switches']:.1f}",
+             f"{res[(p, n)]['tracks']:.1f} / {res[(p, n)]['heads']}",
+             f"{100 * res[(p, n)]['count_error']:+.1f}%"]
+            for p in args.presets for n in names]
+    text += common.md_table(["preset", "", "F1 (%)", "IDF1 (%)", "ID switches",
+                             "tracks / heads", "count error"], rows)
+    text += "\nFigure: reid.png.\n"
+    common.publish(args.out, "reid", text, {
+        "events": events_all, "results": {f"{p} | {n}": v for (p, n), v in res.items()}})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
