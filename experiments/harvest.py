@@ -102,7 +102,8 @@ def run_preset(preset: str, frames: int, *, calib, progress: bool) -> dict:
     frame_pairs = size_pairs(rows, match, truth)
     for name, cal in (("raw", (1.0, 0.0)), ("calibrated", calib)):
         heads = harvest_table(rows, frames=names, travel_m=field.camera_y[:frames],
-                              min_frames=cfg.min_hits, calibration=cal)
+                              min_frames=cfg.min_hits, calibration=cal,
+                              tilt_deg=field.preset.tilt_deg)
         track_err, conf, pos_err = [], np.zeros((3, 3), int), []
         for h in heads:
             g = match.get(h.track_id)

@@ -62,6 +62,43 @@ def occlude(obs, meas, labels, *, velocity_rows: float, seed: int = 0, fraction:
     return obs, meas.replace(valid=jnp.asarray(valid)), labels, events
 
 
+def appearance_distances(preset: str, frames: int = 80, *, progress: bool) -> dict:
+    """Chi-square distances between the window features of detections 4-8 frames
+    apart, of the same head and of different heads, on the preset's development field
+    (seed 1000; the shipped model): what ``reid_max_chi2`` was set from."""
+    import jax
+    import jax.numpy as jnp
+
+    from broccoli_jax.describe.vfh import chi_square
+    from broccoli_jax.detect import default_model, detector_config_for
+    from broccoli_jax.evaluate.tracking import frame_truth, match_boxes
+    from broccoli_jax.synth import iter_sequence
+    from broccoli_jax.track import detect_and_observe
+    from broccoli_jax.track.likelihood import window_features
+
+    model, _ = default_model("oes")
+    cfg = detector_config_for(preset)
+    rec = []
+    for f, c in enumerate(iter_sequence(jax.random.key(1000), preset, frames=frames,
+                                        progress=progress)):
+        o, m = detect_and_observe(c, model, cfg)
+        b = np.asarray(m.box)[np.asarray(m.valid)]
+        if not len(b):
+            continue
+        t = frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
+        _, _, _, pairs = match_boxes(b, t)
+        feat = np.asarray(window_features(o.xyz, o.normals, jnp.asarray(b), samples=12)[0])
+        rec += [(f, int(t.ids[g]), feat[k]) for k, g in pairs]
+    same, diff = [], []
+    for f1, g1, x1 in rec:
+        for f2, g2, x2 in rec:
+            if 4 <= f2 - f1 <= 8:
+                (same if g1 == g2 else diff).append(float(chi_square(x1, x2)))
+    q = (5, 50, 95)
+    return {"same": np.percentile(same, q).tolist(), "different": np.percentile(diff, q).tolist(),
+            "pairs": [len(same), len(diff)]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
@@ -116,6 +153,7 @@ def main(argv=None) -> int:
                 "count_error": float(np.mean([r["count"]["error"] for r in runs]))}
             common.log(f"{p} {name}: {res[(p, name)]}")
 
+    appearance = {p: appearance_distances(p, progress=progress) for p in ("uk1", "spain")}
     names = list(settings)
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
     x = np.arange(len(args.presets))
@@ -152,9 +190,18 @@ def main(argv=None) -> int:
             for p in args.presets for n in names]
     text += common.md_table(["preset", "", "F1 (%)", "IDF1 (%)", "ID switches",
                              "tracks / heads", "count error"], rows)
+    text += ("\nWhat reid_max_chi2 was set from: chi-square distances between the window "
+             "features of detections 4-8 frames apart on the development fields (seed 1000, "
+             "80 frames, shipped OES model), 5th / 50th / 95th percentiles:\n\n")
+    text += common.md_table(
+        ["field", "same head", "different heads", "pairs (same, different)"],
+        [[p, " / ".join(f"{v:.2f}" for v in a["same"]),
+          " / ".join(f"{v:.2f}" for v in a["different"]), f"{a['pairs'][0]}, {a['pairs'][1]}"]
+         for p, a in appearance.items()])
     text += "\nFigure: reid.png.\n"
     common.publish(args.out, "reid", text, {
-        "events": events_all, "results": {f"{p} | {n}": v for (p, n), v in res.items()}})
+        "events": events_all, "appearance": appearance,
+        "results": {f"{p} | {n}": v for (p, n), v in res.items()}})
     return 0
 
 

@@ -100,8 +100,9 @@ def cmd_track(args) -> int:
         from broccoli_jax.plot.harvest import save_field_map_png
         from broccoli_jax.track.harvest import harvest_table, write_field_map_csv, yield_counts
 
+        travel, tilt = travel
         heads = harvest_table([r for r in rows if r["track_id"] in counted], frames=stems,
-                              travel_m=travel, min_frames=1)
+                              travel_m=travel, min_frames=1, tilt_deg=tilt)
         csv_path = write_field_map_csv(out / "field_map.csv", heads)
         y = yield_counts(heads)
         map_png = save_field_map_png(heads, out / "field_map.png",
@@ -127,17 +128,19 @@ def cmd_track(args) -> int:
 
 
 def _travel(args, frames, stems):
-    """The sensor's travel at each kept frame (metres): --travel per frame, else the
-    folder's scene.json (synthetic sequences), else None."""
+    """(the sensor's travel at each kept frame in metres, its tilt in degrees): from
+    --travel per frame (no tilt), else the folder's scene.json (synthetic sequences),
+    else None."""
     if args.travel is not None:
-        return float(args.travel) * np.arange(len(stems))
+        return float(args.travel) * np.arange(len(stems)), 0.0
     scene = Path(args.input) / "scene.json"
     if not scene.is_file():
         return None
     try:
         meta = json.loads(scene.read_text())
         by_name = dict(zip((Path(f).stem for f in meta["frame_files"]), meta["camera_y_m"]))
-        return np.array([by_name[s] for s in stems], np.float64)
+        return (np.array([by_name[s] for s in stems], np.float64),
+                float(meta["preset"].get("tilt_deg", 0.0)))
     except (KeyError, ValueError, TypeError) as e:
         print(f"{scene}: no camera travel read ({type(e).__name__}: {e}); no field map")
         return None

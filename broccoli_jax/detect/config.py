@@ -35,6 +35,8 @@ class DetectorConfig:
       score_threshold: calibrated score at or above which a segment is a detection.
       hull_directions: support directions for the convex-hull size estimate.
       viewpoint: sensor position for VFH (metres).
+      vfh_temperature: None for PCL's hard VFH; a kernel width in bins for the soft,
+        differentiable histogram (``describe.vfh``), e.g. for ``classify.mlp``.
     """
 
     filter_radius: float | None = 0.84
@@ -45,6 +47,7 @@ class DetectorConfig:
     score_threshold: float = 0.5
     hull_directions: int = 64
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vfh_temperature: float | None = None
 
     @property
     def method(self) -> str:

@@ -116,7 +116,8 @@ def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidate
     label = cluster_labels(xyz, surf.normals, surf.curvature, edges, config=cc)
     seg = segment_table(label, xyz, capacity=cc.capacity, min_size=cc.min_size,
                         max_size=cc.max_size)
-    sig = vfh(xyz, surf.normals, seg.label, capacity=cc.capacity, viewpoint=config.viewpoint)
+    sig = vfh(xyz, surf.normals, seg.label, capacity=cc.capacity, viewpoint=config.viewpoint,
+              temperature=config.vfh_temperature)
     return Candidates(xyz=xyz, normals=surf.normals, curvature=surf.curvature, segments=seg,
                       features=vfh_features(sig))
 

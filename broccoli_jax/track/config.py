@@ -55,13 +55,18 @@ class TrackerConfig:
       viewpoint: sensor position for the VFH viewpoint component, metres.
       reid_frames: re-identification (past the thesis; its chapter 6): a confirmed
         track deleted for missing more than O_top detections is kept this many frames
-        as lost, its box moving at its velocity; a detection that would start a new
+        as lost, its box moving at the field's velocity; a detection that would start a new
         track instead revives it, with its old id, when it lies within ``reid_gate``
         of the lost box's predicted position and its appearance is within
         ``reid_max_chi2``. 0 turns it off (the thesis's rule: a new id).
       reid_gate: as ``gate``, for revivals (the prediction has drifted for longer).
       reid_max_chi2: the largest chi-square distance (eq. 5.11) between the detection's
-        window features and the lost track's reference that revives it.
+        window features and the lost track's reference that revives it. The default is
+        above the 95th percentile of the distances between windows of the same head 4-8
+        frames apart on the development fields (uk1 2.2, spain 2.8; seed 1000). VFH
+        tells a head from soil and leaves, hardly one head from another (different
+        heads: median 1.6 against 1.25 for the same head, uk1), so the predicted
+        position does most of the work and this only rejects windows unlike a head.
     """
 
     capacity: int = 32
@@ -85,7 +90,7 @@ class TrackerConfig:
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
     reid_frames: int = 0
     reid_gate: float = 1.5
-    reid_max_chi2: float = 1.0
+    reid_max_chi2: float = 3.0
 
     def __post_init__(self):
         if self.capacity < 1 or self.particles < 1:

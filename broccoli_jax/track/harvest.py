@@ -81,7 +81,8 @@ def fit_size_calibration(measured, true, *, fit_scale: bool = False) -> tuple[fl
 
 def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
                   min_frames: int = 2, harvest: tuple[float, float] = HARVEST_RANGE,
-                  calibration: tuple[float, float] = (1.0, 0.0)) -> list[HeadRecord]:
+                  calibration: tuple[float, float] = (1.0, 0.0),
+                  tilt_deg: float = 0.0) -> list[HeadRecord]:
     """Every track reported on at least ``min_frames`` frames, graded and placed.
 
     Args:
@@ -91,7 +92,8 @@ def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
       travel_m: the sensor's travel along the row at each frame, metres (f[len(frames)]),
         or one float, the travel per frame. The sensor looks down with image y
         against the travel (the synthetic fields' and the thesis's rig), so a point's
-        position along the row is travel - y.
+        position along the row is travel - y (travel - (y cos t + z sin t) for a
+        sensor pitched by ``tilt_deg`` = t about its x axis, as ``synth.camera_pose``).
       calibration: (scale, offset) applied to the track's median diameter before
         grading (``fit_size_calibration``); the default leaves it as measured.
     """
@@ -111,9 +113,10 @@ def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
             continue
         d = np.array([r.get("diameter_m") for r in rs], dtype=float)
         d = d[np.isfinite(d)]
-        xy = np.array([(r["centroid"][0], travel[order[r["frame"]]] - r["centroid"][1])
-                       for r in rs if r["centroid"][0] is not None
-                       and r["centroid"][1] is not None], dtype=float).reshape(-1, 2)
+        ct, st = np.cos(np.deg2rad(tilt_deg)), np.sin(np.deg2rad(tilt_deg))
+        xy = np.array([(c[0], travel[order[r["frame"]]] - (c[1] * ct + c[2] * st))
+                       for r in rs for c in [r["centroid"]] if None not in c],
+                      dtype=float).reshape(-1, 2)
         dm = (calibration[0] * float(np.median(d)) + calibration[1]) if len(d) else float("nan")
         fx, fy = (np.median(xy, 0) if len(xy) else (np.nan, np.nan))
         out.append(HeadRecord(track_id=tid, frames=len(rs), sized=len(d), diameter_m=dm,

@@ -22,15 +22,15 @@ class LostTracks:
     ``TrackerConfig.reid_frames``).
 
     Attributes:
-      box: f32[L, 4] the box predicted for the current frame (moved by ``velocity``
-        every frame since the track was lost).
-      velocity: f32[L, 2] px/frame. reference: f32[L, 263] the appearance model.
+      box: f32[L, 4] the box predicted for the current frame: moved at the field's
+        velocity every frame since the track was lost (every head moves with the
+        field; a lone track's velocity drifts while nothing corrects it).
+      reference: f32[L, 263] the appearance model.
       id: i32[L]; hits: i32[L] confirmations before it was lost.
       age: i32[L] frames since it was lost. valid: bool[L] the slot holds one.
     """
 
     box: jnp.ndarray
-    velocity: jnp.ndarray
     reference: jnp.ndarray
     id: jnp.ndarray
     hits: jnp.ndarray

@@ -37,8 +37,7 @@ def tracker_init(config: TrackerConfig = TrackerConfig()) -> Tracks:
 
 def _no_lost(config: TrackerConfig) -> LostTracks:
     n = config.capacity if config.reid_frames > 0 else 1  # a stub slot when it is off
-    return LostTracks(box=jnp.zeros((n, 4), jnp.float32), velocity=jnp.zeros((n, 2), jnp.float32),
-                      reference=jnp.zeros((n, FEATURES), jnp.float32),
+    return LostTracks(box=jnp.zeros((n, 4), jnp.float32), reference=jnp.zeros((n, FEATURES), jnp.float32),
                       id=jnp.full(n, -1, jnp.int32), hits=jnp.zeros(n, jnp.int32),
                       age=jnp.zeros(n, jnp.int32), valid=jnp.zeros(n, bool))
 
@@ -186,10 +185,10 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     s = jnp.maximum(src, 0)
 
     # Re-identification: a birth near a lost track's predicted box that looks like it
-    # revives that track (its id, hits and velocity) instead of starting a new one.
+    # revives that track (its id and hits) instead of starting a new one.
     lost = tracks.lost
     if config.reid_frames > 0:
-        l_box = lost.box + jnp.tile(lost.velocity, 2)
+        l_box = lost.box + jnp.tile(tracks.field_velocity, 2)
         l_age = lost.age + 1
         l_vis = _area(_clip(l_box, region)) / jnp.maximum(_area(l_box), 1.0)
         l_ok = lost.valid & (l_age <= config.reid_frames) & (l_vis >= config.min_visible)
@@ -206,10 +205,9 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     else:
         revived = jnp.zeros(t, bool)
         r = jnp.zeros(t, jnp.int32)
-    start_vel = jnp.where(revived[:, None], lost.velocity[r], field)
     new_parts = jnp.concatenate(
         [jnp.broadcast_to(meas.box[s][:, None], (t, p, 4)),
-         jnp.broadcast_to(start_vel[:, None], (t, p, 2))], -1)
+         jnp.broadcast_to(field, (t, p, 2))], -1)
     fresh = born & ~revived
     new_id = jnp.where(revived, lost.id[r], tracks.next_id + jnp.cumsum(fresh) - 1)
 
@@ -231,8 +229,7 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
         into = lsrc >= 0
         g = jnp.maximum(lsrc, 0)
         pick = functools.partial(jnp.where, into[:, None])
-        lost = LostTracks(box=pick(estimate_old[g], l_box), velocity=pick(vel[g], lost.velocity),
-                          reference=pick(reference_old[g], lost.reference),
+        lost = LostTracks(box=pick(estimate_old[g], l_box), reference=pick(reference_old[g], lost.reference),
                           id=jnp.where(into, tracks.id[g], lost.id),
                           hits=jnp.where(into, tracks.hits[g], lost.hits),
                           age=jnp.where(into, 0, l_age), valid=l_ok | into)

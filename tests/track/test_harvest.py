@@ -100,3 +100,27 @@ def test_size_calibration_recovers_a_line_and_is_applied():
         fit_size_calibration([0.1, 0.1], [0.1, 0.12], fit_scale=True)
     with pytest.raises(ValueError, match="one"):
         fit_size_calibration([np.nan], [0.1])
+
+
+def test_field_position_undoes_the_sensor_tilt():
+    """A point fixed in the field, seen by a pitched sensor from two places along the
+    row, lands at one field position (camera frame as synth.camera_pose)."""
+    from broccoli_jax.synth.render import camera_pose
+
+    class _Pre:
+        soil_depth, tilt_deg = 0.9, 6.0
+
+    class _Field:
+        preset, camera_y = _Pre, np.array([0.0, 0.25])
+
+    world = np.array([0.05, 0.1, 0.12])
+    rows = []
+    for f in range(2):
+        c, rot = camera_pose(_Field, f)
+        cam = rot @ (world - c)
+        rows.append({"frame": str(f), "track_id": 1, "centroid": cam.tolist(),
+                     "diameter_m": 0.1})
+    tilted = harvest_table(rows, frames=["0", "1"], travel_m=[0.0, 0.25], tilt_deg=6.0)[0]
+    assert tilted.field_y_m == pytest.approx(0.1, abs=1e-6)
+    flat = harvest_table(rows, frames=["0", "1"], travel_m=[0.0, 0.25])[0]
+    assert abs(flat.field_y_m - 0.1) > 0.05  # ignoring the tilt misplaces it
