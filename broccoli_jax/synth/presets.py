@@ -33,6 +33,8 @@ class FieldPreset:
     distance: float = 0.75  # thesis: average distance
     soil_depth: float = 0.86
     tilt_deg: float = 0.0
+    bounce: float = 0.0  # m: amplitude of the sensor's height oscillation (a bumpy ride)
+    bounce_period: float = 10.0  # frames per oscillation
     rows: tuple[float, ...] = (-0.19, 0.19)  # thesis: two rows (UK), one (Spain)
     plant_spacing: float = 0.34
     head_diameter: tuple[float, float] = (0.10, 0.17)  # harvestable: 10-15 cm (Blok 2020)

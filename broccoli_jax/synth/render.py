@@ -30,10 +30,13 @@ def camera_pose(field: Field, frame: int) -> tuple[np.ndarray, np.ndarray]:
 
     The camera looks straight down (optionally tilted about its x axis); image x is
     world x and image y is world -y, so the field moves down the image as the
-    sensor travels along +y.
+    sensor travels along +y. With ``preset.bounce`` its height oscillates by that
+    amplitude every ``bounce_period`` frames (depth, sizes and image speeds change).
     """
     pre = field.preset
-    centre = np.array([0.0, field.camera_y[frame], pre.soil_depth])
+    lift = getattr(pre, "bounce", 0.0) * np.sin(2 * np.pi * frame / getattr(pre, "bounce_period",
+                                                                             10.0))
+    centre = np.array([0.0, field.camera_y[frame], pre.soil_depth + lift])
     r0 = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
     t = np.deg2rad(pre.tilt_deg)
     rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(t), -np.sin(t)], [0.0, np.sin(t), np.cos(t)]])
@@ -62,8 +65,8 @@ class Renderer:
         tilt = abs(np.tan(np.deg2rad(pre.tilt_deg)))
         tan_x = min(0.5 * pre.view_width / pre.distance, 0.5 * intr.width / intr.fx)
         tan_y = min(0.5 * pre.view_height / pre.distance, 0.5 * intr.height / intr.fy)
-        self._half_x = tan_x * pre.soil_depth + 0.02
-        self._half_y = (tan_y + tilt) * pre.soil_depth + 0.02
+        self._half_x = tan_x * (pre.soil_depth + pre.bounce) + 0.02
+        self._half_y = (tan_y + tilt) * (pre.soil_depth + pre.bounce) + 0.02
         h, l = field.heads, field.leaves
         n_h, n_l = len(h["id"]), len(l["x"])
         reach = 1.3 * l["length"]
@@ -93,7 +96,8 @@ class Renderer:
         if self._spacing is not None:
             return self._spacing
         pre = self.field.preset
-        near = max(pre.soil_depth - height - abs(np.tan(np.deg2rad(pre.tilt_deg))) * 0.6, 0.15)
+        near = max(pre.soil_depth - pre.bounce - height
+                   - abs(np.tan(np.deg2rad(pre.tilt_deg))) * 0.6, 0.15)
         return 0.65 * near / self._fx
 
     def _samples(self, kind: str, i: int, height: float):

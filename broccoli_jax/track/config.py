@@ -53,6 +53,12 @@ class TrackerConfig:
       chunk: None computes every particle's likelihood at once; an int computes that
         many tracks at a time (``lax.map``), bounding memory for large T x P.
       viewpoint: sensor position for the VFH viewpoint component, metres.
+      motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
+        adds each track's depth (past the thesis, which dropped z): a track keeps its
+        depth and depth rate (metres, per frame), measured from its box's points;
+        before the 2D step every particle's box is scaled about the image centre, and
+        its velocity, by depth / predicted depth, as a pinhole camera's image of a
+        head moving toward or away from it scales.
       reid_frames: re-identification (past the thesis; its chapter 6): a confirmed
         track deleted for missing more than O_top detections is kept this many frames
         as lost, its box moving at the field's velocity; a detection that would start a new
@@ -88,6 +94,7 @@ class TrackerConfig:
     min_box: float = 8.0
     chunk: int | None = None
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    motion: str = "2d"
     reid_frames: int = 0
     reid_gate: float = 1.5
     reid_max_chi2: float = 3.0
@@ -100,6 +107,8 @@ class TrackerConfig:
             raise ValueError(f"samples must be >= 2, got {self.samples}")
         if self.max_misses < 0 or self.min_hits < 1:
             raise ValueError("max_misses must be >= 0 and min_hits >= 1")
+        if self.motion not in ("2d", "3d"):
+            raise ValueError(f"motion must be '2d' or '3d', got {self.motion!r}")
         if self.reid_frames < 0:
             raise ValueError(f"reid_frames must be >= 0, got {self.reid_frames}")
         if self.estimate not in ("best", "mean"):

@@ -59,6 +59,8 @@ class Tracks:
       next_id: i32[] the id the next new track gets.
       field_velocity: f32[2] px/frame given to new tracks, learned from associations.
       lost: LostTracks, the tracks that re-identification may revive.
+      depth: f32[T] metres, the mean depth of the track's box's points (NaN unknown);
+        depth_rate: f32[T] metres/frame. Used by ``motion="3d"``.
     """
 
     particles: jnp.ndarray
@@ -73,6 +75,8 @@ class Tracks:
     next_id: jnp.ndarray
     field_velocity: jnp.ndarray
     lost: LostTracks
+    depth: jnp.ndarray
+    depth_rate: jnp.ndarray
 
     @property
     def velocity(self):

@@ -32,7 +32,8 @@ def tracker_init(config: TrackerConfig = TrackerConfig()) -> Tracks:
         misses=jnp.zeros(t, jnp.int32), hits=jnp.zeros(t, jnp.int32),
         age=jnp.zeros(t, jnp.int32), id=jnp.full(t, -1, jnp.int32),
         alive=jnp.zeros(t, bool), next_id=jnp.asarray(0, jnp.int32),
-        field_velocity=jnp.asarray(config.velocity, jnp.float32), lost=_no_lost(config))
+        field_velocity=jnp.asarray(config.velocity, jnp.float32), lost=_no_lost(config),
+        depth=jnp.full(t, jnp.nan, jnp.float32), depth_rate=jnp.zeros(t, jnp.float32))
 
 
 def _no_lost(config: TrackerConfig) -> LostTracks:
@@ -79,6 +80,18 @@ def _area(box):
     return jnp.clip(box[..., 2] - box[..., 0] + 1, 0) * jnp.clip(box[..., 3] - box[..., 1] + 1, 0)
 
 
+def _perspective(parts, tracks: Tracks, shape):
+    """The 3D motion model's depth step: boxes scaled about the image centre, and
+    velocities scaled, by depth / predicted depth (a pinhole image scales as 1 / z)."""
+    z = tracks.depth
+    zp = z + tracks.depth_rate
+    ok = jnp.isfinite(z) & jnp.isfinite(zp) & (zp > 0.05)
+    ratio = jnp.where(ok, z / jnp.where(ok, zp, 1.0), 1.0)[:, None, None]
+    centre = (jnp.asarray(shape, jnp.float32) - 1.0) / 2.0
+    c4 = jnp.tile(centre, 2)
+    return jnp.concatenate([(parts[..., :4] - c4) * ratio + c4, parts[..., 4:] * ratio], -1)
+
+
 def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
              params: TrackerParams):
     """Step 6a: motion model, observation model, estimate, SIR resampling.
@@ -86,9 +99,12 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
     Returns (resampled particles, their weights, the estimate)."""
     k_move, k_res = jax.random.split(key)
     t, p = config.capacity, config.particles
+    parts = tracks.particles
+    if config.motion == "3d":
+        parts = _perspective(parts, tracks, obs.xyz.shape[:2])
     parts = jax.vmap(functools.partial(
         propagate, position_noise=params.position_noise, velocity_noise=params.velocity_noise,
-        min_box=config.min_box))(jax.random.split(k_move, t), tracks.particles)
+        min_box=config.min_box))(jax.random.split(k_move, t), parts)
     lik = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
                            samples=config.samples, min_points=config.min_window_points,
                            power=params.likelihood_power, viewpoint=config.viewpoint,
@@ -233,14 +249,25 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
                           id=jnp.where(into, tracks.id[g], lost.id),
                           hits=jnp.where(into, tracks.hits[g], lost.hits),
                           age=jnp.where(into, 0, l_age), valid=l_ok | into)
-    new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
-                 misses=misses, hits=hits, age=age, id=ids, alive=alive_new,
-                 next_id=tracks.next_id + fresh.sum().astype(jnp.int32), field_velocity=field,
-                 lost=lost)
     confirmed = alive_new & (born | (assoc & keep))
     centroid = jnp.where(assoc[:, None] & keep[:, None], meas.centroid[j],
                          window_centroid(obs.xyz, estimate, samples=config.samples))
     centroid = jnp.where(born[:, None], meas.centroid[s], centroid)
+    # The 3D model's depth: measured where the track's points are, its rate smoothed
+    # like the velocity; the prediction stands where nothing was measured.
+    z_pred = tracks.depth + tracks.depth_rate
+    z_meas = centroid[:, 2]
+    seen = jnp.isfinite(z_meas)
+    step = jnp.where(seen & jnp.isfinite(tracks.depth), z_meas - tracks.depth, tracks.depth_rate)
+    depth_rate = jnp.where(born, 0.0, tracks.depth_rate
+                           + config.velocity_gain * (step - tracks.depth_rate))
+    depth = jnp.where(seen, z_meas, z_pred)
+    depth_rate = jnp.where(alive_new, depth_rate, 0.0)
+    depth = jnp.where(alive_new, depth, jnp.nan)
+    new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
+                 misses=misses, hits=hits, age=age, id=ids, alive=alive_new,
+                 next_id=tracks.next_id + fresh.sum().astype(jnp.int32), field_velocity=field,
+                 lost=lost, depth=depth, depth_rate=depth_rate)
     det_d = (jnp.full(meas.box.shape[0], jnp.nan, jnp.float32) if meas.diameter is None
              else meas.diameter)
     diameter = jnp.where(born, det_d[s], jnp.where(assoc & keep, det_d[j], jnp.nan))
