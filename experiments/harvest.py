@@ -156,7 +156,7 @@ def main(argv=None) -> int:
         res[p] = run_preset(p, args.frames, calib=cal, progress=progress)
     fig, axes = plt.subplots(1, len(args.presets), figsize=(4.2 * len(args.presets), 8),
                              squeeze=False)
-    for ax, p in zip(axes[0], args.presets):
+    for ax, p in zip(axes[0], args.presets, strict=True):
         r = res[p]
         plot_field_map(r["calibrated"]["heads"], ax=ax, title=f"{p}: {r['tracks']} tracks, "
                        f"{r['heads_seen']} heads")
@@ -202,7 +202,7 @@ def main(argv=None) -> int:
         text += (f"\nGrade confusion, {p}, calibrated (rows: true grade; columns: graded):\n\n")
         text += common.md_table(["true \\ graded", *GRADES],
                                 [[g, *row] for g, row in
-                                 zip(GRADES, res[p]["calibrated"]["confusion"])])
+                                 zip(GRADES, res[p]["calibrated"]["confusion"], strict=True)])
     text += ("\nFigure: harvest.png (tracked heads by calibrated grade; x: the true heads). "
              "CSV: harvest_*.csv.\n")
     out = {p: {"tracks": r["tracks"], "heads_seen": r["heads_seen"],

@@ -104,6 +104,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--presets", nargs="+", default=["uk1", "uk2", "spain"])
     ap.add_argument("--seeds", type=int, default=3, help="tracker seeds per setting")
+    ap.add_argument("--appearance-frames", type=int, default=80,
+                    help="development-field frames for the appearance distances")
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
@@ -130,8 +132,7 @@ def main(argv=None) -> int:
         C, gamma = common.hyperparameters("oes")
         model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
         te = np.arange(cut, args.frames)
-        obs = jax.tree.map(lambda x: x[te], table_5.observations([frames[i] for i in te], p,
-                                                                 progress=progress))
+        obs = table_5.observations([frames[i] for i in te], p, progress=progress)
         meas = table_5.measurements(cset, te, model)
         base = table_5.tracker_config(p)
         obs, meas, labels, events = occlude(obs, meas, [frames[i].label for i in te],
@@ -153,7 +154,8 @@ def main(argv=None) -> int:
                 "count_error": float(np.mean([r["count"]["error"] for r in runs]))}
             common.log(f"{p} {name}: {res[(p, name)]}")
 
-    appearance = {p: appearance_distances(p, progress=progress) for p in ("uk1", "spain")}
+    appearance = {p: appearance_distances(p, args.appearance_frames, progress=progress)
+                  for p in ("uk1", "spain")}
     names = list(settings)
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
     x = np.arange(len(args.presets))
@@ -192,7 +194,8 @@ def main(argv=None) -> int:
                              "tracks / heads", "count error"], rows)
     text += ("\nWhat reid_max_chi2 was set from: chi-square distances between the window "
              "features of detections 4-8 frames apart on the development fields (seed 1000, "
-             "80 frames, shipped OES model), 5th / 50th / 95th percentiles:\n\n")
+             f"{args.appearance_frames} frames, shipped OES model), 5th / 50th / 95th "
+             "percentiles:\n\n")
     text += common.md_table(
         ["field", "same head", "different heads", "pairs (same, different)"],
         [[p, " / ".join(f"{v:.2f}" for v in a["same"]),

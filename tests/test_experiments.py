@@ -118,3 +118,59 @@ def test_tracker_speed_small(tmp_path):
     assert all(v > 0 for v in res["grid"].values()) and res["loop"]["2"]["loop_ratio"] > 0
     assert (tmp_path / "tracker_speed.png").is_file()
     assert len(res["sequence"]) == 3 and all(v > 0 for v in res["sequence"].values())
+
+
+def test_fit_tracker_small(tmp_path):
+    import fit_tracker
+
+    assert fit_tracker.main(["--frames", "40", "--windows", "2", "--window", "10", "--steps", "3",
+                             "--seeds", "1", "--out", str(tmp_path), "--quiet"]) == 0
+    res = json.loads((tmp_path / "fit_tracker.json").read_text())
+    assert len(res["fit"]["losses"]) == 3 and all(0 < v < 1 for v in res["fit"]["losses"])
+    assert set(res["held_out"]) == {"thesis eq. 5.10 (fit start)",
+                                    "hand-set (TrackerConfig defaults)", "fitted by gradient"}
+    assert res["configs"]["fitted by gradient"]["position_noise"] != 3.0
+    assert (tmp_path / "fit_tracker.png").stat().st_size > 10_000
+
+
+def test_harvest_small(tmp_path):
+    import harvest
+
+    assert harvest.main(["--frames", "12", "--presets", "uk1", "--out", str(tmp_path),
+                         "--quiet"]) == 0
+    res = json.loads((tmp_path / "harvest.json").read_text())["uk1"]
+    assert res["tracks"] > 0 and res["calibration"][0] == 1.0
+    assert sum(res["calibrated"]["yield"].values()) == res["tracks"]
+    assert 0 <= res["calibrated"]["grade_accuracy"] <= 1
+    assert (tmp_path / "harvest.png").stat().st_size > 10_000
+    assert (tmp_path / "harvest_uk1.csv").read_text().startswith("track_id,")
+
+
+def test_reid_small(tmp_path):
+    import reid
+
+    assert reid.main(["--frames", "40", "--presets", "uk1", "--seeds", "1",
+                      "--appearance-frames", "10", "--out", str(tmp_path), "--quiet"]) == 0
+    res = json.loads((tmp_path / "reid.json").read_text())
+    assert len(res["results"]) == 2 and set(res["appearance"]) == {"uk1", "spain"}
+    assert all(v["heads"] > 0 for v in res["results"].values())
+    assert (tmp_path / "reid.png").stat().st_size > 10_000
+
+
+def test_soft_head_small(tmp_path):
+    import soft_head
+
+    assert soft_head.main(["--frames", "8", "--out", str(tmp_path), "--quiet"]) == 0
+    res = json.loads((tmp_path / "soft_head.json").read_text())
+    assert len(res) == 4 * 5 and all(0 <= v["f1"] <= 1 for v in res.values())
+    assert "MLP (soft VFH)" in (tmp_path / "soft_head.md").read_text()
+
+
+def test_motion3d_small(tmp_path):
+    import motion3d
+
+    assert motion3d.main(["--frames", "8", "--seeds", "1", "--out", str(tmp_path),
+                          "--quiet"]) == 0
+    res = json.loads((tmp_path / "motion3d.json").read_text())
+    assert len(res) == 8 and all(0 <= v["loss"] <= 1 for v in res.values())
+    assert (tmp_path / "motion3d.png").stat().st_size > 10_000

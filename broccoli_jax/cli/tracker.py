@@ -138,7 +138,8 @@ def _travel(args, frames, stems):
         return None
     try:
         meta = json.loads(scene.read_text())
-        by_name = dict(zip((Path(f).stem for f in meta["frame_files"]), meta["camera_y_m"]))
+        by_name = dict(zip((Path(f).stem for f in meta["frame_files"]), meta["camera_y_m"],
+                           strict=True))
         return (np.array([by_name[s] for s in stems], np.float64),
                 float(meta["preset"].get("tilt_deg", 0.0)))
     except (KeyError, ValueError, TypeError) as e:

@@ -8,15 +8,21 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from broccoli_jax.describe.vfh import chi_square
 from broccoli_jax.detect.pipeline import FEATURES
 from broccoli_jax.track.association import box_centre, box_iou, greedy_assign
 from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.likelihood import particle_weights, window_centroid, window_features
-from broccoli_jax.track.particles import (normalise, propagate, resampled_weights,
-                                          systematic_resample)
-from broccoli_jax.describe.vfh import chi_square
-from broccoli_jax.track.state import (STATE, LostTracks, Measurements, Observation,
-                                      TrackerParams, TrackFrame, Tracks)
+from broccoli_jax.track.particles import normalise, propagate, resampled_weights, systematic_resample
+from broccoli_jax.track.state import (
+    STATE,
+    LostTracks,
+    Measurements,
+    Observation,
+    TrackerParams,
+    TrackFrame,
+    Tracks,
+)
 
 __all__ = ["tracker_init", "tracker_step", "run_sequence", "data_region"]
 
