@@ -32,9 +32,11 @@ def test_randomness_comes_first_as_key_and_options_are_keyword_only():
         assert params[0].name == "key", fn
         assert all(p.kind is p.KEYWORD_ONLY for p in params if p.default is not p.empty), fn
     from broccoli_jax import track
+    from broccoli_jax.classify.mlp import fit_mlp
+    from broccoli_jax.track.learn import fit_tracker, sequence_loss
 
     for fn in (track.tracker_step, track.run_sequence, track.track_frames, track.propagate,
-               track.systematic_resample):
+               track.systematic_resample, sequence_loss, fit_tracker, fit_mlp):
         params = list(inspect.signature(fn).parameters.values())
         assert params[0].name == "key", fn
         assert all(p.kind is p.KEYWORD_ONLY for p in params if p.default is not p.empty), fn

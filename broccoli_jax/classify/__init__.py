@@ -1,6 +1,8 @@
 """Stage 6, classification: the thesis's RBF SVM, fitted with scikit-learn, decided in
-pure JAX, stored as arrays plus JSON."""
+pure JAX, and a differentiable MLP / logistic head (flax, optax); both stored as arrays
+plus JSON."""
 
+from broccoli_jax.classify.mlp import MLPModel, fit_mlp, load_mlp, mlp_score, save_mlp
 from broccoli_jax.classify.svm import (
     MODEL_FORMAT,
     MODEL_VERSION,
@@ -17,6 +19,7 @@ from broccoli_jax.classify.svm import (
     write_model_file,
 )
 
-__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "THESIS_C", "THESIS_GAMMA", "ModelError", "SVMModel",
+__all__ = ["MLPModel", "fit_mlp", "load_mlp", "mlp_score", "save_mlp",
+           "MODEL_FORMAT", "MODEL_VERSION", "THESIS_C", "THESIS_GAMMA", "ModelError", "SVMModel",
            "decision_function", "fit_svm", "load_model", "read_model_file", "save_model",
            "svm_score", "write_model_file"]

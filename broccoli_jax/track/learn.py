@@ -52,10 +52,11 @@ def prediction_loss(predicted, predicted_valid, truth_box, truth_valid, *, min_i
 
 
 @functools.partial(jax.jit, static_argnames=("config", "min_iou", "remat"))
-def sequence_loss(params: TrackerParams, key, obs: Observation, meas: Measurements, truth_box,
+def sequence_loss(key, params: TrackerParams, obs: Observation, meas: Measurements, truth_box,
                   truth_valid, *, config: TrackerConfig, min_iou: float = 0.1,
                   remat: bool = True):
-    """``prediction_loss`` of ``run_sequence`` over one stacked sequence (F frames)."""
+    """``prediction_loss`` of ``run_sequence`` over one stacked sequence (F frames);
+    differentiate with respect to ``params`` with ``jax.grad(sequence_loss, argnums=1)``."""
     _, frames = run_sequence(key, tracker_init(config), obs, meas, config=config,
                              params=params, remat=remat)
     return prediction_loss(frames.predicted, frames.predicted_valid, truth_box, truth_valid,
@@ -100,7 +101,7 @@ def fit_tracker(key, sequences, *, config: TrackerConfig, steps: int = 30,
     state = opt.init(theta)
 
     def loss_of(th, k, seq):
-        return sequence_loss(jax.tree.map(jnp.exp, th), k, *seq, config=config, min_iou=min_iou)
+        return sequence_loss(k, jax.tree.map(jnp.exp, th), *seq, config=config, min_iou=min_iou)
 
     grad_fn = jax.jit(jax.value_and_grad(loss_of))
     losses, history = [], {k: [] for k in _NAMES}

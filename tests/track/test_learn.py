@@ -76,8 +76,8 @@ def test_forward_pass_is_unchanged_by_params(twenty_frames):
 def test_grad_of_a_whole_20_frame_sequence(twenty_frames):
     obs, meas, tb, tv = twenty_frames
     params = TrackerParams.from_config(CONFIG)
-    loss, g = jax.value_and_grad(sequence_loss)(params, jax.random.key(0), obs, meas, tb, tv,
-                                                config=CONFIG)
+    loss, g = jax.value_and_grad(sequence_loss, argnums=1)(jax.random.key(0), params, obs, meas,
+                                                           tb, tv, config=CONFIG)
     assert 0.0 < float(loss) < 1.0
     leaves = {k: float(getattr(g, k)) for k in ("position_noise", "velocity_noise",
                                                   "likelihood_power")}
