@@ -94,9 +94,10 @@ def appearance_distances(preset: str, frames: int = 80, *, progress: bool) -> di
         for f2, g2, x2 in rec:
             if 4 <= f2 - f1 <= 8:
                 (same if g1 == g2 else diff).append(float(chi_square(x1, x2)))
-    q = (5, 50, 95)
-    return {"same": np.percentile(same, q).tolist(), "different": np.percentile(diff, q).tolist(),
-            "pairs": [len(same), len(diff)]}
+    def pct(v):
+        return np.percentile(v, (5, 50, 95)).tolist() if v else [float("nan")] * 3
+
+    return {"same": pct(same), "different": pct(diff), "pairs": [len(same), len(diff)]}
 
 
 def main(argv=None) -> int:

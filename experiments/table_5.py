@@ -7,6 +7,7 @@ Same set: the SVM is trained on the first 75% of the sequence and tracks the las
 and tracks all of the other. Boxes are scored per frame at IoU >= 0.5 (§5.6.2).
 
     .venv/bin/python experiments/table_5.py [--frames 300] [--methods oes fec eac orgs]
+        [--reid-frames N]
 """
 
 from __future__ import annotations
@@ -78,7 +79,8 @@ def evaluate(key, obs, meas, truths, config):
     return det, tracking_summary(jax.device_get(frames), truths, min_hits=config.min_hits), ms
 
 
-def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True) -> dict:
+def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
+        reid_frames: int = 0) -> dict:
     import jax
 
     from broccoli_jax.evaluate.tracking import frame_truth
@@ -104,7 +106,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                 meas = measurements(sets[test], te_idx, model)
                 truths = [truth_all[test][i] for i in te_idx]
                 det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
-                                       tracker_config(test))
+                                       tracker_config(test, reid_frames=reid_frames))
                 cells[(method, test, train)] = (det, pf)
                 results[f"{method} {train} v {test}"] = {"det": det.to_dict(), "pf": pf,
                                                          "ms_per_frame": ms}
@@ -154,9 +156,24 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                              f"{100 * c['error']:+.1f}%"])
         text += common.md_table(["train v test", "MOTA", "IDF1", "ID switches",
                                  "tracks / heads", "count error"], rows)
-    common.publish(out, "table_5", text, results)
+    if reid_frames:
+        text += (f"\nWith re-identification: TrackerConfig(reid_frames={reid_frames}), other "
+                 "settings as above.\n")
+    common.publish(out, "table_5_reid" if reid_frames else "table_5", text, results)
     return results
 
 
+def main(argv=None) -> int:
+    import argparse
+    import functools
+
+    ap = argparse.ArgumentParser(add_help=False)
+    ap.add_argument("--reid-frames", type=int, default=0,
+                    help="re-identification window (0: off, the thesis); writes table_5_reid")
+    known, rest = ap.parse_known_args(argv)
+    return common.synthetic_main(__doc__, functools.partial(run, reid_frames=known.reid_frames),
+                                 rest)
+
+
 if __name__ == "__main__":
-    sys.exit(common.synthetic_main(__doc__, run))
+    sys.exit(main())
