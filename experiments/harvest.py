@@ -163,7 +163,7 @@ def main(argv=None) -> int:
         tx = [r["truth"][g]["x"] for g in r["seen"]]
         ty = [r["truth"][g]["y"] for g in r["seen"]]
         ax.scatter(tx, ty, s=12, marker="x", color="black", lw=0.8, label="true heads")
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="upper right", markerscale=0.5)
         write_field_map_csv(args.out / f"harvest_{p}.csv", r["calibrated"]["heads"])
     fig.tight_layout()
     args.out.mkdir(parents=True, exist_ok=True)

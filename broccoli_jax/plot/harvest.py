@@ -28,7 +28,7 @@ def plot_field_map(records, *, ax=None, title: str | None = None):
         if not rs and g == "unknown":
             continue
         d = np.array([r.diameter_m if np.isfinite(r.diameter_m) else 0.05 for r in rs])
-        ax.scatter([r.field_x_m for r in rs], [r.field_y_m for r in rs], s=(d * 100) ** 2 * 3,
+        ax.scatter([r.field_x_m for r in rs], [r.field_y_m for r in rs], s=(d * 100) ** 2 * 0.8,
                    color=COLOURS[g], edgecolor="black", lw=0.5, label=f"{g}: {counts[g]}")
         for r in rs:
             ax.annotate(str(r.track_id), (r.field_x_m, r.field_y_m), fontsize=6,
@@ -36,7 +36,7 @@ def plot_field_map(records, *, ax=None, title: str | None = None):
     ax.set(xlabel="across the row (m)", ylabel="along the row (m)",
            title=title or f"{len(records)} heads")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper right", markerscale=0.5)
     return ax.figure
 
 
