@@ -123,7 +123,7 @@ def test_tracker_speed_small(tmp_path):
 def test_fit_tracker_small(tmp_path):
     import fit_tracker
 
-    assert fit_tracker.main(["--frames", "40", "--windows", "2", "--window", "10", "--steps", "3",
+    assert fit_tracker.main(["--frames", "28", "--windows", "2", "--window", "8", "--steps", "3",
                              "--seeds", "1", "--out", str(tmp_path), "--quiet"]) == 0
     res = json.loads((tmp_path / "fit_tracker.json").read_text())
     assert len(res["fit"]["losses"]) == 3 and all(0 < v < 1 for v in res["fit"]["losses"])
@@ -149,8 +149,8 @@ def test_harvest_small(tmp_path):
 def test_reid_small(tmp_path):
     import reid
 
-    assert reid.main(["--frames", "40", "--presets", "uk1", "--seeds", "1",
-                      "--appearance-frames", "10", "--out", str(tmp_path), "--quiet"]) == 0
+    assert reid.main(["--frames", "32", "--presets", "uk1", "--seeds", "1",
+                      "--appearance-frames", "12", "--out", str(tmp_path), "--quiet"]) == 0
     res = json.loads((tmp_path / "reid.json").read_text())
     assert len(res["results"]) == 2 and set(res["appearance"]) == {"uk1", "spain"}
     assert all(v["heads"] > 0 for v in res["results"].values())
