@@ -125,6 +125,17 @@ def train_test(sets: dict, train: str, test: str, *, C: float, gamma: float):
     return fit(sets[train], C=C, gamma=gamma), sets[test]
 
 
+def save_figure(fig, out: Path, name: str, *, dpi: int = 120) -> Path:
+    """Lays out ``fig``, writes ``out/name`` and closes it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / name, dpi=dpi)
+    plt.close(fig)
+    return out / name
+
+
 def pct(v: float) -> str:
     return f"{100 * v:.1f}"
 

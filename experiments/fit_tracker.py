@@ -136,10 +136,7 @@ def main(argv=None) -> int:
         b.plot(np.arange(len(v)), v / v[0], label=f"{k} (start {v[0]:g})")
     b.set(xlabel="Adam step", ylabel="value / start", title="Parameters")
     b.legend(fontsize=8)
-    fig.tight_layout()
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out / "fit_tracker.png", dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, args.out, "fit_tracker.png")
 
     text = common.header("Tracker parameters fitted by gradient descent")
     text += (f"\nOES on {preset} ({args.frames} frames, seed {common.SEEDS[preset]}). Fit: "

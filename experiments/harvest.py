@@ -165,10 +165,7 @@ def main(argv=None) -> int:
         ax.scatter(tx, ty, s=12, marker="x", color="black", lw=0.8, label="true heads")
         ax.legend(fontsize=7, loc="upper right", markerscale=0.5)
         write_field_map_csv(args.out / f"harvest_{p}.csv", r["calibrated"]["heads"])
-    fig.tight_layout()
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out / "harvest.png", dpi=110)
-    plt.close(fig)
+    common.save_figure(fig, args.out, "harvest.png", dpi=110)
 
     text = common.header("Harvest grading and field map")
     text += (f"\nShipped OES model, TrackerConfig defaults (capacity {table_5.CAPACITY}), "

@@ -121,10 +121,7 @@ def main(argv=None) -> int:
     ax.set_xticks(np.arange(x) + 0.2, labels, fontsize=7)
     ax.set(ylabel="prediction loss (1 - IoU)", title="2D against 3D motion model")
     ax.legend()
-    fig.tight_layout()
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out / "motion3d.png", dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, args.out, "motion3d.png")
 
     text = common.header("3D motion model against the thesis's 2D one")
     text += (f"\nShipped OES model on the first {args.frames} frames of {args.preset} (seed "

@@ -172,10 +172,7 @@ def main(argv=None) -> int:
     a.legend(fontsize=8)
     a.set_title("Identity switches with long occlusions")
     b.set_title("Distinct tracks vs heads")
-    fig.tight_layout()
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out / "reid.png", dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, args.out, "reid.png")
 
     text = common.header("Re-identification after long occlusions")
     text += (f"\nOES; SVM on the first {cut} frames of each preset, tracking the last "

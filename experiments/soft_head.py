@@ -142,10 +142,7 @@ def main(argv=None) -> int:
     ax.set_xticks(x, table_3_2.COMBOS)
     ax.set(ylabel="F1 (%)", title=f"{m0.upper()}: detection heads on hard and soft VFH")
     ax.legend(fontsize=7, ncol=3)
-    fig.tight_layout()
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out / "soft_head.png", dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, args.out, "soft_head.png")
     common.publish(args.out, "soft_head", text, {
         f"{m} | {c} | {h} | {k}": {"precision": v[0], "recall": v[1], "f1": v[2]}
         for (m, c, h, k), v in res.items()})
