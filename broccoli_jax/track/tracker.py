@@ -99,10 +99,12 @@ def _perspective(parts, tracks: Tracks, shape):
 
 
 def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
-             params: TrackerParams):
+             params: TrackerParams | None = None):
     """Step 6a: motion model, observation model, estimate, SIR resampling.
 
     Returns (resampled particles, their weights, the estimate)."""
+    if params is None:
+        params = TrackerParams.from_config(config)
     k_move, k_res = jax.random.split(key)
     t, p = config.capacity, config.particles
     parts = tracks.particles
