@@ -253,7 +253,8 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
         into = lsrc >= 0
         g = jnp.maximum(lsrc, 0)
         pick = functools.partial(jnp.where, into[:, None])
-        lost = LostTracks(box=pick(estimate_old[g], l_box), reference=pick(reference_old[g], lost.reference),
+        lost = LostTracks(box=pick(estimate_old[g], l_box),
+                          reference=pick(reference_old[g], lost.reference),
                           id=jnp.where(into, tracks.id[g], lost.id),
                           hits=jnp.where(into, tracks.hits[g], lost.hits),
                           age=jnp.where(into, 0, l_age), valid=l_ok | into)
@@ -269,7 +270,7 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     step = jnp.where(seen & jnp.isfinite(tracks.depth), z_meas - tracks.depth, tracks.depth_rate)
     depth_rate = jnp.where(born, 0.0, tracks.depth_rate
                            + config.velocity_gain * (step - tracks.depth_rate))
-    depth = jnp.where(seen, z_meas, z_pred)
+    depth = jnp.where(seen, z_meas, jnp.where(born, jnp.nan, z_pred))  # not a slot's past
     depth_rate = jnp.where(alive_new, depth_rate, 0.0)
     depth = jnp.where(alive_new, depth, jnp.nan)
     new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
