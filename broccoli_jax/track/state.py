@@ -107,7 +107,8 @@ class Measurements:
         tracks they confirm, for grading over a whole track (``track.harvest``).
         ``from_detections`` takes the extent along the sensor's x axis
         (``Detections.diameter_bbox``), which on the synthetic fields is biased less
-        than the hull diameter (-2.3 cm against -5.3 cm, experiments/harvest.py).
+        than the hull diameter (bias -2.3 cm against -5.3 cm on 20 uk1 frames, one
+        run with this field swapped; the README says how).
     """
 
     box: jnp.ndarray
