@@ -31,11 +31,12 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def render(preset: str, frames: int, *, progress: bool = True):
+def render(preset: str, frames: int, *, progress: bool = True, seed: int | None = None):
+    """``frames`` rendered frames of ``preset``'s field (seed: SEEDS[preset] unless given)."""
     from broccoli_jax.synth import iter_sequence
 
-    return list(iter_sequence(jax.random.key(SEEDS[preset]), preset, frames=frames,
-                              progress=progress))
+    seed = SEEDS[preset] if seed is None else seed
+    return list(iter_sequence(jax.random.key(seed), preset, frames=frames, progress=progress))
 
 
 def _prefilter(frames, radius):

@@ -4,11 +4,13 @@ the hand-set values, on held-out frames (past the thesis, which set them by hand
 The SVM (OES) and the fit use the first 75% of the uk1 sequence: the filter runs on
 windows of it and Adam follows the gradient of the prediction loss
 (``track.learn``). The fitted, the hand-set (``TrackerConfig`` defaults) and the thesis's
-eq. 5.10 (likelihood power 1, the fit's start) parameters then track the last 25%,
-which neither saw, with several seeds each: F1 (boxes at IoU >= 0.5), IDF1, the
-prediction loss and the head count.
+eq. 5.10 (likelihood power 1, the fit's start) parameters then track the last 25%, and
+whole new fields of the same preset, which neither saw, with several seeds each: F1
+(boxes at IoU >= 0.5), IDF1, the prediction loss and the head count, and the paired
+differences per held-out part.
 
     .venv/bin/python experiments/fit_tracker.py [--frames 300] [--steps 30] [--windows 4]
+        [--fields 4] [--field-frames 100]
 """
 
 from __future__ import annotations
@@ -26,18 +28,20 @@ import common  # noqa: E402
 import table_5  # noqa: E402
 
 G = 16  # ground-truth box slots per frame
+FIELD_SEED = 2000  # held-out fields: seeds FIELD_SEED, FIELD_SEED + 1, ...
 
 
 def truth_arrays(truths):
     """(f32[F, G, 4], bool[F, G]) of FrameTruths (counted heads only)."""
-    import jax.numpy as jnp
+    from broccoli_jax.track import truth_table
 
-    boxes = np.zeros((len(truths), G, 4), np.float32)
-    valid = np.zeros((len(truths), G), bool)
-    for f, t in enumerate(truths):
-        keep = np.flatnonzero(t.counted)[:G]
-        boxes[f, :len(keep)], valid[f, :len(keep)] = t.boxes[keep], True
-    return jnp.asarray(boxes), jnp.asarray(valid)
+    return truth_table(truths, capacity=G)
+
+
+def cset_config(preset: str):
+    from broccoli_jax.detect import detector_config_for
+
+    return detector_config_for(preset, method="oes")
 
 
 def evaluate(obs, meas, truths, config, *, seeds: int) -> dict:
@@ -73,6 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--lr", type=float, default=0.1)
     ap.add_argument("--seeds", type=int, default=3, help="held-out runs per parameter set")
+    ap.add_argument("--fields", type=int, default=4, help="held-out fields of new seeds")
+    ap.add_argument("--field-frames", type=int, default=100, help="frames per held-out field")
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
@@ -116,17 +122,30 @@ def main(argv=None) -> int:
     fit_s = time.perf_counter() - t0
     fitted_cfg = fit.config(thesis_cfg)
 
-    te = np.arange(cut, args.frames)
-    obs = jax.tree.map(lambda x: x[te], obs_all)
-    meas = table_5.measurements(cset, te, model)
-    held = [truths[i] for i in te]
     sets = {"thesis eq. 5.10 (fit start)": thesis_cfg, "hand-set (TrackerConfig defaults)": hand,
             "fitted by gradient": fitted_cfg}
-    res = {}
-    for name, cfg in sets.items():
-        res[name] = evaluate(obs, meas, held, cfg, seeds=args.seeds)
-        common.log(f"{name}: F1 {res[name]['f1']['mean']:.3f} IDF1 "
-                   f"{res[name]['idf1']['mean']:.3f} loss {res[name]['loss']['mean']:.3f}")
+    te = np.arange(cut, args.frames)
+    held_out = {f"frames {cut}-{args.frames - 1}": (
+        jax.tree.map(lambda x: x[te], obs_all), table_5.measurements(cset, te, model),
+        [truths[i] for i in te])}
+    for k in range(args.fields):
+        seed = FIELD_SEED + k
+        fr_k = common.render(preset, args.field_frames, progress=progress, seed=seed)
+        cs_k = common.candidates_for(f"{preset}_s{seed}", fr_k, cset_config(preset),
+                                     cache=args.out / "cache" if not args.no_cache else None,
+                                     progress=progress)
+        held_out[f"field seed {seed}"] = (
+            table_5.observations(fr_k, preset, progress=progress),
+            table_5.measurements(cs_k, np.arange(len(fr_k)), model),
+            [frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
+             for c in fr_k])
+    res = {name: {} for name in sets}
+    for part, (obs, meas, held) in held_out.items():
+        for name, cfg in sets.items():
+            res[name][part] = evaluate(obs, meas, held, cfg, seeds=args.seeds)
+            common.log(f"{part}, {name}: F1 {res[name][part]['f1']['mean']:.3f} IDF1 "
+                       f"{res[name][part]['idf1']['mean']:.3f} loss "
+                       f"{res[name][part]['loss']['mean']:.3f}")
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
     a.plot(np.arange(len(fit.losses)), fit.losses, marker=".")
@@ -139,32 +158,52 @@ def main(argv=None) -> int:
     common.save_figure(fig, args.out, "fit_tracker.png")
 
     text = common.header("Tracker parameters fitted by gradient descent")
+    parts = list(held_out)
     text += (f"\nOES on {preset} ({args.frames} frames, seed {common.SEEDS[preset]}). Fit: "
              f"{args.windows} windows of {args.window} frames from frames 0-{cut - 1} (the "
              f"SVM's training frames), {args.steps} Adam steps at learning rate {args.lr} "
              f"on the log-parameters, starting from the thesis's likelihood power 1 with "
-             f"our noise values; {fit_s:.0f} s. Held out: frames {cut}-{args.frames - 1}, "
-             f"{args.seeds} seeds each; mean ± std. Loss: 1 - IoU of the filter's "
-             f"predictions (before each frame's detections) with the nearest head.\n\n")
+             f"our noise values; {fit_s:.0f} s. Held out: frames {cut}-{args.frames - 1} of "
+             f"the same field and {args.fields} fields of {args.field_frames} frames that "
+             f"neither the SVM nor the fit saw (seeds {FIELD_SEED}-"
+             f"{FIELD_SEED + args.fields - 1}); {args.seeds} filter seeds each, mean ± std. "
+             f"Loss: 1 - IoU of the filter's predictions (before each frame's detections) "
+             f"with the nearest head.\n\n")
+    text += common.md_table(
+        ["parameters", "position noise (px)", "velocity noise (px/frame)", "likelihood power"],
+        [[name, f"{cfg.position_noise:.2f}", f"{cfg.velocity_noise:.2f}",
+          f"{cfg.likelihood_power:.2f}"] for name, cfg in sets.items()])
     rows = []
-    for name, cfg in sets.items():
-        r = res[name]
-        rows.append([name, f"{cfg.position_noise:.2f}", f"{cfg.velocity_noise:.2f}",
-                     f"{cfg.likelihood_power:.2f}",
-                     f"{r['loss']['mean']:.3f} ± {r['loss']['std']:.3f}",
-                     f"{common.pct(r['f1']['mean'])} ± {common.pct(r['f1']['std'])}",
-                     f"{common.pct(r['idf1']['mean'])} ± {common.pct(r['idf1']['std'])}",
-                     f"{np.mean(r['num_switches']['values']):.1f}",
-                     f"{100 * r['count_error']['mean']:+.1f}%"])
-    text += common.md_table(["parameters", "position noise (px)", "velocity noise (px/frame)",
-                             "likelihood power", "held-out loss", "F1 (%)", "IDF1 (%)",
-                             "ID switches", "count error"], rows)
+    for part in parts:
+        for name in sets:
+            r = res[name][part]
+            rows.append([part, name, f"{r['loss']['mean']:.3f} ± {r['loss']['std']:.3f}",
+                         f"{common.pct(r['f1']['mean'])} ± {common.pct(r['f1']['std'])}",
+                         f"{common.pct(r['idf1']['mean'])} ± {common.pct(r['idf1']['std'])}",
+                         f"{np.mean(r['num_switches']['values']):.1f}",
+                         f"{100 * r['count_error']['mean']:+.1f}%"])
+    text += "\n" + common.md_table(["held out", "parameters", "loss", "F1 (%)", "IDF1 (%)",
+                                    "ID switches", "count error"], rows)
+    fitted = "fitted by gradient"
+    rows, paired = [], {}
+    for name in sets:
+        if name == fitted:
+            continue
+        d = {m: np.array([res[fitted][p][m]["mean"] - res[name][p][m]["mean"] for p in parts])
+             for m in ("loss", "f1", "idf1")}
+        paired[name] = {m: v.tolist() for m, v in d.items()}
+        rows.append([name, f"{d['loss'].mean():+.3f} ({(d['loss'] < 0).sum()}/{len(parts)})",
+                     f"{100 * d['f1'].mean():+.1f} ({(d['f1'] > 0).sum()}/{len(parts)})",
+                     f"{100 * d['idf1'].mean():+.1f} ({(d['idf1'] > 0).sum()}/{len(parts)})"])
+    text += (f"\nFitted minus each other set, mean over the {len(parts)} held-out parts "
+             f"(in brackets: parts where the fitted parameters are better):\n\n")
+    text += common.md_table(["against", "Δ loss", "Δ F1 (pts)", "Δ IDF1 (pts)"], rows)
     text += (f"\nTraining loss {fit.losses[0]:.3f} at the start, {fit.losses[-1]:.3f} at the "
              f"last step. Figure: fit_tracker.png.\n")
     common.publish(args.out, "fit_tracker", text, {
         "fit": {"params": fit.params.to_dict(), "losses": fit.losses.tolist(),
                 "history": {k: v.tolist() for k, v in fit.history.items()}, "seconds": fit_s},
-        "held_out": res, "configs": {k: v.to_dict() for k, v in sets.items()}})
+        "held_out": res, "paired": paired, "configs": {k: v.to_dict() for k, v in sets.items()}})
     return 0
 
 

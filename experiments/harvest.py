@@ -6,9 +6,13 @@ and every head placed along the row.
 The shipped OES model (trained on the development fields, seed 1000) detects; the
 tracker follows (TrackerConfig defaults, the preset's field velocity). A track is
 matched to the head its reported boxes overlap most often (IoU >= 0.5); its size is
-the median of the hull diameters of the detections that confirmed it.
+the median of the diameters of the detections that confirmed it: their extent along
+the sensor's x (default) or, with ``--diameter hull``, Kusumam's convex-hull diameter.
+The calibration is a constant offset, or with ``--fit-scale`` a least-squares line.
+Variants write ``harvest_hull.md``, ``harvest_line.md`` (...) beside ``harvest.md``.
 
     .venv/bin/python experiments/harvest.py [--frames 150] [--presets uk1 spain]
+        [--diameter bbox|hull] [--fit-scale]
 """
 
 from __future__ import annotations
@@ -26,9 +30,13 @@ import common  # noqa: E402
 import table_5  # noqa: E402
 
 DEV_SEED = 1000
+SIZE_TEXT = {"bbox": "the extent along the sensor's x",
+             "hull": "twice the mean distance to the convex hull's centroid (Kusumam)"}
+CAL_TEXT = {False: "the offset b = median(true - measured)",
+            True: "the least-squares line true = a measured + b"}
 
 
-def track_preset(preset: str, frames: int, *, seed: int, progress: bool):
+def track_preset(preset: str, frames: int, *, seed: int, progress: bool, size: str = "bbox"):
     """(rows as in tracks.jsonl, per-frame [(TrackFrame, FrameTruth)], field, config)."""
     import jax
 
@@ -47,7 +55,8 @@ def track_preset(preset: str, frames: int, *, seed: int, progress: bool):
     cfg = table_5.tracker_config(preset)
     rows, per_frame = [], []
     for i, (fr, _) in enumerate(track_frames(jax.random.key(0), clouds, model,
-                                             detector_config=det_cfg, config=cfg)):
+                                             detector_config=det_cfg, config=cfg,
+                                             size=size)):
         rows.extend(_rows(f"{i:06d}", fr))
         per_frame.append((fr, frame_truth(np.asarray(clouds[i].label),
                                           min_gt_points=common.MIN_GT_POINTS)))
@@ -74,22 +83,24 @@ def size_pairs(rows, match, truth):
     return np.asarray(pairs, np.float64).reshape(-1, 2)
 
 
-def calibration(preset: str, frames: int, *, progress: bool) -> tuple[float, float]:
+def calibration(preset: str, frames: int, *, progress: bool, size: str = "bbox",
+                fit_scale: bool = False) -> tuple[float, float]:
     """The size line fitted on the preset's development field (seed 1000, the one the
     shipped model was trained on), never on the fields scored."""
     from broccoli_jax.track.harvest import fit_size_calibration
 
-    rows, per_frame, field, _ = track_preset(preset, frames, seed=DEV_SEED, progress=progress)
+    rows, per_frame, field, _ = track_preset(preset, frames, seed=DEV_SEED, progress=progress,
+                                             size=size)
     truth = {h["id"]: h for h in field.head_table()}
     pairs = size_pairs(rows, match_tracks(per_frame), truth)
-    return fit_size_calibration(pairs[:, 0], pairs[:, 1])
+    return fit_size_calibration(pairs[:, 0], pairs[:, 1], fit_scale=fit_scale)
 
 
-def run_preset(preset: str, frames: int, *, calib, progress: bool) -> dict:
+def run_preset(preset: str, frames: int, *, calib, progress: bool, size: str = "bbox") -> dict:
     from broccoli_jax.track.harvest import GRADES, grade, harvest_table, yield_counts
 
     rows, per_frame, field, cfg = track_preset(preset, frames, seed=common.SEEDS[preset],
-                                               progress=progress)
+                                               progress=progress, size=size)
     names = [f"{i:06d}" for i in range(frames)]
     truth = {h["id"]: h for h in field.head_table()}
     seen = set()
@@ -137,6 +148,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--presets", nargs="+", default=["uk1", "spain"])
+    ap.add_argument("--diameter", choices=["bbox", "hull"], default="bbox",
+                    help="a detection's size: x extent (bbox) or convex-hull diameter")
+    ap.add_argument("--fit-scale", action="store_true",
+                    help="calibrate with a fitted line (scale and offset), not an offset")
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -151,9 +166,12 @@ def main(argv=None) -> int:
 
     progress = not args.quiet
     res = {}
+    stem = "harvest" + ("_hull" if args.diameter == "hull" else "") + (
+        "_line" if args.fit_scale else "")
     for p in args.presets:
-        cal = calibration(p, args.frames, progress=progress)
-        res[p] = run_preset(p, args.frames, calib=cal, progress=progress)
+        cal = calibration(p, args.frames, progress=progress, size=args.diameter,
+                          fit_scale=args.fit_scale)
+        res[p] = run_preset(p, args.frames, calib=cal, progress=progress, size=args.diameter)
     fig, axes = plt.subplots(1, len(args.presets), figsize=(4.2 * len(args.presets), 8),
                              squeeze=False)
     for ax, p in zip(axes[0], args.presets, strict=True):
@@ -164,17 +182,17 @@ def main(argv=None) -> int:
         ty = [r["truth"][g]["y"] for g in r["seen"]]
         ax.scatter(tx, ty, s=12, marker="x", color="black", lw=0.8, label="true heads")
         ax.legend(fontsize=7, loc="upper right", markerscale=0.5)
-        write_field_map_csv(args.out / f"harvest_{p}.csv", r["calibrated"]["heads"])
-    common.save_figure(fig, args.out, "harvest.png", dpi=110)
+        write_field_map_csv(args.out / f"{stem}_{p}.csv", r["calibrated"]["heads"])
+    common.save_figure(fig, args.out, f"{stem}.png", dpi=110)
 
     text = common.header("Harvest grading and field map")
     text += (f"\nShipped OES model, TrackerConfig defaults (capacity {table_5.CAPACITY}), "
              f"first {args.frames} frames of each preset (seeds {common.SEEDS}). Sizes: "
-             "the extent along the sensor's x of each confirming detection; a track's size "
+             f"{SIZE_TEXT[args.diameter]} of each confirming detection; a track's size "
              "is their median; single frame: each of those detections on its own (the "
              "absolute error per track, then the mean over tracks, as for the track's size; "
-             "the bias over all detections). Calibrated: the offset b = median(true - "
-             "measured) over the confirming detections on the same preset's development "
+             f"the bias over all detections). Calibrated: {CAL_TEXT[args.fit_scale]} over "
+             "the confirming detections on the same preset's development "
              f"field (seed {DEV_SEED}, the first {args.frames} frames), then applied "
              "unchanged. Heads of "
              f">= {common.MIN_GT_POINTS} points on some frame are counted as seen.\n\n")
@@ -183,7 +201,9 @@ def main(argv=None) -> int:
         r = res[p]
         for name in ("raw", "calibrated"):
             c = r[name]
-            cal = "" if name == "raw" else f" (b {100 * r['calibration'][1]:+.1f} cm)"
+            a, b = r["calibration"]
+            cal = ("" if name == "raw" else f" (a {a:.2f}, b {100 * b:+.1f} cm)" if
+                   args.fit_scale else f" (b {100 * b:+.1f} cm)")
             rows.append([p, name + cal, f"{r['tracks']} / {r['heads_seen']}",
                          f"{c['track_mae_cm']:.2f} ({c['track_bias_cm']:+.2f})",
                          f"{c['frame_mae_cm']:.2f} ({c['frame_bias_cm']:+.2f})",
@@ -200,13 +220,15 @@ def main(argv=None) -> int:
         text += common.md_table(["true \\ graded", *GRADES],
                                 [[g, *row] for g, row in
                                  zip(GRADES, res[p]["calibrated"]["confusion"], strict=True)])
-    text += ("\nFigure: harvest.png (tracked heads by calibrated grade; x: the true heads). "
-             "CSV: harvest_*.csv.\n")
+    text += (f"\nFigure: {stem}.png (tracked heads by calibrated grade; x: the true heads). "
+             f"CSV: {stem}_*.csv. Reproduce this variant: `.venv/bin/python "
+             f"experiments/harvest.py --diameter {args.diameter}"
+             f"{' --fit-scale' if args.fit_scale else ''} --quiet`.\n")
     out = {p: {"tracks": r["tracks"], "heads_seen": r["heads_seen"],
                "true_yield": r["true_yield"], "calibration": r["calibration"],
                **{n: {k: v for k, v in r[n].items() if k != "heads"}
                   for n in ("raw", "calibrated")}} for p, r in res.items()}
-    common.publish(args.out, "harvest", text, out)
+    common.publish(args.out, stem, text, out)
     return 0
 
 

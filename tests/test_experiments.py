@@ -124,11 +124,14 @@ def test_fit_tracker_small(tmp_path):
     import fit_tracker
 
     assert fit_tracker.main(["--frames", "28", "--windows", "2", "--window", "8", "--steps", "3",
-                             "--seeds", "1", "--out", str(tmp_path), "--quiet"]) == 0
+                             "--seeds", "1", "--fields", "1", "--field-frames", "10",
+                             "--out", str(tmp_path), "--quiet"]) == 0
     res = json.loads((tmp_path / "fit_tracker.json").read_text())
     assert len(res["fit"]["losses"]) == 3 and all(0 < v < 1 for v in res["fit"]["losses"])
     assert set(res["held_out"]) == {"thesis eq. 5.10 (fit start)",
                                     "hand-set (TrackerConfig defaults)", "fitted by gradient"}
+    assert set(res["held_out"]["fitted by gradient"]) == {"frames 21-27", "field seed 2000"}
+    assert len(res["paired"]["hand-set (TrackerConfig defaults)"]["idf1"]) == 2
     assert res["configs"]["fitted by gradient"]["position_noise"] != 3.0
     assert (tmp_path / "fit_tracker.png").stat().st_size > 10_000
 
@@ -136,14 +139,16 @@ def test_fit_tracker_small(tmp_path):
 def test_harvest_small(tmp_path):
     import harvest
 
-    assert harvest.main(["--frames", "12", "--presets", "uk1", "--out", str(tmp_path),
-                         "--quiet"]) == 0
-    res = json.loads((tmp_path / "harvest.json").read_text())["uk1"]
-    assert res["tracks"] > 0 and res["calibration"][0] == 1.0
+    # The variant (hull sizes, a fitted line) covers the default's code and its switches.
+    assert harvest.main(["--frames", "12", "--presets", "uk1", "--diameter", "hull",
+                         "--fit-scale", "--out", str(tmp_path), "--quiet"]) == 0
+    res = json.loads((tmp_path / "harvest_hull_line.json").read_text())["uk1"]
+    assert res["tracks"] > 0 and res["calibration"][0] != 1.0
     assert sum(res["calibrated"]["yield"].values()) == res["tracks"]
     assert 0 <= res["calibrated"]["grade_accuracy"] <= 1
-    assert (tmp_path / "harvest.png").stat().st_size > 10_000
-    assert (tmp_path / "harvest_uk1.csv").read_text().startswith("track_id,")
+    assert (tmp_path / "harvest_hull_line.png").stat().st_size > 10_000
+    assert (tmp_path / "harvest_hull_line_uk1.csv").read_text().startswith("track_id,")
+    assert "--diameter hull --fit-scale" in (tmp_path / "harvest_hull_line.md").read_text()
 
 
 def test_reid_small(tmp_path):

@@ -13,7 +13,7 @@ from broccoli_jax.track.harvest import (
                                         write_field_map_csv,
                                         yield_counts,
 )
-from broccoli_jax.track.learn import fit_tracker, prediction_loss, sequence_loss
+from broccoli_jax.track.learn import fit_tracker, prediction_loss, sequence_loss, truth_table
 from broccoli_jax.track.likelihood import particle_weights, window_features
 from broccoli_jax.track.particles import (
                                         effective_sample_size,
@@ -27,7 +27,7 @@ from broccoli_jax.track.tracker import run_sequence, tracker_init, tracker_step
 
 __all__ = ["LostTracks", "TrackerParams", "fit_size_calibration", "fit_tracker", "grade",
            "harvest_table", "prediction_loss", "resampled_weights", "sequence_loss",
-           "write_field_map_csv", "yield_counts",
+           "truth_table", "write_field_map_csv", "yield_counts",
            "Measurements", "Observation", "TrackFrame", "TrackerConfig", "Tracks", "box_iou",
            "detect_and_observe", "effective_sample_size", "field_velocity_px", "greedy_assign",
            "observation", "particle_weights", "propagate", "run_sequence", "systematic_resample",

@@ -28,7 +28,30 @@ from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.state import Measurements, Observation, TrackerParams
 from broccoli_jax.track.tracker import run_sequence, tracker_init
 
-__all__ = ["prediction_loss", "sequence_loss", "FitResult", "fit_tracker"]
+__all__ = ["truth_table", "prediction_loss", "sequence_loss", "FitResult", "fit_tracker"]
+
+
+def truth_table(truths, *, capacity: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The counted ground-truth head boxes of each frame, padded to ``capacity``.
+
+    Args:
+      truths: F per-frame truths with ``boxes`` f32[N, 4] (row0, col0, row1, col1, px)
+        and ``counted`` bool[N] (``evaluate.tracking.FrameTruth``).
+      capacity: G, box slots per frame.
+    Returns:
+      (truth_box f32[F, G, 4], truth_valid bool[F, G]) for ``prediction_loss``.
+    Raises:
+      ValueError: a frame counts more than ``capacity`` heads (none is dropped silently).
+    """
+    boxes = np.zeros((len(truths), capacity, 4), np.float32)
+    valid = np.zeros((len(truths), capacity), bool)
+    for f, t in enumerate(truths):
+        keep = np.flatnonzero(np.asarray(t.counted))
+        if len(keep) > capacity:
+            raise ValueError(f"frame {f} counts {len(keep)} heads, more than the truth "
+                             f"table's capacity {capacity}")
+        boxes[f, :len(keep)], valid[f, :len(keep)] = np.asarray(t.boxes)[keep], True
+    return jnp.asarray(boxes), jnp.asarray(valid)
 
 
 def prediction_loss(predicted, predicted_valid, truth_box, truth_valid, *, min_iou: float = 0.1):

@@ -30,24 +30,27 @@ def observation(cloud, config) -> Observation:
     return Observation(xyz=xyz, normals=surf.normals)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def detect_and_observe(cloud, model, config) -> tuple[Observation, Measurements]:
+@functools.partial(jax.jit, static_argnames=("config", "size"))
+def detect_and_observe(cloud, model, config, *, size: str = "bbox"
+                       ) -> tuple[Observation, Measurements]:
     """Runs the detector (SVM pipeline or CNN, by the model's type) on one frame and
-    returns what the tracker reads: (Observation, Measurements)."""
+    returns what the tracker reads: (Observation, Measurements). ``size``: the head
+    diameter the measurements carry ("bbox" or "hull", ``Measurements.from_detections``)."""
     if isinstance(model, CNNModel):
         det = cnn_detect(cloud, model, config)
-        return observation(cloud, config), Measurements.from_detections(det)
+        return observation(cloud, config), Measurements.from_detections(det, size=size)
     cand = candidates(cloud, config=config)
     det = score_candidates(cand, model, config=config)
-    return Observation(xyz=cand.xyz, normals=cand.normals), Measurements.from_detections(det)
+    return (Observation(xyz=cand.xyz, normals=cand.normals),
+            Measurements.from_detections(det, size=size))
 
 
 _step = jax.jit(tracker_step, static_argnames=("config",))
 
 
 def track_frames(key, frames: Iterable, model, *, detector_config,
-                 config: TrackerConfig = TrackerConfig(), detect_every: int = 1
-                 ) -> Iterator[tuple[TrackFrame, Measurements]]:
+                 config: TrackerConfig = TrackerConfig(), detect_every: int = 1,
+                 size: str = "bbox") -> Iterator[tuple[TrackFrame, Measurements]]:
     """Tracks a stream of frames; yields (TrackFrame, Measurements) per frame as numpy.
 
     Args:
@@ -56,6 +59,7 @@ def track_frames(key, frames: Iterable, model, *, detector_config,
       model: SVMModel or CNNModel; detector_config its (static) config.
       detect_every: run the detector on frames 0, k, 2k, ...; in between the filter
         only predicts (thesis §5.6.2.2).
+      size: the head diameter carried onto the tracks, "bbox" (x extent) or "hull".
     """
     if detect_every < 1:
         raise ValueError(f"detect_every must be >= 1, got {detect_every}")
@@ -63,7 +67,7 @@ def track_frames(key, frames: Iterable, model, *, detector_config,
     capacity = None
     for i, cloud in enumerate(frames):
         if i % detect_every == 0:
-            obs, meas = detect_and_observe(cloud, model, detector_config)
+            obs, meas = detect_and_observe(cloud, model, detector_config, size=size)
             capacity = meas.valid.shape[0]
         else:
             obs = observation(cloud, detector_config)

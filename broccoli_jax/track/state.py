@@ -93,6 +93,9 @@ class Observation:
     normals: jnp.ndarray
 
 
+SIZES = ("bbox", "hull")  # head-size estimates a Measurements row can carry
+
+
 @struct.dataclass
 class Measurements:
     """A frame's detections as the tracker sees them (capacity K; any detector).
@@ -106,9 +109,9 @@ class Measurements:
       diameter: f32[K] head diameters, metres (NaN unknown), or None: carried onto the
         tracks they confirm, for grading over a whole track (``track.harvest``).
         ``from_detections`` takes the extent along the sensor's x axis
-        (``Detections.diameter_bbox``), which on the synthetic fields is biased less
-        than the hull diameter (bias -2.3 cm against -5.3 cm on 20 uk1 frames, one
-        run with this field swapped; the README says how).
+        (``Detections.diameter_bbox``) unless told ``size="hull"``; on the synthetic
+        fields it is biased less than the hull diameter (``experiments/harvest.py
+        --diameter hull`` measures the pair).
     """
 
     box: jnp.ndarray
@@ -118,13 +121,17 @@ class Measurements:
     diameter: jnp.ndarray | None = None
 
     @classmethod
-    def from_detections(cls, det, *, detected=True) -> Measurements:
-        """From a ``Detections`` (SVM or CNN): its positive rows."""
+    def from_detections(cls, det, *, detected=True, size: str = "bbox") -> Measurements:
+        """From a ``Detections`` (SVM or CNN): its positive rows. ``size``: "bbox"
+        (x extent) or "hull" (Kusumam's convex-hull diameter) as the diameter."""
+        if size not in SIZES:
+            raise ValueError(f"size must be one of {SIZES}, got {size!r}")
         return cls(box=jnp.asarray(det.bbox_px, jnp.float32),
                    centroid=jnp.asarray(det.centroid, jnp.float32),
                    valid=jnp.asarray(det.positive, bool) & jnp.asarray(detected, bool),
                    detected=jnp.asarray(detected, bool),
-                   diameter=jnp.asarray(det.diameter_bbox, jnp.float32))
+                   diameter=jnp.asarray(det.diameter_bbox if size == "bbox"
+                                        else det.diameter_hull, jnp.float32))
 
     @classmethod
     def empty(cls, capacity: int) -> Measurements:

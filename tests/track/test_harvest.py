@@ -124,3 +124,19 @@ def test_field_position_undoes_the_sensor_tilt():
     assert tilted.field_y_m == pytest.approx(0.1, abs=1e-6)
     flat = harvest_table(rows, frames=["0", "1"], travel_m=[0.0, 0.25])[0]
     assert abs(flat.field_y_m - 0.1) > 0.05  # ignoring the tilt misplaces it
+
+
+def test_measurements_carry_the_size_asked_for():
+    from types import SimpleNamespace
+
+    from broccoli_jax.track import Measurements
+
+    det = SimpleNamespace(bbox_px=np.zeros((2, 4), np.int32), centroid=np.zeros((2, 3)),
+                          positive=np.array([True, False]),
+                          diameter_bbox=np.array([0.11, 0.07]),
+                          diameter_hull=np.array([0.09, 0.05]))
+    np.testing.assert_allclose(Measurements.from_detections(det).diameter, [0.11, 0.07])
+    np.testing.assert_allclose(Measurements.from_detections(det, size="hull").diameter,
+                               [0.09, 0.05])
+    with pytest.raises(ValueError, match="size must be one of"):
+        Measurements.from_detections(det, size="sphere")

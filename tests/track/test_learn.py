@@ -11,7 +11,7 @@ import pytest
 from broccoli_jax.evaluate.tracking import frame_truth
 from broccoli_jax.track import TrackerConfig, run_sequence, tracker_init
 from broccoli_jax.track.association import box_iou
-from broccoli_jax.track.learn import fit_tracker, prediction_loss, sequence_loss
+from broccoli_jax.track.learn import fit_tracker, prediction_loss, sequence_loss, truth_table
 from broccoli_jax.track.particles import resampled_weights, systematic_resample
 from broccoli_jax.track.state import TrackerParams
 from tests.track.conftest import domes_sequence
@@ -21,13 +21,7 @@ CONFIG = TrackerConfig(capacity=4, particles=16, velocity=(8.0, 0.0), samples=8,
 
 
 def _truth(labels, g=4):
-    boxes = np.zeros((len(labels), g, 4), np.float32)
-    valid = np.zeros((len(labels), g), bool)
-    for f, lab in enumerate(labels):
-        t = frame_truth(lab, min_gt_points=20)
-        n = min(g, len(t.ids))
-        boxes[f, :n], valid[f, :n] = t.boxes[:n], t.counted[:n]
-    return jnp.asarray(boxes), jnp.asarray(valid)
+    return truth_table([frame_truth(lab, min_gt_points=20) for lab in labels], capacity=g)
 
 
 @pytest.fixture(scope="module")
@@ -107,3 +101,16 @@ def test_fit_lowers_the_training_loss(twenty_frames):
     assert res.history["position_noise"][-1] != pytest.approx(8.0)
     assert res.losses[-1] < res.losses[0]
     assert res.config(start).position_noise == pytest.approx(float(res.params.position_noise))
+
+
+def test_truth_table_pads_counted_heads_and_refuses_overflow():
+    from types import SimpleNamespace
+
+    t = SimpleNamespace(boxes=np.arange(12, dtype=np.float32).reshape(3, 4),
+                        counted=np.array([True, False, True]))
+    box, valid = truth_table([t, SimpleNamespace(boxes=np.zeros((0, 4)), counted=np.zeros(0, bool))],
+                             capacity=3)
+    np.testing.assert_array_equal(valid, [[True, True, False], [False] * 3])
+    np.testing.assert_array_equal(box[0, :2], t.boxes[[0, 2]])
+    with pytest.raises(ValueError, match="counts 2 heads"):
+        truth_table([t], capacity=1)
