@@ -25,11 +25,11 @@ bench: $(STAMP)
 
 # The chapter-3 and chapter-4 tables and figures at the thesis's size (300 frames per
 # preset; ~35 min on 2 cores for chapter 3, plus 3 x CNN_MINUTES + ~15 min for the CNN
-# and 10 min for the mOSD CNN, plus about 35 + 30 + 8 min for chapter 5, plus about 55 min
+# and 10 min for the mOSD CNN, plus about 35 + 30 + 8 min for chapter 5, plus about 70 min
 # past the thesis): results/table_3_2.md, table_3_3.md, fig_3_12.png, fig_3_15.md,
 # table_4.md, fig_4_5.png, fig_4_8.png, mosd.md, table_5.md, fig_5_5.png,
 # tracker_speed.md, fit_tracker.md, soft_head.md, reid.md, harvest.md, harvest_hull.md,
-# motion3d.md.
+# harvest_line.md, motion3d.md.
 FRAMES ?= 300
 CNN_MINUTES ?= 20
 experiments: $(STAMP)
@@ -46,6 +46,7 @@ experiments: $(STAMP)
 	$(BIN)/python experiments/reid.py --frames $(FRAMES)
 	$(BIN)/python experiments/harvest.py
 	$(BIN)/python experiments/harvest.py --diameter hull
+	$(BIN)/python experiments/harvest.py --fit-scale
 	$(BIN)/python experiments/motion3d.py
 
 clean:

@@ -221,9 +221,7 @@ def main(argv=None) -> int:
                                 [[g, *row] for g, row in
                                  zip(GRADES, res[p]["calibrated"]["confusion"], strict=True)])
     text += (f"\nFigure: {stem}.png (tracked heads by calibrated grade; x: the true heads). "
-             f"CSV: {stem}_*.csv. Reproduce this variant: `.venv/bin/python "
-             f"experiments/harvest.py --diameter {args.diameter}"
-             f"{' --fit-scale' if args.fit_scale else ''} --quiet`.\n")
+             f"CSV: {stem}_*.csv.\n")
     out = {p: {"tracks": r["tracks"], "heads_seen": r["heads_seen"],
                "true_yield": r["true_yield"], "calibration": r["calibration"],
                **{n: {k: v for k, v in r[n].items() if k != "heads"}

@@ -148,7 +148,7 @@ def test_harvest_small(tmp_path):
     assert 0 <= res["calibrated"]["grade_accuracy"] <= 1
     assert (tmp_path / "harvest_hull_line.png").stat().st_size > 10_000
     assert (tmp_path / "harvest_hull_line_uk1.csv").read_text().startswith("track_id,")
-    assert "--diameter hull --fit-scale" in (tmp_path / "harvest_hull_line.md").read_text()
+    assert "(a " in (tmp_path / "harvest_hull_line.md").read_text()  # the line's scale
 
 
 def test_reid_small(tmp_path):
