@@ -36,12 +36,26 @@ def window_pixels(box, shape, samples: int):
     return jnp.clip(rr, 0, h - 1), jnp.clip(cc, 0, w - 1), inside
 
 
+def _read(grids, box, samples):
+    """The samples of boxes read from f32[H, W, 3] grids: f32[..., S*S, 3] each, NaN
+    for samples off the frame.
+
+    Off-frame samples read a NaN pixel appended to the flattened grid, so whether a
+    sample counts is decided by the gather alone. A mask computed from the boxes
+    instead is cheap arithmetic that XLA's fusion copies into every consumer of the
+    window; on the tracker's 115,200 samples a step that doubled the cost of their VFH.
+    """
+    h, w = grids[0].shape[:2]
+    rr, cc, inside = window_pixels(box, (h, w), samples)
+    idx = jnp.where(inside, rr * w + cc, h * w)
+    nan = jnp.full((1, 3), jnp.nan, jnp.float32)
+    return [jnp.concatenate([jnp.asarray(g, jnp.float32).reshape(-1, 3), nan])
+            .at[idx].get(mode="promise_in_bounds") for g in grids]
+
+
 def _window(xyz, normals, box, samples):
-    xyz, normals = jnp.asarray(xyz, jnp.float32), jnp.asarray(normals, jnp.float32)
-    rr, cc, inside = window_pixels(box, xyz.shape[:2], samples)
-    p, n = xyz[rr, cc], normals[rr, cc]
-    ok = inside & jnp.isfinite(p).all(-1) & jnp.isfinite(n).all(-1)
-    return p, n, ok
+    p, n = _read((xyz, normals), box, samples)
+    return p, n, jnp.isfinite(p).all(-1) & jnp.isfinite(n).all(-1)
 
 
 def window_features(xyz, normals, box, *, samples: int, viewpoint=(0.0, 0.0, 0.0)):
@@ -55,10 +69,8 @@ def window_features(xyz, normals, box, *, samples: int, viewpoint=(0.0, 0.0, 0.0
 
 def window_centroid(xyz, box, *, samples: int):
     """f32[..., 3] mean of the valid points sampled in boxes (NaN if none), metres."""
-    xyz = jnp.asarray(xyz, jnp.float32)
-    rr, cc, inside = window_pixels(box, xyz.shape[:2], samples)
-    p = xyz[rr, cc]
-    ok = inside & jnp.isfinite(p).all(-1)
+    (p,) = _read((xyz,), box, samples)
+    ok = jnp.isfinite(p).all(-1)
     s = jnp.where(ok[..., None], p, 0.0).sum(-2)
     n = ok.sum(-1)[..., None]
     return jnp.where(n > 0, s / jnp.maximum(n, 1), jnp.nan)
