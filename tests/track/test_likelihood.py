@@ -66,3 +66,26 @@ def test_chunked_weights_equal_all_at_once():
     a = particle_weights(xyz, nrm, jnp.asarray(cand), ref, samples=8, min_points=5)
     b = particle_weights(xyz, nrm, jnp.asarray(cand), ref, samples=8, min_points=5, chunk=1)
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+
+
+def test_windows_off_the_frame_read_nothing_there():
+    # _window reads off-frame samples from an appended NaN pixel; against plain
+    # indexing with the inside mask, on boxes partly and wholly off the frame.
+    from broccoli_jax.track.likelihood import _window, window_centroid
+
+    xyz, _, _ = dome_scene([(50, 40)])
+    nrm = np.asarray(normals(xyz).normals)
+    boxes = jnp.asarray([[30.0, 20, 70, 60], [-20, -10, 19, 29], [90, 70, 130, 110],
+                         [-80, -80, -41, -41]])
+    p, n, ok = (np.asarray(a) for a in _window(xyz, nrm, boxes, 8))
+    r, c, inside = (np.asarray(a) for a in window_pixels(boxes, xyz.shape[:2], 8))
+    want_ok = inside & np.isfinite(xyz[r, c]).all(-1) & np.isfinite(nrm[r, c]).all(-1)
+    np.testing.assert_array_equal(ok, want_ok)
+    np.testing.assert_array_equal(p[want_ok], xyz[r, c][want_ok])
+    np.testing.assert_array_equal(n[want_ok], nrm[r, c][want_ok])
+    assert np.isnan(p[~inside]).all() and ok[3].sum() == 0 and 0 < ok[1].sum() < 64
+    cen = np.asarray(window_centroid(xyz, boxes, samples=8))
+    pts = xyz[r, c]
+    use = inside & np.isfinite(pts).all(-1)
+    np.testing.assert_allclose(cen[:3], [pts[i][use[i]].mean(0) for i in range(3)], rtol=1e-5)
+    assert np.isnan(cen[3]).all()
