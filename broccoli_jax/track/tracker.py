@@ -114,7 +114,7 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
         propagate, position_noise=params.position_noise, velocity_noise=params.velocity_noise,
         min_box=config.min_box))(jax.random.split(k_move, t), parts)
     # Materialise the moved particles: fused into the windows' gathers, XLA recomputes
-    # their random draws for every sample of every window (the step ~1.4x slower on CPU).
+    # their random draws for every sample of every window (the step ~1.5x slower on CPU).
     parts = jax.lax.optimization_barrier(parts)
     lik = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
                            samples=config.samples, min_points=config.min_window_points,
