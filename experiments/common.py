@@ -78,13 +78,27 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     return cset
 
 
-def synthetic_sets(data: dict, method: str, out: Path, *, cache: bool, progress: bool) -> dict:
-    """{preset: CandidateSet} of rendered presets, each with its own sphere filter."""
+def preset_set(name: str, preset: str, frames, method: str, out: Path, *, cache: bool,
+               progress: bool):
+    """CandidateSet of a rendered field of ``preset`` (its own sphere filter), cached
+    under ``name``."""
     from broccoli_jax.detect import detector_config_for
 
-    return {p: candidates_for(p, frames, detector_config_for(p, method=method),
-                              cache=out / "cache" if cache else None, progress=progress)
+    return candidates_for(name, frames, detector_config_for(preset, method=method),
+                          cache=out / "cache" if cache else None, progress=progress)
+
+
+def synthetic_sets(data: dict, method: str, out: Path, *, cache: bool, progress: bool) -> dict:
+    """{preset: CandidateSet} of rendered presets, each with its own sphere filter."""
+    return {p: preset_set(p, p, frames, method, out, cache=cache, progress=progress)
             for p, frames in data.items()}
+
+
+def frame_truths(clouds) -> list:
+    """The FrameTruth of each cloud's labels (heads of >= MIN_GT_POINTS counted)."""
+    from broccoli_jax.evaluate.tracking import frame_truth
+
+    return [frame_truth(np.asarray(c.label), min_gt_points=MIN_GT_POINTS) for c in clouds]
 
 
 def publish(out: Path, name: str, text: str, results) -> None:

@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from broccoli_jax.evaluate.tracking import detector_counts, frame_truth
+    from broccoli_jax.evaluate.tracking import detector_counts
 
     preset, progress = "uk1", not args.quiet
     frames = common.render(preset, args.frames, progress=progress)
@@ -90,8 +90,7 @@ def main(argv=None) -> int:
     te = np.arange(cut, min(args.frames, cut + args.sweep_frames))
     obs = jax.tree.map(lambda x: x[te], table_5.observations(frames, preset, progress=progress))
     meas = table_5.measurements(cset, te, model)
-    truths = [frame_truth(np.asarray(frames[i].label), min_gt_points=common.MIN_GT_POINTS)
-              for i in te]
+    truths = common.frame_truths([frames[i] for i in te])
     det = detector_counts(meas, truths)
     res = sweep(obs, meas, truths, args.particles, seeds=args.seeds, preset=preset,
                 progress=progress)

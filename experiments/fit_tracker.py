@@ -38,12 +38,6 @@ def truth_arrays(truths):
     return truth_table(truths, capacity=G)
 
 
-def cset_config(preset: str):
-    from broccoli_jax.detect import detector_config_for
-
-    return detector_config_for(preset, method="oes")
-
-
 def evaluate(obs, meas, truths, config, *, seeds: int) -> dict:
     """Mean and std over seeds of F1, IDF1, prediction loss and count error."""
     import jax
@@ -90,7 +84,6 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from broccoli_jax.evaluate.tracking import frame_truth
     from broccoli_jax.track.learn import fit_tracker
 
     preset, progress = args.preset, not args.quiet
@@ -101,8 +94,7 @@ def main(argv=None) -> int:
     C, gamma = common.hyperparameters("oes")
     model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
     obs_all = table_5.observations(frames, preset, progress=progress)
-    truths = [frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
-              for c in frames]
+    truths = common.frame_truths(frames)
 
     if args.window * args.windows > cut:
         raise SystemExit(f"{args.windows} windows of {args.window} frames do not fit in the "
@@ -131,14 +123,12 @@ def main(argv=None) -> int:
     for k in range(args.fields):
         seed = FIELD_SEED + k
         fr_k = common.render(preset, args.field_frames, progress=progress, seed=seed)
-        cs_k = common.candidates_for(f"{preset}_s{seed}", fr_k, cset_config(preset),
-                                     cache=args.out / "cache" if not args.no_cache else None,
-                                     progress=progress)
+        cs_k = common.preset_set(f"{preset}_s{seed}", preset, fr_k, "oes", args.out,
+                                 cache=not args.no_cache, progress=progress)
         held_out[f"field seed {seed}"] = (
             table_5.observations(fr_k, preset, progress=progress),
             table_5.measurements(cs_k, np.arange(len(fr_k)), model),
-            [frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
-             for c in fr_k])
+            common.frame_truths(fr_k))
     res = {name: {} for name in sets}
     for part, (obs, meas, held) in held_out.items():
         for name, cfg in sets.items():

@@ -199,12 +199,11 @@ def main(argv=None) -> int:
     rows = []
     for p in args.presets:
         r = res[p]
+        a, b = r["calibration"]
+        fitted = f" (a {a:.2f}, b {100 * b:+.1f} cm)" if args.fit_scale else f" (b {100 * b:+.1f} cm)"
         for name in ("raw", "calibrated"):
             c = r[name]
-            a, b = r["calibration"]
-            cal = ("" if name == "raw" else f" (a {a:.2f}, b {100 * b:+.1f} cm)" if
-                   args.fit_scale else f" (b {100 * b:+.1f} cm)")
-            rows.append([p, name + cal, f"{r['tracks']} / {r['heads_seen']}",
+            rows.append([p, name + ("" if name == "raw" else fitted), f"{r['tracks']} / {r['heads_seen']}",
                          f"{c['track_mae_cm']:.2f} ({c['track_bias_cm']:+.2f})",
                          f"{c['frame_mae_cm']:.2f} ({c['frame_bias_cm']:+.2f})",
                          f"{100 * c['grade_accuracy']:.1f} ({c['graded']})",

@@ -83,15 +83,12 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
         reid_frames: int = 0) -> dict:
     import jax
 
-    from broccoli_jax.evaluate.tracking import frame_truth
-
     data = {p: common.render(p, frames, progress=progress) for p in SETS}
     cut = int(round(0.75 * frames))
     index = {p: np.arange(frames) for p in SETS}
     results, cells = {}, {}
     obs_all = {}
-    truth_all = {p: [frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
-                     for c in data[p]] for p in SETS}
+    truth_all = {p: common.frame_truths(data[p]) for p in SETS}
     for method in methods:
         C, gamma = common.hyperparameters(method)
         sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress)
