@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from broccoli_jax.geometry.fastmath import atan2
+
 __all__ = ["vfh", "vfh_points", "soft_bins", "chi_square", "VFH_SIZE", "BLOCKS"]
 
 VFH_SIZE = 308
@@ -66,7 +68,7 @@ def _pair_features(c, nc, p, n):
     f2 = vx * ox + vy * oy + vz * oz
     y, x = wx * ox + wy * oy + wz * oz, ux * ox + uy * oy + uz * oz
     nz = x * x + y * y > 0  # arctan2's gradient at (0, 0) is NaN (masked points)
-    f1 = jnp.where(nz, jnp.arctan2(jnp.where(nz, y, 0.0), jnp.where(nz, x, 1.0)), 0.0)
+    f1 = jnp.where(nz, atan2(jnp.where(nz, y, 0.0), jnp.where(nz, x, 1.0)), 0.0)
     return f1, f2, f3, f4, (f4 > 0) & (v_norm > 0)
 
 

@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from broccoli_jax.geometry.fastmath import atan2, computed_once, cos_sin
+
 __all__ = ["Surface", "normals", "depth_change_distance", "smallest_eigenpair", "shift"]
 
 COVARIANCE = "covariance"
@@ -94,7 +96,8 @@ def smallest_eigenpair(c):
     """Smallest eigenvalue and its unit eigenvector of symmetric 3 x 3 matrices.
 
     Closed form, as PCL's ``eigen33``: the matrix is scaled by its largest entry,
-    the characteristic cubic is solved with the trigonometric method, and the
+    the characteristic cubic is solved with the trigonometric method (polynomial
+    arctangent, sine and cosine: ``fastmath``), and the
     eigenvector is the longest cross product of two rows of ``A - l0 I``.
 
     Args:
@@ -116,8 +119,8 @@ def smallest_eigenpair(c):
     # sqrt has an infinite slope at 0 (repeated roots, empty windows): the floor keeps
     # gradients finite and moves no value by more than 1e-15 of the scaled matrix.
     rho = jnp.sqrt(jnp.maximum(-alpha_3, 1e-30))
-    theta = jnp.arctan2(jnp.sqrt(jnp.maximum(-q, 1e-30)), half_b) / 3.0
-    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+    theta = atan2(jnp.sqrt(jnp.maximum(-q, 1e-30)), half_b) / 3.0  # in [0, pi/3]
+    cos_t, sin_t = cos_sin(theta)
     sqrt3 = jnp.sqrt(jnp.float32(3.0))
     r0 = c2_3 + 2.0 * rho * cos_t
     r1 = c2_3 - rho * (cos_t + sqrt3 * sin_t)
@@ -126,10 +129,9 @@ def smallest_eigenpair(c):
     # entries equal to the result, which is 0 (NaN) when XLA recomputes the roots in
     # another fusion with different rounding.
     lam = jnp.where((r0 <= r1) & (r0 <= r2), r0, jnp.where(r1 <= r2, r1, r2))
-    # Materialise the eigenvalue: otherwise XLA re-runs the trigonometry inside each
-    # of its consumers below.
-    lam, a00, a01, a02, a11, a12, a22 = jax.lax.optimization_barrier(
-        (lam, a00, a01, a02, a11, a12, a22))
+    # Evaluated once: otherwise XLA re-runs the cubic's solution inside each of the
+    # eigenvalue's consumers below (three on this CPU).
+    lam = computed_once(lam)
     b00, b11, b22 = a00 - lam, a11 - lam, a22 - lam
     # Cross products of the rows of A - lam I: r0 x r1, r0 x r2, r1 x r2.
     c01 = (a01 * a12 - a02 * b11, a02 * a01 - b00 * a12, b00 * b11 - a01 * a01)

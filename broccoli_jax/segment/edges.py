@@ -122,17 +122,31 @@ _SOBEL_X = [[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]]
 _SOBEL_Y = [[-1, -2, -1], [0, 0, 0], [1, 2, 1]]
 
 
+def canny_sectors(mx, my):
+    """PCL's Canny direction sectors of gradients (mx, my): four bool arrays, for the
+    angle ``atan2(my, mx)`` in degrees: 0 where |angle| <= 22.5 or >= 157.5, 90 where
+    67.5 <= |angle| <= 112.5, 45 and 135 the diagonals between (by the signs).
+
+    Decided by comparing |my| with tan(22.5) |mx| and tan(67.5) |mx|: the same sectors
+    without an arctangent per pixel (XLA's CPU atan2 is scalar). NaN gradients fall in
+    none."""
+    ax, ay = jnp.abs(mx), jnp.abs(my)
+    d0 = ay <= np.float32(np.tan(np.pi / 8)) * ax
+    d90 = ~d0 & (ay >= np.float32(np.tan(3 * np.pi / 8)) * ax)  # ~d0: the origin is 0
+    between = ~d0 & ~d90
+    d45 = between & (((mx > 0) & (my > 0)) | ((mx < 0) & (my < 0)))
+    d135 = between & (((mx > 0) & (my < 0)) | ((mx < 0) & (my > 0)))
+    return d0, d45, d90, d135
+
+
 def _curvature_edges(normals, low, high):
     nx, ny = normals[..., 0], normals[..., 1]
     h, w = nx.shape
     mx = _conv3(_conv3(nx, _GAUSS), _SOBEL_X)
     my = _conv3(_conv3(ny, _GAUSS), _SOBEL_Y)
-    mag = jnp.sqrt(mx * mx + my * my)
-    ang = jnp.degrees(jnp.arctan2(my, mx))
-    d0 = ((ang <= 22.5) & (ang >= -22.5)) | (ang >= 157.5) | (ang <= -157.5)
-    d45 = ((ang > 22.5) & (ang < 67.5)) | ((ang < -112.5) & (ang > -157.5))
-    d90 = ((ang >= 67.5) & (ang <= 112.5)) | ((ang <= -67.5) & (ang >= -112.5))
-    d135 = ((ang > 112.5) & (ang < 157.5)) | ((ang < -22.5) & (ang > -67.5))
+    mag2 = mx * mx + my * my
+    mag = jnp.sqrt(mag2)
+    d0, d45, d90, d135 = canny_sectors(mx, my)
 
     def nbr(dy, dx):
         return shift(mag, dy, dx, jnp.nan)
@@ -144,7 +158,12 @@ def _curvature_edges(normals, low, high):
     rows = jnp.arange(h)[:, None]
     cols = jnp.arange(w)[None, :]
     inner = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1)
-    maxima = jnp.where(inner & keep & (mag >= low), mag, 0.0)
+    # where(c, sqrt(s), 0) written as sqrt(where(c, s, 0)), bit for bit the same: XLA's
+    # CPU fusion copies cheap producers into every consumer but never an expensive one
+    # (a square root), so this materialises the maxima once instead of recomputing the
+    # sectors and neighbour tests in each of their four consumers (an
+    # optimization_barrier is dropped before fusion on CPU).
+    maxima = jnp.sqrt(jnp.where(inner & keep & (mag >= low), mag2, 0.0))
     cand = maxima > 0
     ones = jnp.ones((h, w), bool)
     comp, _ = label_components(cand, ones, ones, down_right=ones, down_left=ones)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -17,6 +18,7 @@ from broccoli_jax.segment import (
     OCCLUDING,
     organized_edges,
 )
+from broccoli_jax.segment.edges import canny_sectors
 
 FRAMES = [("test30", "mosd/test/test30.pcd"),
           ("milk_cartoon_all_small_clorox", "pcl_test/milk_cartoon_all_small_clorox.pcd")]
@@ -85,3 +87,21 @@ def test_compiles_once_and_vmaps(test_data):
     both = np.asarray(jax.vmap(run)(*batch))
     for a, b in zip(one, both, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_canny_sectors_are_the_arctangent_sectors():
+    rng = np.random.default_rng(0)
+    n = 200_000
+    mx = (rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, n)).astype(np.float32)
+    my = (rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, n)).astype(np.float32)
+    mx[:50], my[25:75] = 0.0, 0.0  # the axes and the origin (sector 0)
+    mx[-1] = np.nan
+    ang = np.degrees(np.arctan2(my.astype(np.float64), mx.astype(np.float64)))
+    want = [(np.abs(ang) <= 22.5) | (np.abs(ang) >= 157.5),
+            ((ang > 22.5) & (ang < 67.5)) | ((ang < -112.5) & (ang > -157.5)),
+            (np.abs(ang) >= 67.5) & (np.abs(ang) <= 112.5),
+            ((ang > 112.5) & (ang < 157.5)) | ((ang < -22.5) & (ang > -67.5))]
+    got = [np.asarray(s) for s in canny_sectors(jnp.asarray(mx), jnp.asarray(my))]
+    assert (np.sum(got, 0) == np.where(np.isnan(mx), 0, 1)).all()  # one sector each, NaN none
+    for g, w in zip(got, want, strict=True):
+        assert (g != w).sum() <= 10  # float32 rounding at the four boundaries only

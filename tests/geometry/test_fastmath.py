@@ -1,0 +1,57 @@
+"""The polynomial atan2 / cos / sin against numpy in float64."""
+
+import jax
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from broccoli_jax.geometry.fastmath import atan2, cos_sin
+
+# Subnormals excluded: XLA on CPU flushes them to zero.
+FLOATS = st.floats(allow_nan=False, allow_infinity=False, allow_subnormal=False, width=32)
+ATAN2 = jax.jit(atan2)
+
+
+def test_atan2_over_many_scales():
+    rng = np.random.default_rng(0)
+    n = 200_000
+    y = (rng.normal(size=n) * 10.0 ** rng.uniform(-8, 8, n)).astype(np.float32)
+    x = (rng.normal(size=n) * 10.0 ** rng.uniform(-8, 8, n)).astype(np.float32)
+    got = np.asarray(jax.jit(atan2)(y, x), np.float64)
+    np.testing.assert_allclose(got, np.arctan2(y.astype(np.float64), x.astype(np.float64)),
+                               rtol=0, atol=3e-7)
+
+
+@settings(max_examples=300, deadline=None)
+@given(FLOATS, FLOATS)
+def test_atan2_matches_numpy_including_zeros_and_signs(y, x):
+    y, x = np.float32(y), np.float32(x)
+    got = float(ATAN2(y, x))
+    want = float(np.arctan2(np.float64(y), np.float64(x)))
+    assert abs(got - want) <= 3e-7
+    assert np.signbit(got) == np.signbit(np.arctan2(y, x))  # -0 and -pi where numpy has them
+
+
+def test_atan2_signed_zeros_exactly_as_numpy():
+    for y in (0.0, -0.0):
+        for x in (0.0, -0.0, 1.0, -1.0):
+            got = np.float32(atan2(np.float32(y), np.float32(x)))
+            want = np.arctan2(np.float32(y), np.float32(x))
+            assert got == want and np.signbit(got) == np.signbit(want), (y, x, got, want)
+
+
+def test_cos_sin_on_half_turn():
+    t = np.linspace(-np.pi / 2, np.pi / 2, 100_001).astype(np.float32)
+    c, s = jax.jit(cos_sin)(t)
+    t64 = t.astype(np.float64)
+    np.testing.assert_allclose(np.asarray(c, np.float64), np.cos(t64), rtol=0, atol=2e-7)
+    np.testing.assert_allclose(np.asarray(s, np.float64), np.sin(t64), rtol=0, atol=2e-7)
+
+
+def test_atan2_gradient_matches_the_exact_one():
+    rng = np.random.default_rng(1)
+    y, x = rng.normal(size=(2, 64)).astype(np.float32)
+    gy, gx = jax.vmap(jax.grad(atan2, argnums=(0, 1)))(y, x)
+    r2 = x.astype(np.float64) ** 2 + y.astype(np.float64) ** 2
+    np.testing.assert_allclose(gy, x / r2, rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(gx, -y / r2, rtol=2e-5, atol=1e-6)
