@@ -55,14 +55,20 @@ def cos_sin(theta):
 
 
 def computed_once(x):
-    """``x`` unchanged, bit for bit (NaN, infinities and -0 included), but evaluated once.
+    """``x`` unchanged, but evaluated once: bit for bit for floats (NaN, infinities and
+    -0 included); booleans, and integers of magnitude up to 2^24, go through float32
+    and back, exactly.
 
     XLA's CPU fusion copies a chain of cheap elementwise operations into every consumer
     of its result (recomputing it there) but never duplicates an expensive operation,
     and ``lax.optimization_barrier`` is removed before fusion on CPU. Dividing by a
     runtime 1 (``x == x`` as a float: 1, or 0 for NaN, and NaN / 0 is NaN) makes the
     chain's last operation a division, so its result is materialised once. Use it
-    where a cheap but long chain feeds several consumers.
+    where a cheap but long chain feeds several consumers (a stencil's shifted reads,
+    the levels of a prefix scan, the corners of a summed-area table).
     """
     x = jnp.asarray(x)
-    return x / (x == x).astype(x.dtype)
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        return x / (x == x).astype(x.dtype)
+    f = x.astype(jnp.float32)
+    return (f / (f == f).astype(jnp.float32)).astype(x.dtype)

@@ -288,6 +288,9 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     x0 = jnp.clip(cols - kk // 2, 0, w)
     y0 = jnp.clip(rows - kk // 2, 0, h)
     x1, y1 = jnp.clip(x0 + kk, 0, w), jnp.clip(y0 + kk, 0, h)
+    # Evaluated once: each of the four corner gathers would otherwise
+    # recompute the windows from the depth-change distances.
+    y0, x0, y1, x1 = computed_once(jnp.stack([y0, x0, y1, x1]))
     finite = jnp.isfinite(xyz).all(-1)
 
     if method == COVARIANCE:
@@ -321,4 +324,6 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     vec = jnp.where(flip[..., None], -vec, vec)
     vec = jnp.where(ok[..., None], vec, jnp.nan)
     curv = jnp.where(ok, curv, jnp.nan)
-    return Surface(normals=vec, curvature=curv)
+    # Evaluated once here: every later stage reads the normals at several offsets, and
+    # XLA would copy this last chain (the flip, the masks) into each of those reads.
+    return Surface(normals=computed_once(vec), curvature=computed_once(curv))

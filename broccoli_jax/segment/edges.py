@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from broccoli_jax.geometry.fastmath import computed_once
 from broccoli_jax.geometry.surface import shift
 from broccoli_jax.segment.propagate import label_components
 
@@ -189,4 +190,6 @@ def organized_edges(xyz, normals=None, *, depth_discontinuity: float = 0.02,
     label = _depth_edges(xyz[..., 2], depth_discontinuity, max_search_neighbors)
     if normals is not None:
         label = label | _curvature_edges(jnp.asarray(normals, jnp.float32), canny_low, canny_high)
-    return label
+    # Evaluated once: the clusterings read the labels at several offsets and in every
+    # level of their prefix scans, and XLA would recompute them in each.
+    return computed_once(label)

@@ -1,11 +1,12 @@
-"""The polynomial atan2 / cos / sin against numpy in float64."""
+"""The polynomial atan2 / cos / sin against numpy in float64, and computed_once."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from broccoli_jax.geometry.fastmath import atan2, cos_sin
+from broccoli_jax.geometry.fastmath import atan2, computed_once, cos_sin
 
 # Subnormals excluded: XLA on CPU flushes them to zero.
 FLOATS = st.floats(allow_nan=False, allow_infinity=False, allow_subnormal=False, width=32)
@@ -55,3 +56,37 @@ def test_atan2_gradient_matches_the_exact_one():
     r2 = x.astype(np.float64) ** 2 + y.astype(np.float64) ** 2
     np.testing.assert_allclose(gy, x / r2, rtol=2e-5, atol=1e-6)
     np.testing.assert_allclose(gx, -y / r2, rtol=2e-5, atol=1e-6)
+
+
+def test_computed_once_is_the_identity_bit_for_bit():
+    f = np.array([0.0, -0.0, 1.5, -2.25e-30, 3e38, np.inf, -np.inf, np.nan], np.float32)
+    got = np.asarray(jax.jit(computed_once)(f))
+    assert got.dtype == f.dtype and (got.view(np.int32)[:-1] == f.view(np.int32)[:-1]).all()
+    assert np.isnan(got[-1])
+    i = np.array([0, 1, -1, 15, 2 ** 24, -(2 ** 24)], np.int32)
+    assert (np.asarray(jax.jit(computed_once)(i)) == i).all()
+    b = np.array([True, False])
+    assert (np.asarray(jax.jit(computed_once)(b)) == b).all()
+
+
+def _copies(fn, x):
+    """How many of the compiled program's fused computations hold the marker constant."""
+    text = jax.jit(fn).lower(x).compile().as_text()
+    bodies = text.split("\n\n")
+    return sum("1.2345" in b for b in bodies if "fused_computation" in b or "fusion" in b)
+
+
+def test_computed_once_stops_xla_recomputing_a_chain_in_each_consumer():
+    x = jnp.zeros((64, 64), jnp.float32)
+
+    def consumers(once):
+        def fn(a):
+            chain = jnp.where(a > 0, a * 1.2345 + 1.0, a - 1.0)
+            if once:
+                chain = computed_once(chain)
+            # Four shifted reads, as a stencil makes them.
+            return [jnp.roll(chain, s, axis=ax) * (s + 2) for s in (1, -1) for ax in (0, 1)]
+        return fn
+
+    assert _copies(consumers(False), x) > 1  # what XLA does on its own (else: nothing to fix)
+    assert _copies(consumers(True), x) == 1
