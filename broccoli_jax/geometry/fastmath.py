@@ -3,10 +3,10 @@
 XLA's CPU backend evaluates ``atan2``, ``sin`` and ``cos`` one element at a time (on a
 512 x 424 grid ``jnp.arctan2`` costs about ten times an ``exp``), while polynomials
 of adds and multiplies vectorise. The kernels that need an angle per pixel or per point
-(the normals' eigen-solver, the Canny sectors of the curvature edges, VFH's f1) use
-these instead. Errors: ``atan2`` within 3e-7 rad of ``numpy.arctan2`` (the Cephes
-``atanf`` polynomial), ``cos_sin`` within 1e-7 on [-pi/2, pi/2]; the tests check both
-against numpy, edge cases (zeros, signed zeros, infinities excluded) included.
+(the normals' eigen-solver, VFH's f1) use these instead. Errors: ``atan2`` within 3e-7
+rad of ``numpy.arctan2`` (the Cephes ``atanf`` polynomial), ``cos_sin`` within 2e-7 on
+[-pi/2, pi/2]; the tests check both against numpy, signed zeros included (infinities,
+NaN and subnormals are not supported inputs).
 """
 
 from __future__ import annotations
