@@ -145,8 +145,7 @@ def _curvature_edges(normals, low, high):
     h, w = nx.shape
     mx = _conv3(_conv3(nx, _GAUSS), _SOBEL_X)
     my = _conv3(_conv3(ny, _GAUSS), _SOBEL_Y)
-    mag2 = mx * mx + my * my
-    mag = jnp.sqrt(mag2)
+    mag = jnp.sqrt(mx * mx + my * my)
     d0, d45, d90, d135 = canny_sectors(mx, my)
 
     def nbr(dy, dx):
@@ -159,12 +158,9 @@ def _curvature_edges(normals, low, high):
     rows = jnp.arange(h)[:, None]
     cols = jnp.arange(w)[None, :]
     inner = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1)
-    # where(c, sqrt(s), 0) written as sqrt(where(c, s, 0)), bit for bit the same: XLA's
-    # CPU fusion copies cheap producers into every consumer but never an expensive one
-    # (a square root), so this materialises the maxima once instead of recomputing the
-    # sectors and neighbour tests in each of their four consumers (an
-    # optimization_barrier is dropped before fusion on CPU).
-    maxima = jnp.sqrt(jnp.where(inner & keep & (mag >= low), mag2, 0.0))
+    # Evaluated once: XLA would recompute the sectors and neighbour tests in each of the
+    # maxima's four consumers.
+    maxima = computed_once(jnp.where(inner & keep & (mag >= low), mag, 0.0))
     cand = maxima > 0
     ones = jnp.ones((h, w), bool)
     comp, _ = label_components(cand, ones, ones, down_right=ones, down_left=ones)
