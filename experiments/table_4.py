@@ -35,14 +35,17 @@ def _cnn(preset, frames, tr, args, out: Path):
     from broccoli_jax.cnn.model import CNNConfig
     from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
 
-    path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}.npz"
+    # The cache name holds what changes the model (the thesis's schedule: no suffix).
+    decay = "" if args.decay_every == 200 else f"_d{args.decay_every}"
+    path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}{decay}.npz"
     if path.is_file():
         return load_cnn(path)
     config = CNNDetectorConfig(cnn=CNNConfig(width=args.width))
     fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
     data = prepare([frames[i] for i in tr], config=config,
                    names=[f"{preset} frame {i}" for i in tr])
-    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, batch_size=args.batch,
+    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
+                     batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes)
     common.log(f"train CNN on {preset}: {len(fit)} frames, {len(val)} validation, "
                f"{args.minutes} min")
@@ -118,7 +121,8 @@ def run(args) -> dict:
     text += (f"\n{args.frames} frames per preset (seeds {common.SEEDS}), the chapter-3 75/25 "
              f"split; every model tested on the 25 % of each preset. CNN: width "
              f"{args.width} (thesis: 64), {args.minutes} min of training per preset on this "
-             f"CPU (Adam {args.lr:g}, batch {args.batch}, {args.crop} px crops, augmented), "
+             f"CPU (Adam {args.lr:g} x 0.7 every {args.decay_every} epochs, batch "
+             f"{args.batch}, {args.crop} px crops, augmented), "
              f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
              f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
              f"cell: ours (thesis, real data). Ground-truth heads of >= "
@@ -174,6 +178,8 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=20.0, help="training budget per preset")
     ap.add_argument("--width", type=int, default=8)
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--decay-every", type=int, default=200,
+                    help="epochs between the x 0.7 steps of the learning rate (thesis 200)")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--crop", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=400)

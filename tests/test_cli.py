@@ -147,7 +147,7 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
 
     model = tmp_path / "cnn.npz"
     args = ["train", "--method", "cnn", str(labelled_folder), "--out", str(model), "--width",
-            "2", "--crop", "64", "--lr", "3e-3", "--quiet"]
+            "2", "--crop", "64", "--lr", "3e-3", "--decay-every", "5", "--quiet"]
     assert main(args + ["--epochs", "1"]) == 0
     out = capsys.readouterr().out
     assert "3 train, 1 validation, 2 test frames" in out and "for 1 epochs" in out
@@ -159,6 +159,7 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     meta = json.loads(bytes(np.load(model)["meta_json"]).decode())
     assert meta["epochs_run"] == 2 and len(meta["history"]["loss"]) == 2
     assert len(meta["test_frames"]) == 2 and "f1" in meta["test"]
+    assert meta["train_config"]["decay_every"] == 5
 
     det_dir = tmp_path / "det"
     # The model file says it is a CNN: no --method needed.

@@ -131,7 +131,8 @@ def cmd_train_cnn(args) -> int:
     from broccoli_jax.evaluate.metrics import summary
 
     config = _overrides(CNNDetectorConfig(cnn=CNNConfig(width=args.width)), args)
-    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, batch_size=args.batch_size,
+    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
+                     batch_size=args.batch_size,
                      crop=args.crop or None, patience=args.patience, minutes=args.minutes)
     frames = _Frames(args.inputs)
     read = list(frames)
@@ -280,7 +281,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="channels of the first block: 8 trains on a CPU, 64 is the "
                    "thesis's VGG16 size (default 8)")
     g.add_argument("--lr", type=float, default=1e-4,
-                   help="Adam's initial learning rate, x 0.7 every 200 epochs (thesis 1e-4)")
+                   help="Adam's initial learning rate, x 0.7 every --decay-every epochs "
+                   "(thesis 1e-4)")
+    g.add_argument("--decay-every", type=int, default=200,
+                   help="epochs between the x 0.7 steps of the learning rate (thesis 200; "
+                   "a 30-minute CPU run is ~50 epochs)")
     g.add_argument("--batch-size", type=int, default=4)
     g.add_argument("--crop", type=int, default=0,
                    help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "

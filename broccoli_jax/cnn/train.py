@@ -36,7 +36,7 @@ from broccoli_jax.segment.overlap import InstanceScheme, instance_map
 from broccoli_jax.types import Cloud
 
 __all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
-           "train_cnn", "CheckpointError"]
+           "train_cnn", "learning_rate_schedule", "CheckpointError"]
 
 CHECKPOINT = "checkpoint.msgpack"
 
@@ -75,8 +75,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.crop is not None and (self.crop < 16 or self.crop % 16):
             raise ValueError(f"crop must be a multiple of 16, got {self.crop}")
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError("epochs and batch_size must be >= 1")
+        if self.epochs < 1 or self.batch_size < 1 or self.decay_every < 1:
+            raise ValueError("epochs, batch_size and decay_every must be >= 1")
 
 
 @dataclasses.dataclass
@@ -142,6 +142,14 @@ def class_weights(data: TrainingData) -> np.ndarray:
     neg = int(np.sum(fin)) - pos
     total = pos + neg
     return np.array([total / (2 * max(neg, 1)), total / (2 * max(pos, 1))], np.float32)
+
+
+def learning_rate_schedule(tc: TrainConfig, n_train: int):
+    """optax schedule over steps: ``tc.learning_rate`` x ``tc.decay`` per completed
+    ``tc.decay_every`` epochs of ``ceil(n_train / batch_size)`` steps (thesis §4.4)."""
+    steps = max(1, -(-n_train // tc.batch_size))
+    return optax.exponential_decay(tc.learning_rate, transition_steps=tc.decay_every * steps,
+                                   decay_rate=tc.decay, staircase=True)
 
 
 def _loss(params, x, target, valid, weights, cnn):
@@ -267,11 +275,7 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
         the same run, training resumes from it.
     """
     weights = class_weights(train)
-    schedule = optax.exponential_decay(
-        tc.learning_rate, transition_steps=tc.decay_every * max(1, -(-len(train) //
-                                                                     tc.batch_size)),
-        decay_rate=tc.decay, staircase=True)
-    optimizer = optax.adam(schedule)
+    optimizer = optax.adam(learning_rate_schedule(tc, len(train)))
     run = _run_meta(key, config, tc, train, val, weights, source)
     key, k_init = jax.random.split(key)
     params = SegNet(config.cnn).init(k_init, jnp.zeros((1, 16, 16, 6)))

@@ -208,7 +208,10 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
     chans = jnp.stack([finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]]
                       + [q[..., i] * q[..., j] for i, j in pairs], 1)
-    # Barriers keep XLA from fusing the gathers into every consumer (which re-runs them).
+    # These barriers were meant to keep XLA from fusing the gathers into every consumer.
+    # On CPU they do not: XLA drops them before fusion (the compiled program holds none),
+    # and what materialises values there is ``fastmath.computed_once``. Left in place
+    # because taking them out was not measured on other backends.
     sums = jax.lax.optimization_barrier(_box(_sat(chans), y0, x0, y1, x1))
     n, s1, s2 = sums[..., 0], sums[..., 1:4], sums[..., 4:10]
     m = jnp.stack([n * s2[..., k] - s1[..., i] * s1[..., j] for k, (i, j) in enumerate(pairs)],

@@ -113,8 +113,11 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
     parts = jax.vmap(functools.partial(
         propagate, position_noise=params.position_noise, velocity_noise=params.velocity_noise,
         min_box=config.min_box))(jax.random.split(k_move, t), parts)
-    # Materialise the moved particles: fused into the windows' gathers, XLA recomputes
-    # their random draws for every sample of every window (the step ~1.5x slower on CPU).
+    # Materialise the moved particles: fused into the windows' gathers, XLA recomputed
+    # their random draws for every sample of every window (the step was ~1.5x slower on
+    # CPU without this). The compiled CPU program holds no barrier, so it acts in a pass
+    # before fusion; which one was not pinned down (``fastmath.computed_once`` is the
+    # mechanism known to survive fusion).
     parts = jax.lax.optimization_barrier(parts)
     lik = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
                            samples=config.samples, min_points=config.min_window_points,

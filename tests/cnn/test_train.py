@@ -124,3 +124,23 @@ def test_unusable_checkpoints_are_refused_by_name(data, tmp_path):
 def test_crop_must_be_a_multiple_of_16():
     with pytest.raises(ValueError, match="multiple of 16"):
         TrainConfig(crop=100)
+
+
+@pytest.mark.parametrize(("decay_every", "n_train", "batch"), [(200, 169, 4), (8, 169, 4),
+                                                              (3, 10, 3)])
+def test_learning_rate_steps_by_decay_each_decay_every_epochs(decay_every, n_train, batch):
+    """Thesis §4.4: the rate is multiplied by 0.7 after every ``decay_every`` epochs and is
+    constant within them (an epoch is ceil(n_train / batch) steps)."""
+    tc = TrainConfig(learning_rate=1e-3, decay=0.7, decay_every=decay_every, batch_size=batch)
+    sched = T.learning_rate_schedule(tc, n_train)
+    epoch = -(-n_train // batch)
+    for k in range(3):
+        start = k * decay_every * epoch
+        np.testing.assert_allclose(float(sched(start)), 1e-3 * 0.7 ** k, rtol=1e-5)
+        np.testing.assert_allclose(float(sched(start + decay_every * epoch - 1)),
+                                   1e-3 * 0.7 ** k, rtol=1e-5)
+
+
+def test_decay_every_must_be_positive():
+    with pytest.raises(ValueError, match="decay_every"):
+        TrainConfig(decay_every=0)

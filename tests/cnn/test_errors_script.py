@@ -1,0 +1,64 @@
+"""scripts/cnn_errors.py: the error breakdown on a hand-built case, and its command line."""
+
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import numpy as np
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "cnn_errors.py"
+
+
+def _scene():
+    prob = np.zeros((60, 80), np.float32)
+    gt = np.zeros((60, 80), np.int32)
+    gt[0:20, 0:20] = 1
+    prob[0:20, 0:20] = 0.9  # head 1, found whole
+    gt[30:50, 0:30] = 2
+    prob[30:50, 0:30] = 0.9
+    prob[30:50, 10] = 0.0  # head 2 cut by a 1-pixel leaf: 200 + 380 points
+    prob[0:20, 40:60] = 0.9  # no head there
+    gt[30:50, 50:70] = 3
+    prob[30:50, 50:70] = 0.2  # head 3, missed
+    return prob, gt
+
+
+def test_breakdown_counts_fragments_spurious_and_missed_heads():
+    brk = runpy.run_path(str(SCRIPT))["breakdown"]
+    prob, gt = _scene()
+    c = brk([prob], [gt], radius=0)
+    assert {k: c[k] for k in ("heads", "detections", "tp", "fragments", "spurious",
+                              "partly_found", "not_found")} == dict(
+        heads=3, detections=4, tp=2, fragments=1, spurious=1, partly_found=0, not_found=1)
+    np.testing.assert_allclose([c["precision"], c["recall"]], [2 / 4, 2 / 3])
+    # Closing by one pixel joins the two parts of head 2 (its points stay the mask's).
+    c = brk([prob], [gt], radius=1)
+    assert (c["detections"], c["tp"], c["fragments"], c["spurious"]) == (3, 2, 0, 1)
+    # Heads under min_gt_points are not counted (a detection on one is ignored, as in
+    # ``evaluate``); detections under min_points are dropped.
+    c = brk([prob], [gt], radius=0, min_points=250, min_gt_points=450)
+    assert (c["heads"], c["detections"], c["tp"], c["ignored"]) == (1, 2, 1, 1)
+
+
+def test_command_line_on_a_model_and_frames(tmp_path, capsys):
+    import json
+
+    import jax
+    import jax.numpy as jnp
+
+    from broccoli_jax.cnn.infer import CNNModel, save_cnn
+    from broccoli_jax.cnn.model import SegNet
+    from broccoli_jax.io import write_pcd
+
+    from .conftest import TINY, crops
+
+    params = SegNet(TINY.cnn).init(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
+    model = save_cnn(tmp_path / "m.npz", CNNModel(params=params, info=json.dumps(
+        {"detector_config": TINY.to_dict(), "method": "cnn"})))
+    frames = [write_pcd(tmp_path / f"f{i}.pcd", c) for i, c in enumerate(crops(2))]
+    main = runpy.run_path(str(SCRIPT))["main"]
+    assert main([str(model), *map(str, frames), "--close", "0", "3"]) == 0
+    rows = capsys.readouterr().out.strip().splitlines()
+    assert rows[0].startswith("2 frames") and len(rows) == 4
+    assert [int(r.split()[0]) for r in rows[2:]] == [0, 3]
