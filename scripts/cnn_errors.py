@@ -5,13 +5,14 @@ heads, and what bridging small gaps in the broccoli mask would change.
 
 Frames: the PCDs given, else the model's own held-out test frames (``train --method
 cnn`` records them). Matching is the thesis's (IoU >= 0.5, greedy by score, heads of
->= ``--min-gt-points`` points). Each detection that is not a true positive is a
-*fragment* (it overlaps a head, IoU < 0.5, or a head already matched) or *spurious*
-(it overlaps none); one on a head too small to count is ignored, as
-``evaluate`` does. Each unmatched head is *partly found* (> 10 % of its points inside
-detections) or *not found*. ``--close R``: components of the mask after a binary
-closing of R pixels (only to decide connectivity; the detections keep the mask's own
-pixels), scored the same way. R = 0 is the detector as it ships.
+>= ``--min-gt-points`` points). Each detection that is not a true positive overlaps a
+head (IoU < 0.5, or a head already matched) and is a *fragment* (fewer points than the
+head it overlaps most) or *oversize* (more), or overlaps none and is *spurious*; one
+on a head too small to count is ignored, as ``evaluate`` does. Each unmatched head is
+*partly found* (> 10 % of its points inside detections) or *not found*. ``--close R``:
+components of the mask after a binary closing of R pixels (only to decide
+connectivity; the detections keep the mask's own pixels), scored the same way. R = 0
+is the detector as it ships.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ def breakdown(probs, truths, *, radius: int = 0, min_points: int = 200,
     instance maps i32[H, W] (0 = none)."""
     from scipy import ndimage
 
-    c = dict(heads=0, detections=0, tp=0, fragments=0, spurious=0, partly_found=0,
-             not_found=0, ignored=0)
+    c = dict(heads=0, detections=0, tp=0, fragments=0, oversize=0, spurious=0,
+             partly_found=0, not_found=0, ignored=0)
     four = ndimage.generate_binary_structure(2, 1)
     for prob, gt in zip(probs, truths, strict=True):
         mask = prob >= threshold
@@ -57,8 +58,11 @@ def breakdown(probs, truths, *, radius: int = 0, min_points: int = 200,
             if best is not None and free[best] >= 0.5 and best in heads:
                 matched.add(best)
                 c["tp"] += 1
+            elif ious:
+                # a piece of the head it overlaps most, or a component spilling past it
+                c["fragments" if m.sum() < (gt == top).sum() else "oversize"] += 1
             else:
-                c["fragments" if ious else "spurious"] += 1
+                c["spurious"] += 1
         found = np.isin(lab, kept)
         for g in heads - matched:
             gm = gt == g
@@ -97,7 +101,7 @@ def main(argv=None) -> int:
                                               scheme=InstanceScheme())[0]))
     cfg = model.config
     print(f"{len(names)} frames, {args.model}")
-    print("close px  heads  dets  TP  fragments  spurious  partly found  not found"
+    print("close px  heads  dets  TP  fragments  oversize  spurious  partly found  not found"
           "      P      R     F1")
     for r in args.close:
         c = breakdown(probs, truths, radius=r, min_points=cfg.min_points,
@@ -105,7 +109,8 @@ def main(argv=None) -> int:
                       threshold=cfg.probability_threshold,
                       score_threshold=cfg.score_threshold)
         print(f"{r:8d}  {c['heads']:5d}  {c['detections']:4d}  {c['tp']:3d}  "
-              f"{c['fragments']:9d}  {c['spurious']:8d}  {c['partly_found']:12d}  "
+              f"{c['fragments']:9d}  {c['oversize']:8d}  {c['spurious']:8d}  "
+              f"{c['partly_found']:12d}  "
               f"{c['not_found']:9d}  {c['precision']:.3f}  {c['recall']:.3f}  {c['f1']:.3f}")
     return 0
 

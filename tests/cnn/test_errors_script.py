@@ -28,9 +28,10 @@ def test_breakdown_counts_fragments_spurious_and_missed_heads():
     brk = runpy.run_path(str(SCRIPT))["breakdown"]
     prob, gt = _scene()
     c = brk([prob], [gt], radius=0)
-    assert {k: c[k] for k in ("heads", "detections", "tp", "fragments", "spurious",
-                              "partly_found", "not_found")} == dict(
-        heads=3, detections=4, tp=2, fragments=1, spurious=1, partly_found=0, not_found=1)
+    assert {k: c[k] for k in ("heads", "detections", "tp", "fragments", "oversize",
+                              "spurious", "partly_found", "not_found")} == dict(
+        heads=3, detections=4, tp=2, fragments=1, oversize=0, spurious=1, partly_found=0,
+        not_found=1)
     np.testing.assert_allclose([c["precision"], c["recall"]], [2 / 4, 2 / 3])
     # Closing by one pixel joins the two parts of head 2 (its points stay the mask's).
     c = brk([prob], [gt], radius=1)
@@ -39,6 +40,12 @@ def test_breakdown_counts_fragments_spurious_and_missed_heads():
     # ``evaluate``); detections under min_points are dropped.
     c = brk([prob], [gt], radius=0, min_points=250, min_gt_points=450)
     assert (c["heads"], c["detections"], c["tp"], c["ignored"]) == (1, 2, 1, 1)
+    # A component spilling far past a small head is oversize, not a fragment.
+    spill = prob.copy()
+    spill[30:50, 50:70] = 0.9  # head 3 now above threshold ...
+    spill[50:60, 31:80] = 0.9  # ... and joined to 490 pixels of no head: IoU 400 / 890
+    c = brk([spill], [gt], radius=0)
+    assert (c["oversize"], c["not_found"]) == (1, 0) and c["partly_found"] == 1
 
 
 def test_command_line_on_a_model_and_frames(tmp_path, capsys):
