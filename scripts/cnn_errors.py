@@ -4,8 +4,8 @@ heads, and what bridging small gaps in the broccoli mask would change.
     .venv/bin/python scripts/cnn_errors.py MODEL [PCD ...] [--close 0 2 5]
 
 Frames: the PCDs given, else the model's own held-out test frames (``train --method
-cnn`` records them). Matching is the thesis's (IoU >= 0.5, greedy by score, heads of
->= ``--min-gt-points`` points). Each detection that is not a true positive overlaps a
+cnn`` records them). Matching is ``evaluate``'s own (the thesis's IoU >= 0.5, greedy
+by score, heads of >= ``--min-gt-points`` points). Each detection that is not a true positive overlaps a
 head (IoU < 0.5, or a head already matched) and is a *fragment* (fewer points than the
 head it overlaps most) or *oversize* (more), or overlaps none and is *spurious*; one
 on a head too small to count is ignored, as ``evaluate`` does. Each unmatched head is
@@ -23,52 +23,66 @@ import sys
 import numpy as np
 
 
-def breakdown(probs, truths, *, radius: int = 0, min_points: int = 200,
+def breakdown(probs, labels, *, radius: int = 0, min_points: int = 200,
               min_gt_points: int = 200, threshold: float = 0.5,
-              score_threshold: float = 0.5) -> dict:
+              score_threshold: float = 0.5, scheme=None) -> dict:
     """Counts over frames of broccoli probabilities f32[H, W] (0 where no point) and
-    instance maps i32[H, W] (0 = none)."""
+    their PCD ``label`` maps i32[H, W], read with ``scheme`` (default InstanceScheme()).
+    Matching, and which detections are ignored, are ``evaluate``'s own
+    (``ground_truth_overlap``, ``match_greedy``)."""
+    import jax.numpy as jnp
     from scipy import ndimage
 
+    from broccoli_jax.evaluate.metrics import match_greedy
+    from broccoli_jax.segment.overlap import (
+        GT_CAPACITY,
+        InstanceScheme,
+        ground_truth_overlap,
+        iou_matrix,
+    )
+
+    scheme = InstanceScheme() if scheme is None else scheme
     c = dict(heads=0, detections=0, tp=0, fragments=0, oversize=0, spurious=0,
              partly_found=0, not_found=0, ignored=0)
     four = ndimage.generate_binary_structure(2, 1)
-    for prob, gt in zip(probs, truths, strict=True):
+    for prob, label in zip(probs, labels, strict=True):
         mask = prob >= threshold
         conn = ndimage.binary_closing(mask, four, iterations=radius) | mask if radius else mask
-        lab = np.where(mask, ndimage.label(conn, four)[0], 0)
-        ids, size = np.unique(lab[lab > 0], return_counts=True)
-        dets = [(float(prob[lab == k].mean()), k) for k in ids[size >= min_points]]
-        dets = sorted(d for d in dets if d[0] >= score_threshold)[::-1]
-        gids, gsize = np.unique(gt[gt > 0], return_counts=True)
-        heads = set(gids[gsize >= min_gt_points].tolist())
-        matched: set = set()
-        kept = []
-        for _, k in dets:
-            m = lab == k
-            ious = {g: (m & (gt == g)).sum() / (m | (gt == g)).sum()
-                    for g in np.unique(gt[m]) if g > 0}
-            top = max(ious, key=ious.get) if ious else None
-            if top is not None and top not in heads and ious[top] >= 0.5:
-                c["ignored"] += 1  # on a head too small to count, as the evaluation does
-                continue
-            kept.append(k)
-            free = {g: v for g, v in ious.items() if g not in matched}
-            best = max(free, key=free.get) if free else None
-            if best is not None and free[best] >= 0.5 and best in heads:
-                matched.add(best)
-                c["tp"] += 1
-            elif ious:
-                # a piece of the head it overlaps most, or a component spilling past it
-                c["fragments" if m.sum() < (gt == top).sum() else "oversize"] += 1
+        comp = np.where(mask, ndimage.label(conn, four)[0], 0)
+        ids, size = np.unique(comp[comp > 0], return_counts=True)
+        score = np.array([prob[comp == i].mean() for i in ids], np.float32)
+        det = (size >= min_points) & (score >= score_threshold)
+        # The detections as a Detections-style table: segment k is row k - 1.
+        row_of = np.zeros(comp.max() + 1, np.int32)
+        row_of[ids[det]] = np.arange(1, det.sum() + 1)
+        seg = jnp.asarray(row_of[comp])
+        k = max(int(det.sum()), 1)
+        valid = np.arange(k) < det.sum()
+        iou, ignored, n_gt, gt = ground_truth_overlap(seg, jnp.asarray(valid), label,
+                                                      capacity=k, scheme=scheme,
+                                                      min_gt_points=min_gt_points)
+        tp = np.asarray(match_greedy(iou, np.resize(score[det], k), valid))[0]  # IoU 0.5
+        iou, ignored = np.asarray(iou), np.asarray(ignored) & valid
+        # Overlap with every instance, counted or not: a fragment may be of a small head.
+        touch = np.asarray(iou_matrix(seg, gt, pred_capacity=k, gt_capacity=GT_CAPACITY))
+        gt_size = np.bincount(np.asarray(gt).ravel(), minlength=GT_CAPACITY + 1)[1:]
+        seg_size = np.bincount(np.asarray(seg).ravel(), minlength=k + 1)[1:]
+        kept = valid & ~ignored
+        for r in np.flatnonzero(kept & ~tp):
+            if touch[r].max() > 0:
+                big = seg_size[r] >= gt_size[np.argmax(touch[r])]
+                c["oversize" if big else "fragments"] += 1
             else:
                 c["spurious"] += 1
-        found = np.isin(lab, kept)
-        for g in heads - matched:
-            gm = gt == g
+        matched = {int(np.argmax(iou[r])) for r in np.flatnonzero(tp)}
+        found = np.isin(np.asarray(seg), np.flatnonzero(kept) + 1)
+        for g in set(np.flatnonzero(gt_size >= max(min_gt_points, 1)).tolist()) - matched:
+            gm = np.asarray(gt) == g + 1
             c["partly_found" if (gm & found).sum() > 0.1 * gm.sum() else "not_found"] += 1
-        c["heads"] += len(heads)
-        c["detections"] += len(kept)
+        c["heads"] += int(n_gt)
+        c["tp"] += int(tp.sum())
+        c["ignored"] += int(ignored.sum())
+        c["detections"] += int(kept.sum())
     p = c["tp"] / max(c["detections"], 1)
     r = c["tp"] / max(c["heads"], 1)
     c.update(precision=p, recall=r, f1=2 * p * r / max(p + r, 1e-12))
@@ -83,28 +97,24 @@ def main(argv=None) -> int:
     ap.add_argument("--min-gt-points", type=int, default=200)
     args = ap.parse_args(argv)
 
-    import jax.numpy as jnp
-
     from broccoli_jax.cnn.infer import load_cnn, probabilities
     from broccoli_jax.io import read_pcd
-    from broccoli_jax.segment.overlap import InstanceScheme, instance_map
 
     model = load_cnn(args.model)
     names = args.frames or model.meta.get("test_frames") or []
     if not names:
         ap.error(f"{args.model} records no test frames: give PCD files")
-    probs, truths = [], []
+    probs, labels = [], []
     for name in names:
         cloud = read_pcd(name)
         probs.append(np.asarray(probabilities(model, cloud.xyz)))
-        truths.append(np.asarray(instance_map(jnp.asarray(cloud.label),
-                                              scheme=InstanceScheme())[0]))
+        labels.append(np.asarray(cloud.label))
     cfg = model.config
     print(f"{len(names)} frames, {args.model}")
     print("close px  heads  dets  TP  fragments  oversize  spurious  partly found  not found"
           "      P      R     F1")
     for r in args.close:
-        c = breakdown(probs, truths, radius=r, min_points=cfg.min_points,
+        c = breakdown(probs, labels, radius=r, min_points=cfg.min_points,
                       min_gt_points=args.min_gt_points,
                       threshold=cfg.probability_threshold,
                       score_threshold=cfg.score_threshold)
