@@ -37,6 +37,7 @@ def _cnn(preset, frames, tr, args, out: Path):
 
     # The cache name holds what changes the model (the thesis's schedule: no suffix).
     decay = "" if args.decay_every == 200 else f"_d{args.decay_every}"
+    decay += "" if args.instance_balance == 0 else f"_ib{args.instance_balance:g}"
     path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}{decay}.npz"
     if path.is_file():
         return load_cnn(path)
@@ -46,7 +47,8 @@ def _cnn(preset, frames, tr, args, out: Path):
                    names=[f"{preset} frame {i}" for i in tr])
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch,
-                     crop=args.crop, patience=args.patience, minutes=args.minutes)
+                     crop=args.crop, patience=args.patience, minutes=args.minutes,
+                     instance_balance=args.instance_balance)
     common.log(f"train CNN on {preset}: {len(fit)} frames, {len(val)} validation, "
                f"{args.minutes} min")
     model, rec = train_cnn(jax.random.key(common.SEEDS[preset]), data.take(fit),
@@ -122,7 +124,8 @@ def run(args) -> dict:
              f"split; every model tested on the 25 % of each preset. CNN: width "
              f"{args.width} (thesis: 64), {args.minutes} min of training per preset on this "
              f"CPU (Adam {args.lr:g} x 0.7 every {args.decay_every} epochs, batch "
-             f"{args.batch}, {args.crop} px crops, augmented), "
+             f"{args.batch}, {args.crop} px crops, augmented"
+             f"{'' if args.instance_balance == 0 else f', heads balanced (a = {args.instance_balance:g})'}), "
              f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
              f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
              f"cell: ours (thesis, real data). Ground-truth heads of >= "
@@ -180,6 +183,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--decay-every", type=int, default=200,
                     help="epochs between the x 0.7 steps of the learning rate (thesis 200)")
+    ap.add_argument("--instance-balance", type=float, default=0.0, metavar="A",
+                    help="per-head loss weights (train --instance-balance; 0 = thesis)")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--crop", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=400)

@@ -12,7 +12,10 @@ on a head too small to count is ignored, as ``evaluate`` does. Each unmatched he
 *partly found* (> 10 % of its points inside detections) or *not found*. ``--close R``:
 components of the mask after a binary closing of R pixels (only to decide
 connectivity; the detections keep the mask's own pixels), scored the same way. R = 0
-is the detector as it ships.
+is the detector as it ships. ``--oracle``: the frames' own broccoli points (probability
+1 on every head point, 0 elsewhere) in place of the network's, through the same
+instance step: the F1 a network with every pixel right would get, i.e. what the
+instance step itself loses (heads that leaves split, heads that touch).
 """
 
 from __future__ import annotations
@@ -95,10 +98,13 @@ def main(argv=None) -> int:
     ap.add_argument("frames", nargs="*", help="PCD files (default: the model's test frames)")
     ap.add_argument("--close", type=int, nargs="+", default=[0], help="closing radii (px)")
     ap.add_argument("--min-gt-points", type=int, default=200)
+    ap.add_argument("--oracle", action="store_true",
+                    help="score the ground-truth broccoli mask instead of the network's")
     args = ap.parse_args(argv)
 
     from broccoli_jax.cnn.infer import load_cnn, probabilities
     from broccoli_jax.io import read_pcd
+    from broccoli_jax.segment.overlap import instance_map
 
     model = load_cnn(args.model)
     names = args.frames or model.meta.get("test_frames") or []
@@ -107,10 +113,14 @@ def main(argv=None) -> int:
     probs, labels = [], []
     for name in names:
         cloud = read_pcd(name)
-        probs.append(np.asarray(probabilities(model, cloud.xyz)))
+        if args.oracle:
+            head = (np.asarray(instance_map(cloud.label)[0]) > 0) & np.asarray(cloud.valid)
+            probs.append(head.astype(np.float32))
+        else:
+            probs.append(np.asarray(probabilities(model, cloud.xyz)))
         labels.append(np.asarray(cloud.label))
     cfg = model.config
-    print(f"{len(names)} frames, {args.model}")
+    print(f"{len(names)} frames, {'the ground-truth mask' if args.oracle else args.model}")
     print("close px  heads  dets  TP  fragments  oversize  spurious  partly found  not found"
           "      P      R     F1")
     for r in args.close:

@@ -133,7 +133,8 @@ def cmd_train_cnn(args) -> int:
     config = _overrides(CNNDetectorConfig(cnn=CNNConfig(width=args.width)), args)
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch_size,
-                     crop=args.crop or None, patience=args.patience, minutes=args.minutes)
+                     crop=args.crop or None, patience=args.patience, minutes=args.minutes,
+                     instance_balance=args.instance_balance)
     frames = _Frames(args.inputs)
     read = list(frames)
     if not read:
@@ -286,6 +287,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--decay-every", type=int, default=200,
                    help="epochs between the x 0.7 steps of the learning rate (thesis 200; "
                    "a 30-minute CPU run is ~50 epochs)")
+    g.add_argument("--instance-balance", type=float, default=0.0, metavar="A",
+                   help="weigh a head of n points (m / max(n, 200))^A in the loss, so "
+                   "small heads count as large ones (1 = every head alike; default 0, the "
+                   "thesis: class weights only)")
     g.add_argument("--batch-size", type=int, default=4)
     g.add_argument("--crop", type=int, default=0,
                    help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "

@@ -4,7 +4,12 @@ epochs, early stopping on the validation loss, resumable checkpoints.
 Class imbalance: the loss is cross-entropy over the pixels that have a point, each
 class weighted by ``N / (2 N_c)`` from the training frames' pixel counts (sklearn's
 "balanced" rule), so broccoli pixels (~5-15 % of a frame) weigh as much in total as
-background ones.
+background ones. Optionally (``TrainConfig.instance_balance = a > 0``, not in the
+thesis) heads are balanced too: a pixel of a head of ``n`` points weighs ``(m /
+max(n, 200)) ** a`` times its class weight, ``m`` chosen so that the broccoli pixels'
+total weight is unchanged. With ``a = 1`` every head of 200 or more points weighs the
+same in the loss whatever its size, so small and mostly hidden heads, which the
+instance metrics count as much as large ones, are not drowned by the large ones.
 
 Checkpoints: one msgpack file (``flax.serialization``: arrays and numbers, no code)
 holding the parameters, the Adam state, the best parameters so far, the PRNG key and
@@ -32,11 +37,11 @@ from broccoli_jax.cnn.augment import augment
 from broccoli_jax.cnn.infer import CNNDetectorConfig, CNNModel, logits, surface_input
 from broccoli_jax.cnn.model import SegNet, cnn_input
 from broccoli_jax.io.atomic import atomic_write
-from broccoli_jax.segment.overlap import InstanceScheme, instance_map
+from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map
 from broccoli_jax.types import Cloud
 
 __all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
-           "train_cnn", "learning_rate_schedule", "CheckpointError"]
+           "head_weights", "train_cnn", "learning_rate_schedule", "CheckpointError"]
 
 CHECKPOINT = "checkpoint.msgpack"
 
@@ -60,6 +65,8 @@ class TrainConfig:
       patience: stop after this many epochs without a lower validation loss.
       augment: random rotation + translation (thesis §4.3.3).
       minutes: stop after this much wall time (the checkpoint keeps the best epoch).
+      instance_balance: exponent ``a`` of the per-head weights (module docstring); 0 =
+        class weights only, as the thesis.
     """
 
     epochs: int = 400
@@ -71,27 +78,41 @@ class TrainConfig:
     patience: int = 20
     augment: bool = True
     minutes: float | None = None
+    instance_balance: float = 0.0
 
     def __post_init__(self):
         if self.crop is not None and (self.crop < 16 or self.crop % 16):
             raise ValueError(f"crop must be a multiple of 16, got {self.crop}")
         if self.epochs < 1 or self.batch_size < 1 or self.decay_every < 1:
             raise ValueError("epochs, batch_size and decay_every must be >= 1")
+        if not 0.0 <= self.instance_balance <= 2.0:
+            raise ValueError(f"instance_balance must be in [0, 2], got {self.instance_balance}")
 
 
 @dataclasses.dataclass
 class TrainingData:
-    """Frames ready for the network: xyz and normals f32[N, H, W, 3], target i32[N, H, W]
-    (1 broccoli, 0 background), ``names`` [N]."""
+    """Frames ready for the network: xyz and normals f32[N, H, W, 3], ``instance``
+    i32[N, H, W] (0 background, 1..G the frame's heads, only where there is a point),
+    ``names`` [N]. ``target`` is the broccoli mask i32[N, H, W] (1 broccoli, 0 not)."""
 
     xyz: np.ndarray
     normals: np.ndarray
-    target: np.ndarray
+    instance: np.ndarray
     names: list[str]
+
+    @property
+    def target(self) -> np.ndarray:
+        return (self.instance > 0).astype(np.int32)
+
+    def head_points(self) -> np.ndarray:
+        """i32[N, G + 1]: points of each frame's head 1..G (column 0: background)."""
+        g = GT_CAPACITY + 1
+        flat = self.instance.reshape(len(self), -1)
+        return np.stack([np.bincount(f, minlength=g)[:g] for f in flat]).astype(np.int32)
 
     def take(self, idx) -> TrainingData:
         idx = np.asarray(idx, int)
-        return TrainingData(self.xyz[idx], self.normals[idx], self.target[idx],
+        return TrainingData(self.xyz[idx], self.normals[idx], self.instance[idx],
                             [self.names[i] for i in idx])
 
     def __len__(self) -> int:
@@ -101,22 +122,22 @@ class TrainingData:
 def prepare(frames: Sequence[Cloud], *, config: CNNDetectorConfig = CNNDetectorConfig(),
             scheme: InstanceScheme = InstanceScheme(), names: Sequence[str] | None = None,
             ) -> TrainingData:
-    """Filter and normals of every frame (compiled once), and its broccoli mask."""
+    """Filter and normals of every frame (compiled once), and its head ids."""
 
     @jax.jit
     def one(xyz, label):
         xyz, nrm, _ = surface_input(xyz, config=config)
-        target = (instance_map(label, scheme=scheme)[0] > 0) & jnp.isfinite(xyz).all(-1)
-        return xyz, nrm, target.astype(jnp.int32)
+        inst = jnp.where(jnp.isfinite(xyz).all(-1), instance_map(label, scheme=scheme)[0], 0)
+        return xyz, nrm, inst.astype(jnp.int32)
 
     out = [jax.device_get(one(jnp.asarray(c.xyz), jnp.asarray(c.label))) for c in frames]
     if not out:
         raise ValueError("no frames to train on")
     if len({o[0].shape for o in out}) != 1:
         raise ValueError(f"frames differ in size: {sorted({o[0].shape for o in out})}")
-    xyz, nrm, target = (np.stack(a) for a in zip(*out, strict=True))
+    xyz, nrm, inst = (np.stack(a) for a in zip(*out, strict=True))
     names = list(names) if names is not None else [f"frame {i}" for i in range(len(out))]
-    return TrainingData(xyz, nrm, target, names)
+    return TrainingData(xyz, nrm, inst, names)
 
 
 def split_indices(n: int, *, seed: int = 0, test: float = 0.25, val: float = 0.25):
@@ -144,6 +165,26 @@ def class_weights(data: TrainingData) -> np.ndarray:
     return np.array([total / (2 * max(neg, 1)), total / (2 * max(pos, 1))], np.float32)
 
 
+def head_weights(data: TrainingData, *, power: float, reference: TrainingData | None = None,
+                 min_points: int = 200) -> np.ndarray:
+    """f32[N, G + 1] factor on the class weight of each frame's head pixels (column 0,
+    background: 1): ``(m / max(n, min_points)) ** power`` for a head of ``n`` points,
+    ``m`` such that the broccoli pixels of ``reference`` (default ``data``: the training
+    frames) keep their total weight. ``power = 0``: all ones."""
+    n = data.head_points().astype(np.float64)
+    out = np.ones_like(n)
+    if power == 0:
+        return out.astype(np.float32)
+    ref = (data if reference is None else reference).head_points()[:, 1:].astype(np.float64)
+    ref = ref[ref > 0]
+    if ref.size == 0:
+        return out.astype(np.float32)
+    # sum_g n_g (m / max(n_g, k))^a = sum_g n_g  =>  m^a = sum n_g / sum n_g max(n_g, k)^-a
+    m_a = ref.sum() / np.sum(ref * np.maximum(ref, min_points) ** -power)
+    out[:, 1:] = m_a * np.maximum(n[:, 1:], min_points) ** -power
+    return out.astype(np.float32)
+
+
 def learning_rate_schedule(tc: TrainConfig, n_train: int):
     """optax schedule over steps: ``tc.learning_rate`` x ``tc.decay`` per completed
     ``tc.decay_every`` epochs of ``ceil(n_train / batch_size)`` steps (thesis §4.4)."""
@@ -152,20 +193,24 @@ def learning_rate_schedule(tc: TrainConfig, n_train: int):
                                    decay_rate=tc.decay, staircase=True)
 
 
-def _loss(params, x, target, valid, weights, cnn):
+def _loss(params, x, inst, valid, weights, heads, cnn):
+    """Weighted cross-entropy; ``inst`` i32[B, H, W] head ids, ``heads`` f32[B, G + 1]
+    their factors (``head_weights``)."""
+    target = (inst > 0).astype(jnp.int32)
     logp = jax.nn.log_softmax(logits(params, x, cnn=cnn), -1)
     nll = -jnp.take_along_axis(logp, target[..., None], -1)[..., 0]
-    w = weights[target] * valid
+    w = weights[target] * jax.vmap(lambda h, i: h[i])(heads, inst) * valid
     return jnp.sum(w * nll) / jnp.maximum(jnp.sum(w), 1e-6)
 
 
-def _batch_input(key, xyz, nrm, target, *, config: CNNDetectorConfig, tc: TrainConfig):
-    """Augmented (and cropped) network inputs of a batch: x, target, valid."""
+def _batch_input(key, xyz, nrm, inst, *, config: CNNDetectorConfig, tc: TrainConfig):
+    """Augmented (and cropped) network inputs of a batch: x, head ids, valid."""
     keys = jax.random.split(key, xyz.shape[0])
 
     def one(k, xyz, nrm, target):
         k_aug, k_crop = jax.random.split(k)
         if tc.augment:
+            # Head ids travel with the grid as the label does (nearest neighbour).
             xyz, nrm, target = augment(k_aug, xyz, nrm, target)
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
@@ -179,27 +224,27 @@ def _batch_input(key, xyz, nrm, target, *, config: CNNDetectorConfig, tc: TrainC
             valid = jax.lax.dynamic_slice(valid, (r, c), (ch, cw))
         return x, target, valid
 
-    return jax.vmap(one)(keys, xyz, nrm, target)
+    return jax.vmap(one)(keys, xyz, nrm, inst)
 
 
 def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
     cnn = config.cnn
 
     @jax.jit
-    def train_step(params, opt_state, key, xyz, nrm, target, weights):
-        x, t, valid = _batch_input(key, xyz, nrm, target, config=config, tc=tc)
-        loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, cnn)
+    def train_step(params, opt_state, key, xyz, nrm, inst, weights, heads):
+        x, t, valid = _batch_input(key, xyz, nrm, inst, config=config, tc=tc)
+        loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, heads, cnn)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
     @jax.jit
-    def eval_step(params, xyz, nrm, target, weights):
+    def eval_step(params, xyz, nrm, inst, weights, heads):
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
-        loss = _loss(params, x, target, valid, weights, cnn)
+        loss = _loss(params, x, inst, valid, weights, heads, cnn)
         # The detector's mask: probability >= 0.5 once the class weights are undone.
         pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(weights), -1) == 1
-        truth = target == 1
+        truth = inst > 0
         inter = jnp.sum(pred & truth & valid)
         union = jnp.sum((pred | truth) & valid)
         return loss, inter, union
@@ -207,11 +252,12 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
     return train_step, eval_step
 
 
-def _evaluate(eval_step, params, data: TrainingData, weights, batch: int):
+def _evaluate(eval_step, params, data: TrainingData, weights, heads, batch: int):
     losses, inter, union = [], 0, 0
     for i in range(0, len(data), batch):
         sl = slice(i, i + batch)
-        loss, a, b = eval_step(params, data.xyz[sl], data.normals[sl], data.target[sl], weights)
+        loss, a, b = eval_step(params, data.xyz[sl], data.normals[sl], data.instance[sl],
+                               weights, heads[sl])
         losses.append(float(loss) * len(data.names[sl]))
         inter, union = inter + int(a), union + int(b)
     return sum(losses) / len(data), inter / max(union, 1)
@@ -275,6 +321,8 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
         the same run, training resumes from it.
     """
     weights = class_weights(train)
+    heads_train = head_weights(train, power=tc.instance_balance)
+    heads_val = head_weights(val, power=tc.instance_balance, reference=train)
     optimizer = optax.adam(learning_rate_schedule(tc, len(train)))
     run = _run_meta(key, config, tc, train, val, weights, source)
     key, k_init = jax.random.split(key)
@@ -313,9 +361,9 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
             params, opt_state, loss = train_step(params, opt_state,
                                                  jax.random.fold_in(k_steps, s),
                                                  train.xyz[idx], train.normals[idx],
-                                                 train.target[idx], w)
+                                                 train.instance[idx], w, heads_train[idx])
             losses.append(float(loss))
-        val_loss, val_iou = _evaluate(eval_step, params, val, w, tc.batch_size)
+        val_loss, val_iou = _evaluate(eval_step, params, val, w, heads_val, tc.batch_size)
         better = val_loss < float(state["best_val"])
         state = {"params": params, "opt_state": opt_state,
                  "best_params": params if better else state["best_params"],

@@ -6,6 +6,7 @@ import runpy
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "cnn_errors.py"
 
@@ -48,7 +49,9 @@ def test_breakdown_counts_fragments_spurious_and_missed_heads():
     assert (c["oversize"], c["not_found"]) == (1, 0) and c["partly_found"] == 1
 
 
-def test_command_line_on_a_model_and_frames(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def model_and_frames(tmp_path_factory):
+    """A tiny random-weight CNN model file and two labelled PCD crops."""
     import json
 
     import jax
@@ -60,12 +63,46 @@ def test_command_line_on_a_model_and_frames(tmp_path, capsys):
 
     from .conftest import TINY, crops
 
+    tmp = tmp_path_factory.mktemp("errors")
     params = SegNet(TINY.cnn).init(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
-    model = save_cnn(tmp_path / "m.npz", CNNModel(params=params, info=json.dumps(
+    model = save_cnn(tmp / "m.npz", CNNModel(params=params, info=json.dumps(
         {"detector_config": TINY.to_dict(), "method": "cnn"})))
-    frames = [write_pcd(tmp_path / f"f{i}.pcd", c) for i, c in enumerate(crops(2))]
+    return model, [write_pcd(tmp / f"f{i}.pcd", c) for i, c in enumerate(crops(2))]
+
+
+def test_command_line_on_a_model_and_frames(model_and_frames, capsys):
+    model, frames = model_and_frames
     main = runpy.run_path(str(SCRIPT))["main"]
     assert main([str(model), *map(str, frames), "--close", "0", "3"]) == 0
     rows = capsys.readouterr().out.strip().splitlines()
     assert rows[0].startswith("2 frames") and len(rows) == 4
     assert [int(r.split()[0]) for r in rows[2:]] == [0, 3]
+
+
+def test_oracle_scores_the_ground_truth_mask(model_and_frames, capsys):
+    """--oracle feeds the frames' own head points through the instance step: every head
+    whose largest 4-connected piece holds most of it is found, whatever the (random)
+    network says."""
+    from scipy import ndimage
+
+    from broccoli_jax.io import read_pcd
+
+    model, frames = model_and_frames
+    main = runpy.run_path(str(SCRIPT))["main"]
+    assert main([str(model), *map(str, frames), "--oracle"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert "ground-truth mask" in out[0]
+    row = out[2].split()
+    heads, dets, tp = int(row[1]), int(row[2]), int(row[3])
+    # Independent count: heads of >= 200 points whose largest piece holds more than
+    # half of their points (IoU > 0.5 with that piece alone).
+    expect = 0
+    for f in frames:
+        c = read_pcd(f)
+        lab = np.where(np.asarray(c.valid), np.asarray(c.label), 0)
+        for g in np.unique(lab[lab > 0]):
+            m = lab == g
+            if m.sum() >= 200:
+                comp, _ = ndimage.label(m)
+                expect += int(np.bincount(comp.ravel())[1:].max() > 0.5 * m.sum())
+    assert heads >= 1 and expect >= 1 and tp == expect and dets >= tp

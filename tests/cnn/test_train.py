@@ -144,3 +144,68 @@ def test_learning_rate_steps_by_decay_each_decay_every_epochs(decay_every, n_tra
 def test_decay_every_must_be_positive():
     with pytest.raises(ValueError, match="decay_every"):
         TrainConfig(decay_every=0)
+
+
+def _heads_frame(sizes, shape=(40, 50)):
+    """TrainingData of one frame whose heads 1..len(sizes) have the given point counts."""
+    inst = np.zeros(shape, np.int32).ravel()
+    start = 0
+    for g, n in enumerate(sizes, 1):
+        inst[start:start + n] = g
+        start += n
+    xyz = np.ones(shape + (3,), np.float32)
+    return T.TrainingData(xyz, xyz, inst.reshape(shape)[None], ["f"])
+
+
+def test_prepare_keeps_head_ids_where_there_are_points(tiny_frames):
+    """Head ids are the label's heads renumbered 1..G in increasing order, 0 where the
+    filter or the sensor left no point; ``target`` is their mask."""
+    d = prepare(tiny_frames[:3], config=TINY)
+    fin = np.isfinite(d.xyz).all(-1)
+    assert not np.any(d.instance[~fin]) and d.instance.max() >= 1
+    for inst, c, ok in zip(d.instance, tiny_frames, fin, strict=False):
+        raw = np.where(ok, np.asarray(c.label), 0)
+        heads = np.unique(raw[raw > 0])
+        expect = np.searchsorted(heads, raw) + 1
+        np.testing.assert_array_equal(inst, np.where(raw > 0, expect, 0))
+    np.testing.assert_array_equal(d.target, (d.instance > 0).astype(np.int32))
+    np.testing.assert_array_equal(d.head_points()[:, 1:].sum(1), (d.instance > 0).sum((1, 2)))
+
+
+def test_head_weights_zero_power_is_the_thesis_class_weights_only():
+    np.testing.assert_array_equal(T.head_weights(_heads_frame([50, 300, 900]), power=0.0), 1.0)
+
+
+def test_head_weights_make_every_head_weigh_alike_and_keep_the_broccoli_total():
+    d = _heads_frame([50, 300, 900, 600])
+    f = T.head_weights(d, power=1.0)[0]
+    n = d.head_points()[0]
+    np.testing.assert_array_equal(n[:5], [2000 - 1850, 50, 300, 900, 600])
+    assert f[0] == 1.0
+    per_head = n[1:5] * f[1:5]
+    # Heads of >= 200 points weigh the same in total; a smaller one as a 200-point head
+    # per pixel, so less in total; the broccoli pixels' total weight is unchanged.
+    np.testing.assert_allclose(per_head[1:], per_head[1], rtol=1e-5)
+    np.testing.assert_allclose(f[1], per_head[1] / 200, rtol=1e-5)
+    np.testing.assert_allclose(np.sum(per_head), 1850, rtol=1e-5)
+    # Half power lies in between: small heads up, large ones down, less than at power 1.
+    h = T.head_weights(d, power=0.5)[0]
+    assert f[3] < h[3] < 1.0 < h[2] < f[2]
+
+
+def test_head_weights_of_validation_frames_use_the_training_scale():
+    train, val = _heads_frame([400, 400]), _heads_frame([100, 800])
+    f = T.head_weights(val, power=1.0, reference=train)[0]
+    # Training heads are all 400 points: m = 400, so a head of n weighs 400 / max(n, 200).
+    np.testing.assert_allclose(f[1:3], [2.0, 0.5], rtol=1e-5)
+
+
+def test_instance_balance_changes_training_and_is_recorded(data):
+    tc = dict(epochs=1, learning_rate=3e-3, batch_size=3, augment=False)
+    a, ra = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(**tc))
+    b, rb = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(instance_balance=1.0, **tc))
+    assert ra["history"]["loss"] != rb["history"]["loss"]
+    assert not _params_equal(a.params, b.params)
+    assert b.meta["train_config"]["instance_balance"] == 1.0
+    with pytest.raises(ValueError, match="instance_balance"):
+        TrainConfig(instance_balance=-1.0)
