@@ -9,7 +9,8 @@ by score, heads of >= ``--min-gt-points`` points). Each detection that is not a 
 head (IoU < 0.5, or a head already matched) and is a *fragment* (fewer points than the
 head it overlaps most) or *oversize* (more), or overlaps none and is *spurious*; one
 on a head too small to count is ignored, as ``evaluate`` does. Each unmatched head is
-*partly found* (> 10 % of its points inside detections) or *not found*. ``--close R``:
+*partly found* (> 10 % of its points inside detections) or *not found*; the median points
+of the heads of each kind are printed. ``--close R``:
 components of the mask after a binary closing of R pixels (only to decide
 connectivity; the detections keep the mask's own pixels), scored the same way. R = 0
 is the detector as it ships. ``--oracle``: the frames' own broccoli points (probability
@@ -47,6 +48,7 @@ def breakdown(probs, labels, *, radius: int = 0, min_points: int = 200,
     scheme = InstanceScheme() if scheme is None else scheme
     c = dict(heads=0, detections=0, tp=0, fragments=0, oversize=0, spurious=0,
              partly_found=0, not_found=0, ignored=0)
+    sizes = {"found": [], "partly_found": [], "not_found": []}
     four = ndimage.generate_binary_structure(2, 1)
     for prob, label in zip(probs, labels, strict=True):
         mask = prob >= threshold
@@ -78,10 +80,13 @@ def breakdown(probs, labels, *, radius: int = 0, min_points: int = 200,
             else:
                 c["spurious"] += 1
         matched = {int(np.argmax(iou[r])) for r in np.flatnonzero(tp)}
+        sizes["found"] += [int(gt_size[g]) for g in matched]
         found = np.isin(np.asarray(seg), np.flatnonzero(kept) + 1)
         for g in set(np.flatnonzero(gt_size >= max(min_gt_points, 1)).tolist()) - matched:
             gm = np.asarray(gt) == g + 1
-            c["partly_found" if (gm & found).sum() > 0.1 * gm.sum() else "not_found"] += 1
+            kind = "partly_found" if (gm & found).sum() > 0.1 * gm.sum() else "not_found"
+            c[kind] += 1
+            sizes[kind].append(int(gt_size[g]))
         c["heads"] += int(n_gt)
         c["tp"] += int(tp.sum())
         c["ignored"] += int(ignored.sum())
@@ -89,6 +94,8 @@ def breakdown(probs, labels, *, radius: int = 0, min_points: int = 200,
     p = c["tp"] / max(c["detections"], 1)
     r = c["tp"] / max(c["heads"], 1)
     c.update(precision=p, recall=r, f1=2 * p * r / max(p + r, 1e-12))
+    # Median points of the heads found, partly found and not found (0 if none).
+    c.update({f"{k}_median_points": int(np.median(v)) if v else 0 for k, v in sizes.items()})
     return c
 
 
@@ -132,6 +139,9 @@ def main(argv=None) -> int:
               f"{c['fragments']:9d}  {c['oversize']:8d}  {c['spurious']:8d}  "
               f"{c['partly_found']:12d}  "
               f"{c['not_found']:9d}  {c['precision']:.3f}  {c['recall']:.3f}  {c['f1']:.3f}")
+        sizes = [c[f"{k}_median_points"] for k in ("found", "partly_found", "not_found")]
+        print("          median points of the heads found / partly found / not found: "
+              "{} / {} / {}".format(*sizes))
     return 0
 
 

@@ -34,6 +34,9 @@ def test_breakdown_counts_fragments_spurious_and_missed_heads():
         heads=3, detections=4, tp=2, fragments=1, oversize=0, spurious=1, partly_found=0,
         not_found=1)
     np.testing.assert_allclose([c["precision"], c["recall"]], [2 / 4, 2 / 3])
+    # Heads 1 (400 points) and 2 (600) are found, head 3 (400) is not.
+    assert (c["found_median_points"], c["partly_found_median_points"],
+            c["not_found_median_points"]) == (500, 0, 400)
     # Closing by one pixel joins the two parts of head 2 (its points stay the mask's).
     c = brk([prob], [gt], radius=1)
     assert (c["detections"], c["tp"], c["fragments"], c["spurious"]) == (3, 2, 0, 1)
@@ -74,9 +77,11 @@ def test_command_line_on_a_model_and_frames(model_and_frames, capsys):
     model, frames = model_and_frames
     main = runpy.run_path(str(SCRIPT))["main"]
     assert main([str(model), *map(str, frames), "--close", "0", "3"]) == 0
-    rows = capsys.readouterr().out.strip().splitlines()
-    assert rows[0].startswith("2 frames") and len(rows) == 4
-    assert [int(r.split()[0]) for r in rows[2:]] == [0, 3]
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("2 frames") and len(lines) == 6
+    rows = [r for r in lines[2:] if r.split()[0].isdigit()]
+    assert [int(r.split()[0]) for r in rows] == [0, 3]
+    assert sum("median points" in r for r in lines) == 2
 
 
 def test_oracle_scores_the_ground_truth_mask(model_and_frames, capsys):
