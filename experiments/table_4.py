@@ -35,10 +35,10 @@ def _cnn(preset, frames, tr, args, out: Path):
     from broccoli_jax.cnn.model import CNNConfig
     from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
 
-    # The cache name holds what changes the model (the thesis's schedule: no suffix).
-    decay = "" if args.decay_every == 200 else f"_d{args.decay_every}"
-    decay += "" if args.instance_balance == 0 else f"_ib{args.instance_balance:g}"
-    path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}{decay}.npz"
+    # The cache name holds what changes the model (the thesis's settings: no suffix).
+    suffix = "" if args.decay_every == 200 else f"_d{args.decay_every}"
+    suffix += "" if args.instance_balance == 0 else f"_ib{args.instance_balance:g}"
+    path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}{suffix}.npz"
     if path.is_file():
         return load_cnn(path)
     config = CNNDetectorConfig(cnn=CNNConfig(width=args.width))

@@ -207,22 +207,22 @@ def _batch_input(key, xyz, nrm, inst, *, config: CNNDetectorConfig, tc: TrainCon
     """Augmented (and cropped) network inputs of a batch: x, head ids, valid."""
     keys = jax.random.split(key, xyz.shape[0])
 
-    def one(k, xyz, nrm, target):
+    def one(k, xyz, nrm, inst):
         k_aug, k_crop = jax.random.split(k)
         if tc.augment:
-            # Head ids travel with the grid as the label does (nearest neighbour).
-            xyz, nrm, target = augment(k_aug, xyz, nrm, target)
+            # Head ids travel with the grid as a label does (nearest neighbour).
+            xyz, nrm, inst = augment(k_aug, xyz, nrm, inst)
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
         if tc.crop is not None:
-            h, w = target.shape
+            h, w = inst.shape
             ch, cw = min(tc.crop, h), min(tc.crop, w)
             r = jax.random.randint(k_crop, (), 0, h - ch + 1)
             c = jax.random.randint(jax.random.fold_in(k_crop, 1), (), 0, w - cw + 1)
             x = jax.lax.dynamic_slice(x, (r, c, 0), (ch, cw, 6))
-            target = jax.lax.dynamic_slice(target, (r, c), (ch, cw))
+            inst = jax.lax.dynamic_slice(inst, (r, c), (ch, cw))
             valid = jax.lax.dynamic_slice(valid, (r, c), (ch, cw))
-        return x, target, valid
+        return x, inst, valid
 
     return jax.vmap(one)(keys, xyz, nrm, inst)
 
