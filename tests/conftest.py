@@ -14,6 +14,44 @@ settings.register_profile("repeatable", derandomize=True, deadline=None)
 settings.register_profile("explore", deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
+_XLA_CACHE = None  # the run's own compilation cache folder, removed at the end
+
+
+def pytest_configure(config):
+    """One persistent XLA compilation cache for the whole run, in a fresh temporary
+    folder (so no run depends on an earlier one), shared with the processes the tests
+    start (notebook kernels) through the environment.
+
+    The suite compiles the same programs again and again: the autouse fixture below
+    drops the in-memory caches after every module, and notebooks and experiments
+    compile the detector and tracker their own modules already compiled. Compiling
+    dominates their time on CPU: tests/test_experiments.py::test_tracker_speed_small
+    took 156 s with an empty cache and 53 s with a warm one (2026-12-16, this 2-core
+    machine). A cache hit skips only XLA's compilation; tracing still runs, so the
+    compiles-once (trace-count) tests see every trace. A folder already named in
+    JAX_COMPILATION_CACHE_DIR is used as it is; JAX_COMPILATION_CACHE_DIR= (empty)
+    turns the cache off."""
+    global _XLA_CACHE
+    import tempfile
+
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        _XLA_CACHE = tempfile.mkdtemp(prefix="broccoli-jax-tests-xla-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = _XLA_CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"] or None)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+def pytest_unconfigure(config):
+    if _XLA_CACHE is not None:
+        import shutil
+
+        shutil.rmtree(_XLA_CACHE, ignore_errors=True)
+
+
 ROOT = Path(__file__).resolve().parents[1]
 TEST_DATA = ROOT / "tests" / "data"
 SHARED_DATA = ROOT.parent / "shared" / "data"
