@@ -8,13 +8,17 @@ broccoli class (Table 4.2), and P / R / F1 at IoU 0.5.
 
     .venv/bin/python experiments/table_4.py [--frames 300] [--minutes 20] [--width 8]
 
-Trained models are kept in OUT/cache/ (with their checkpoints): a rerun only evaluates,
-and an interrupted training resumes.
+Trained models are kept in OUT/cache/ (with their checkpoints), named by a digest of
+every setting that changes them, the budget included: a rerun with the same settings
+only evaluates, an interrupted training resumes, and other settings train anew.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
+import json
 import sys
 from pathlib import Path
 
@@ -28,27 +32,40 @@ import thesis  # noqa: E402
 SETS = ("uk1", "uk2", "spain")
 
 
-def _cnn(preset, frames, tr, args, out: Path):
-    import jax
+def cnn_settings(preset, frames, tr, args, out: Path):
+    """(detector config, train config, cache path) of the CNN trained on ``frames[tr]``.
 
-    from broccoli_jax.cnn.infer import CNNDetectorConfig, load_cnn, save_cnn
+    The path is named by everything that changes the model, budget included: a model
+    cached by a 5-minute run is not the answer to a 20-minute one."""
+    from broccoli_jax.cnn.infer import CNNDetectorConfig
     from broccoli_jax.cnn.model import CNNConfig
-    from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
+    from broccoli_jax.cnn.train import TrainConfig
 
-    # The cache name holds what changes the model (the thesis's settings: no suffix).
-    suffix = "" if args.decay_every == 200 else f"_d{args.decay_every}"
-    suffix += "" if args.instance_balance == 0 else f"_ib{args.instance_balance:g}"
-    path = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}{suffix}.npz"
-    if path.is_file():
-        return load_cnn(path)
     config = CNNDetectorConfig(cnn=CNNConfig(width=args.width))
-    fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
-    data = prepare([frames[i] for i in tr], config=config,
-                   names=[f"{preset} frame {i}" for i in tr])
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
                      instance_balance=args.instance_balance)
+    key = json.dumps({"config": config.to_dict(), "train": dataclasses.asdict(tc),
+                      "frames": len(frames), "train_frames": [int(i) for i in tr],
+                      "seed": common.SEEDS[preset],
+                      "first": float(np.nansum(np.asarray(frames[0].xyz)))}, sort_keys=True)
+    digest = hashlib.sha1(key.encode()).hexdigest()[:12]
+    return config, tc, out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}_{digest}.npz"
+
+
+def _cnn(preset, frames, tr, args, out: Path):
+    import jax
+
+    from broccoli_jax.cnn.infer import load_cnn, save_cnn
+    from broccoli_jax.cnn.train import prepare, split_indices, train_cnn
+
+    config, tc, path = cnn_settings(preset, frames, tr, args, out)
+    if path.is_file():
+        return load_cnn(path)
+    fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
+    data = prepare([frames[i] for i in tr], config=config,
+                   names=[f"{preset} frame {i}" for i in tr])
     common.log(f"train CNN on {preset}: {len(fit)} frames, {len(val)} validation, "
                f"{args.minutes} min")
     model, rec = train_cnn(jax.random.key(common.SEEDS[preset]), data.take(fit),
@@ -175,7 +192,7 @@ def run(args) -> dict:
     return res
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--minutes", type=float, default=20.0, help="training budget per preset")
@@ -192,7 +209,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
-    run(ap.parse_args(argv))
+    return ap
+
+
+def main(argv=None) -> int:
+    run(parser().parse_args(argv))
     return 0
 
 

@@ -13,8 +13,10 @@ on a head too small to count is ignored, as ``evaluate`` does. Each unmatched he
 of the heads of each kind are printed. ``--close R``:
 components of the mask after a binary closing of R pixels (only to decide
 connectivity; the detections keep the mask's own pixels), scored the same way. R = 0
-is the detector as it ships. ``--oracle``: the frames' own broccoli points (probability
-1 on every head point, 0 elsewhere) in place of the network's, through the same
+is the detector as it ships. ``--threshold T ...``: score the probability map
+thresholded at each T (and detections scored >= T) instead of the model's 0.5.
+``--oracle``: the frames' own broccoli points (probability 1 on every head point, 0
+elsewhere) in place of the network's, through the same
 instance step: the F1 a network with every pixel right would get, i.e. what the
 instance step itself loses (heads that leaves split, heads that touch).
 """
@@ -105,6 +107,9 @@ def main(argv=None) -> int:
     ap.add_argument("frames", nargs="*", help="PCD files (default: the model's test frames)")
     ap.add_argument("--close", type=int, nargs="+", default=[0], help="closing radii (px)")
     ap.add_argument("--min-gt-points", type=int, default=200)
+    ap.add_argument("--threshold", type=float, nargs="+", default=None,
+                    help="probability thresholds to score (pixel and detection score alike; "
+                         "default: the model's, 0.5)")
     ap.add_argument("--oracle", action="store_true",
                     help="score the ground-truth broccoli mask instead of the network's")
     args = ap.parse_args(argv)
@@ -128,14 +133,14 @@ def main(argv=None) -> int:
         labels.append(np.asarray(cloud.label))
     cfg = model.config
     print(f"{len(names)} frames, {'the ground-truth mask' if args.oracle else args.model}")
-    print("close px  heads  dets  TP  fragments  oversize  spurious  partly found  not found"
-          "      P      R     F1")
-    for r in args.close:
+    print("close px  threshold  heads  dets  TP  fragments  oversize  spurious  partly found"
+          "  not found      P      R     F1")
+    settings = [(r, t, t) for r in args.close for t in args.threshold] if args.threshold else \
+        [(r, cfg.probability_threshold, cfg.score_threshold) for r in args.close]
+    for r, t, st in settings:
         c = breakdown(probs, labels, radius=r, min_points=cfg.min_points,
-                      min_gt_points=args.min_gt_points,
-                      threshold=cfg.probability_threshold,
-                      score_threshold=cfg.score_threshold)
-        print(f"{r:8d}  {c['heads']:5d}  {c['detections']:4d}  {c['tp']:3d}  "
+                      min_gt_points=args.min_gt_points, threshold=t, score_threshold=st)
+        print(f"{r:8d}  {t:9.3f}  {c['heads']:5d}  {c['detections']:4d}  {c['tp']:3d}  "
               f"{c['fragments']:9d}  {c['oversize']:8d}  {c['spurious']:8d}  "
               f"{c['partly_found']:12d}  "
               f"{c['not_found']:9d}  {c['precision']:.3f}  {c['recall']:.3f}  {c['f1']:.3f}")

@@ -7,6 +7,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -81,6 +82,26 @@ def test_table_4_small(tmp_path):
     for fig in ("fig_4_5.png", "fig_4_8.png", "fig_4_learning.png"):
         assert (tmp_path / fig).stat().st_size > 10_000, fig
     assert len(list((tmp_path / "cache").glob("cnn_*.npz"))) == 3
+
+
+def test_table_4_cache_names_every_setting(tmp_path):
+    """A cached CNN is reused only by a run with the same settings, budget included."""
+    import types
+
+    import table_4
+
+    frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
+
+    def path(*argv, frames=frames, tr=(0, 1, 2)):
+        return table_4.cnn_settings("uk1", frames, list(tr), table_4.parser().parse_args(argv),
+                                    tmp_path)[2]
+
+    base = path()
+    assert base == path() and base.parent == tmp_path / "cache"
+    others = [path("--minutes", "5"), path("--lr", "1e-4"), path("--crop", "128"),
+              path("--instance-balance", "1"), path("--width", "4"), path(tr=(0, 1, 3)),
+              path(frames=[types.SimpleNamespace(xyz=np.zeros((2, 2, 3), np.float32))] * 4)]
+    assert len({base, *others}) == len(others) + 1
 
 
 def test_table_5_small(tmp_path):

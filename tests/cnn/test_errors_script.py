@@ -84,6 +84,17 @@ def test_command_line_on_a_model_and_frames(model_and_frames, capsys):
     assert sum("median points" in r for r in lines) == 2
 
 
+def test_thresholds_are_scored_in_turn(model_and_frames, capsys):
+    """--threshold scores each threshold; above every probability nothing is detected."""
+    model, frames = model_and_frames
+    main = runpy.run_path(str(SCRIPT))["main"]
+    assert main([str(model), *map(str, frames), "--oracle", "--threshold", "0.5", "1.01"]) == 0
+    rows = [r.split() for r in capsys.readouterr().out.strip().splitlines()[2:]
+            if r.split()[0].isdigit()]
+    assert [float(r[1]) for r in rows] == [0.5, 1.01]
+    assert int(rows[0][4]) >= 1 and (int(rows[1][3]), int(rows[1][4])) == (0, 0)
+
+
 def test_oracle_scores_the_ground_truth_mask(model_and_frames, capsys):
     """--oracle feeds the frames' own head points through the instance step: every head
     whose largest 4-connected piece holds most of it is found, whatever the (random)
@@ -98,7 +109,7 @@ def test_oracle_scores_the_ground_truth_mask(model_and_frames, capsys):
     out = capsys.readouterr().out.strip().splitlines()
     assert "ground-truth mask" in out[0]
     row = out[2].split()
-    heads, dets, tp = int(row[1]), int(row[2]), int(row[3])
+    heads, dets, tp = int(row[2]), int(row[3]), int(row[4])
     # Independent count: heads of >= 200 points whose largest piece holds more than
     # half of their points (IoU > 0.5 with that piece alone).
     expect = 0
