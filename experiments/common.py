@@ -39,6 +39,15 @@ def render(preset: str, frames: int, *, progress: bool = True, seed: int | None 
     return list(iter_sequence(jax.random.key(seed), preset, frames=frames, progress=progress))
 
 
+def cache_digest(fields: dict, frames) -> str:
+    """12 hex digits naming a cached result: SHA-1 of ``fields`` (JSON) plus a fingerprint
+    of the frames' content (the sum of the first frame's points), so a result is reused
+    only for the same settings on the same data."""
+    key = json.dumps(dict(fields, first=float(np.nansum(np.asarray(frames[0].xyz)))),
+                     sort_keys=True)
+    return hashlib.sha1(key.encode()).hexdigest()[:12]
+
+
 def _prefilter(frames, radius):
     """The sphere filter applied before the compiled segmentation (eagerly: the radius
     is an operand there, not a constant baked into the program), so one compiled
@@ -58,12 +67,11 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     from broccoli_jax.segment.overlap import InstanceScheme
 
     scheme = scheme or InstanceScheme()
-    key = json.dumps({"name": name, "n": len(frames), "config": config.to_dict(),
-                      "scheme": [scheme.first, scheme.divisor], "min_gt": MIN_GT_POINTS,
-                      "first": float(np.nansum(np.asarray(frames[0].xyz)))}, sort_keys=True)
     path = None
     if cache is not None:
-        digest = hashlib.sha1(key.encode()).hexdigest()[:12]
+        digest = cache_digest({"name": name, "n": len(frames), "config": config.to_dict(),
+                               "scheme": [scheme.first, scheme.divisor],
+                               "min_gt": MIN_GT_POINTS}, frames)
         path = cache / f"{name}_{config.method}_{len(frames)}_{digest}.npz"
         if path.is_file():
             cset = CandidateSet.load(path)

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
-import json
 import sys
 from pathlib import Path
 
@@ -46,11 +44,9 @@ def cnn_settings(preset, frames, tr, args, out: Path):
                      batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
                      instance_balance=args.instance_balance)
-    key = json.dumps({"config": config.to_dict(), "train": dataclasses.asdict(tc),
-                      "frames": len(frames), "train_frames": [int(i) for i in tr],
-                      "seed": common.SEEDS[preset],
-                      "first": float(np.nansum(np.asarray(frames[0].xyz)))}, sort_keys=True)
-    digest = hashlib.sha1(key.encode()).hexdigest()[:12]
+    digest = common.cache_digest({"config": config.to_dict(), "train": dataclasses.asdict(tc),
+                                  "frames": len(frames), "train_frames": [int(i) for i in tr],
+                                  "seed": common.SEEDS[preset]}, frames)
     return config, tc, out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}_{digest}.npz"
 
 
