@@ -10,7 +10,8 @@ broccoli class (Table 4.2), and P / R / F1 at IoU 0.5.
 
 Trained models are kept in OUT/cache/ (with their checkpoints), named by a digest of
 every setting that changes them, the budget included: a rerun with the same settings
-only evaluates, an interrupted training resumes, and other settings train anew.
+only evaluates, an interrupted training resumes, and other settings train anew;
+``--no-cache`` recomputes everything.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def _cnn(preset, frames, tr, args, out: Path):
     from broccoli_jax.cnn.train import prepare, split_indices, train_cnn
 
     config, tc, path = cnn_settings(preset, frames, tr, args, out)
-    if path.is_file():
+    if path.is_file() and not args.no_cache:
         return load_cnn(path)
     fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
     data = prepare([frames[i] for i in tr], config=config,
@@ -66,7 +67,7 @@ def _cnn(preset, frames, tr, args, out: Path):
                f"{args.minutes} min")
     model, rec = train_cnn(jax.random.key(common.SEEDS[preset]), data.take(fit),
                            data.take(val), config=config, tc=tc,
-                           checkpoint_dir=path.with_suffix(".ckpt"),
+                           checkpoint_dir=None if args.no_cache else path.with_suffix(".ckpt"),
                            progress=not args.quiet, source=f"synthetic {preset}")
     save_cnn(path, model)
     return model
@@ -203,7 +204,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--epochs", type=int, default=400)
     ap.add_argument("--patience", type=int, default=20)
     ap.add_argument("--out", type=Path, default=common.RESULTS)
-    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="recompute the OES candidates and retrain every CNN from scratch "
+                         "(no checkpoint resumed); the cache's models are replaced")
     ap.add_argument("--quiet", action="store_true")
     return ap
 

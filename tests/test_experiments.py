@@ -104,6 +104,35 @@ def test_table_4_cache_names_every_setting(tmp_path):
     assert len({base, *others}) == len(others) + 1
 
 
+@pytest.mark.parametrize("no_cache", [False, True])
+def test_table_4_no_cache_retrains_the_cnn(tmp_path, monkeypatch, no_cache):
+    """--no-cache ignores a cached CNN and its checkpoints; without it the cache is read."""
+    import types
+
+    import table_4
+
+    import broccoli_jax.cnn.infer as infer
+    import broccoli_jax.cnn.train as train
+
+    frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
+    argv = ["--no-cache"] if no_cache else []
+    args = table_4.parser().parse_args(argv + ["--quiet"])
+    path = table_4.cnn_settings("uk1", frames, [0, 1, 2], args, tmp_path)[2]
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"cached")
+    calls = []
+    monkeypatch.setattr(infer, "load_cnn", lambda p: calls.append(("load", p)) or "cached")
+    monkeypatch.setattr(infer, "save_cnn", lambda p, m: calls.append(("save", p)))
+    monkeypatch.setattr(train, "prepare", lambda *a, **k: types.SimpleNamespace(take=lambda i: i))
+    monkeypatch.setattr(train, "train_cnn", lambda key, fit, val, **k: (
+        calls.append(("train", k["checkpoint_dir"])) or ("trained", None)))
+    model = table_4._cnn("uk1", frames, [0, 1, 2], args, tmp_path)
+    if no_cache:
+        assert model == "trained" and calls == [("train", None), ("save", path)]
+    else:
+        assert model == "cached" and calls == [("load", path)]
+
+
 def test_table_5_small(tmp_path):
     import table_5
 
