@@ -160,12 +160,16 @@ def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, *,
         dense = jnp.concatenate(f + [jnp.zeros_like(f[0]),
                                      soft_bins(alpha, 128, temperature) * inc_v[:, None]], -1)
         return jax.ops.segment_sum(dense, seg, num_segments=rows)
-    b1, b2, b3, bv = _bin(u1, 45), _bin(u2, 45), _bin(u3, 45), _bin(alpha, 128)
-    # One scatter into the flattened table: the four blocks never share a bin.
-    flat = seg[:, None] * VFH_SIZE + jnp.stack([b1, 45 + b2, 90 + b3, 180 + bv], -1)
-    vals = jnp.stack([inc_f, inc_f, inc_f, inc_v], -1)
-    hist = jnp.zeros(rows * VFH_SIZE, jnp.float32).at[flat.ravel()].add(vals.ravel())
-    return hist.reshape(rows, VFH_SIZE)
+    # One scatter per block into its own table, not one into the flattened 308 with
+    # the four bin indices stacked: XLA's CPU backend evaluates a stack of four chains
+    # element by element (a select among them), which cost as much as the pair
+    # features themselves on the tracker's windows. Each bin still receives its points
+    # in the same order, so the sums are the same bit for bit.
+    blocks = [jnp.zeros(rows * bins, jnp.float32).at[seg * bins + _bin(u, bins)].add(inc)
+              .reshape(rows, bins)
+              for u, bins, inc in ((u1, 45, inc_f), (u2, 45, inc_f), (u3, 45, inc_f),
+                                   (alpha, 128, inc_v))]
+    return jnp.concatenate(blocks[:3] + [jnp.zeros((rows, 45), jnp.float32), blocks[3]], -1)
 
 
 @functools.partial(jax.jit, static_argnames=("pcl_regression", "pcl_viewpoint", "temperature"))
