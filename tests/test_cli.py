@@ -68,8 +68,13 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
     crop = Cloud.from_xyz(np.asarray(full.xyz)[200:296, 240:368],
                           np.asarray(full.rgb)[200:296, 240:368])
     path = write_pcd(tmp_path / "crop.pcd", crop)
+    other = tmp_path / "other" / "crop.pcd"  # same size and name: both must be reported
+    other.parent.mkdir()
+    write_pcd(other, Cloud.from_xyz(np.asarray(full.xyz)[100:196, 240:368],
+                                    np.asarray(full.rgb)[100:196, 240:368]))
     out = tmp_path / "bench.json"
-    assert main(["bench", str(path), "--repeats", "1", "--batch", "2", "--json", str(out),
+    assert main(["bench", str(path), str(other), "--repeats", "1", "--batch", "2",
+                 "--json", str(out),
                  "--render", "--render-frames", "2", "--render-repeats", "1", "--presets",
                  "uk2", "--io", "--methods", "oes", "cnn", "track", "--quiet"]) == 0
     report = json.loads(out.read_text())
@@ -79,6 +84,8 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
                 "detect_oes_vmap_fps", "cnn_w8_network", "detect_cnn_w8", "track_step_8x100",
                 "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio"):
         assert stages[key] > 0, key
+        per_frame = [stages["frames"][str(p)][key] for p in (path, other)]
+        assert stages[key] == pytest.approx(np.median(per_frame), abs=1e-3), key
     text = capsys.readouterr().out
     assert "synthetic field rendering" in text and "binary_compressed" in text
 

@@ -245,7 +245,9 @@ def _bench_frames(args) -> list[tuple[str, object]]:
     from broccoli_jax.synth import get_preset, iter_sequence
 
     if args.frames:
-        return [(Path(f).name, read_pcd(f).xyz) for f in args.frames]
+        names = [Path(f).name for f in args.frames]
+        return [(n if names.count(n) == 1 else str(f), read_pcd(f).xyz)
+                for n, f in zip(names, args.frames, strict=True)]
     out = [("synthetic uk1 512x424", next(iter_sequence(args.seed, get_preset("uk1"),
                                                          frames=1)).xyz)]
     real = Path(__file__).resolve().parents[2] / "tests" / "data" / "mosd" / "test30.pcd"
@@ -262,7 +264,7 @@ def cmd_bench(args) -> int:
     from broccoli_jax.evaluate.timing import kernel_stages, median_ms, stage_times
 
     when = f"{_machine()}, {time.strftime('%Y-%m-%d')}"
-    report: dict = {}
+    by_size: dict[str, dict[str, dict]] = {}
     rows = []
     for name, xyz in _bench_frames(args):
         times = stage_times(xyz, repeats=args.repeats)
@@ -272,9 +274,13 @@ def cmd_bench(args) -> int:
         ms = median_ms(chain, batch, repeats=max(3, args.repeats // 2))
         times["chain_vmap_fps"] = 1e3 * args.batch / ms
         times.update(_bench_detector(xyz, batch, repeats=args.repeats, methods=args.methods))
-        report[f"{w}x{h}"] = report.get(f"{w}x{h}", {}) | {k: round(v, 3) for k, v in
-                                                           times.items()}
+        by_size.setdefault(f"{w}x{h}", {})[name] = {k: round(v, 3) for k, v in times.items()}
         rows.append({"frame": name, **{k: v for k, v in times.items()}})
+    # Frames of one size are summarised by their median, each kept under "frames": an
+    # earlier version let the last frame of a size overwrite the others.
+    report = {size: {k: round(statistics.median(f[k] for f in frames.values()), 3)
+                     for k in next(iter(frames.values()))} | {"frames": frames}
+              for size, frames in by_size.items()}
     stages = [k for k in rows[0] if k != "frame"]
     print(f"chapter-3 stages, median ms of {args.repeats} warm compiled runs ({when}); "
           f"chain = filter+normals+edges+OES+VFH, chain_vmap_fps = frames/s of "
@@ -393,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("bench", help="time the stages (medians of warm, compiled runs)")
     s.add_argument("frames", nargs="*", help="organised PCD files (default: a synthetic "
                    "512x424 frame and the real mOSD frame in tests/data)")
-    s.add_argument("--json", default=None, help="write {frame size: {stage: ms}} here")
+    s.add_argument("--json", default=None, help="write {frame size: {stage: ms (median over the frames of "
+                   "that size), 'frames': {frame: {stage: ms}}}} here")
     s.add_argument("--repeats", type=int, default=7)
     s.add_argument("--batch", type=int, default=4, help="frames per vmap batch")
     s.add_argument("--render", action="store_true", help="also time whole synthetic presets")
