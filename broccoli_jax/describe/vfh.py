@@ -164,7 +164,8 @@ def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, *,
     # the four bin indices stacked: XLA's CPU backend evaluates a stack of four chains
     # element by element (a select among them), which cost as much as the pair
     # features themselves on the tracker's windows. Each bin still receives its points
-    # in the same order, so the sums are the same bit for bit.
+    # in the same order (the outputs were equal bit for bit on a tracker step's 800
+    # windows, and the PCL and float64-loop tests pass unchanged).
     blocks = [jnp.zeros(rows * bins, jnp.float32).at[seg * bins + _bin(u, bins)].add(inc)
               .reshape(rows, bins)
               for u, bins, inc in ((u1, 45, inc_f), (u2, 45, inc_f), (u3, 45, inc_f),
