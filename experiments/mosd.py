@@ -8,6 +8,7 @@ for labels >= 20), reported beside the synthetic results.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -53,16 +54,18 @@ def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: boo
     from broccoli_jax.segment.overlap import MOSD
 
     config = CNNDetectorConfig(cnn=CNNConfig(width=width), filter_radius=FILTER_RADIUS)
-    path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{minutes:g}min_p200.npz"
+    tc = TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes, patience=200)
+    # Named, as table_4's models are, by every setting that changes the model.
+    digest = common.cache_digest({"config": config.to_dict(), "train": dataclasses.asdict(tc),
+                                  "frames": len(sets["learn"])}, sets["learn"])
+    path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{digest}.npz"
     if path.is_file():
         model = load_cnn(path)
     else:
         data = prepare(sets["learn"], config=config, scheme=MOSD)
         fit, val, _ = split_indices(len(data), seed=common.SPLIT_SEED, test=0.0)
         model, _ = train_cnn(jax.random.key(0), data.take(fit), data.take(val), config=config,
-                             tc=TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes,
-                                            patience=200),
-                             checkpoint_dir=path.with_suffix(".ckpt"), progress=progress,
+                             tc=tc, checkpoint_dir=path.with_suffix(".ckpt"), progress=progress,
                              source="mOSD learn")
         save_cnn(path, model)
     rec = evaluate_frames(sets["test"], model, config=config, scheme=MOSD, batch=2,
