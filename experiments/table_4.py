@@ -44,7 +44,7 @@ def cnn_settings(preset, frames, tr, args, out: Path):
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
-                     instance_balance=args.instance_balance)
+                     instance_balance=args.instance_balance, batch_norm=args.batch_norm)
     digest = common.cache_digest({"config": config.to_dict(), "train": dataclasses.asdict(tc),
                                   "frames": len(frames), "train_frames": [int(i) for i in tr],
                                   "seed": common.SEEDS[preset]}, frames)
@@ -139,7 +139,8 @@ def run(args) -> dict:
              f"{args.width} (thesis: 64), {args.minutes} min of training per preset on this "
              f"CPU (Adam {args.lr:g} x 0.7 every {args.decay_every} epochs, batch "
              f"{args.batch}, {args.crop} px crops, augmented"
-             f"{'' if args.instance_balance == 0 else f', heads balanced (a = {args.instance_balance:g})'}), "
+             f"{'' if args.instance_balance == 0 else f', heads balanced (a = {args.instance_balance:g})'}"
+             f"{', batch-normalised' if args.batch_norm else ''}), "
              f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
              f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
              f"cell: ours (thesis, real data). Ground-truth heads of >= "
@@ -199,6 +200,8 @@ def parser() -> argparse.ArgumentParser:
                     help="epochs between the x 0.7 steps of the learning rate (thesis 200)")
     ap.add_argument("--instance-balance", type=float, default=0.0, metavar="A",
                     help="per-head loss weights (train --instance-balance; 0 = thesis)")
+    ap.add_argument("--batch-norm", action="store_true",
+                    help="train with batch normalisation (train --batch-norm)")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--crop", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=400)

@@ -155,7 +155,7 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     model = tmp_path / "cnn.npz"
     args = ["train", "--method", "cnn", str(labelled_folder), "--out", str(model), "--width",
             "2", "--crop", "64", "--lr", "3e-3", "--decay-every", "5", "--instance-balance",
-            "0.5", "--quiet"]
+            "0.5", "--batch-norm", "--quiet"]
     assert main(args + ["--epochs", "1"]) == 0
     out = capsys.readouterr().out
     assert "3 train, 1 validation, 2 test frames" in out and "for 1 epochs" in out
@@ -169,6 +169,7 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert len(meta["test_frames"]) == 2 and "f1" in meta["test"]
     assert meta["train_config"]["decay_every"] == 5
     assert meta["train_config"]["instance_balance"] == 0.5
+    assert meta["train_config"]["batch_norm"] is True
 
     det_dir = tmp_path / "det"
     # The model file says it is a CNN: no --method needed.

@@ -134,7 +134,7 @@ def cmd_train_cnn(args) -> int:
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch_size,
                      crop=args.crop or None, patience=args.patience, minutes=args.minutes,
-                     instance_balance=args.instance_balance)
+                     instance_balance=args.instance_balance, batch_norm=args.batch_norm)
     frames = _Frames(args.inputs)
     read = list(frames)
     if not read:
@@ -291,6 +291,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="weigh a head of n points (m / max(n, 200))^A in the loss, so "
                    "small heads count as large ones (1 = every head alike; default 0, the "
                    "thesis: class weights only)")
+    g.add_argument("--batch-norm", action="store_true",
+                   help="train with a BatchNorm after each convolution (SegNet's; not in "
+                   "the thesis's VGG16), folded into the weights of the model written")
     g.add_argument("--batch-size", type=int, default=4)
     g.add_argument("--crop", type=int, default=0,
                    help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "

@@ -11,7 +11,14 @@ from broccoli_jax.cnn.infer import (
     probabilities,
     save_cnn,
 )
-from broccoli_jax.cnn.model import CNNConfig, SegNet, cnn_input, max_pool_with_indices, max_unpool
+from broccoli_jax.cnn.model import (
+    CNNConfig,
+    SegNet,
+    cnn_input,
+    fold_batch_norm,
+    max_pool_with_indices,
+    max_unpool,
+)
 from broccoli_jax.cnn.train import (
     CheckpointError,
     TrainConfig,
@@ -24,6 +31,6 @@ from broccoli_jax.cnn.train import (
 
 __all__ = ["augment", "rotate", "translate", "CNNDetectorConfig", "CNNModel", "cnn_detect",
            "instances", "load_cnn", "probabilities", "save_cnn", "CNNConfig", "SegNet",
-           "cnn_input", "max_pool_with_indices", "max_unpool", "CheckpointError",
+           "cnn_input", "fold_batch_norm", "max_pool_with_indices", "max_unpool", "CheckpointError",
            "TrainConfig", "TrainingData", "class_weights", "prepare", "split_indices",
            "train_cnn"]

@@ -11,6 +11,12 @@ gives probabilities. 13 + 8 + 1 = 22 convolutions (the thesis counts 23).
 
 Convolutions are padded ("SAME"), so the grid needs no cropping; its sides are padded
 to a multiple of 16 (four poolings) and the output cropped back.
+
+Batch normalisation (``SegNet(config, batch_norm=True)``, SegNet's own, not in the
+thesis's VGG16) is for training only: a BatchNorm after every 3 x 3 convolution, before
+its ReLU. ``fold_batch_norm`` folds the running statistics into the convolutions'
+weights, giving the plain network's parameters with the same outputs, so a model file
+never holds a normalisation layer and inference costs what it did.
 """
 
 from __future__ import annotations
@@ -22,12 +28,14 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["CNNConfig", "SegNet", "max_pool_with_indices", "max_unpool", "cnn_input",
-           "pad_to_multiple"]
+           "pad_to_multiple", "fold_batch_norm", "BN_EPSILON"]
 
 CLASSES = 2
 # He initialisation: with flax's default (LeCun) every ReLU layer halves the signal's
 # variance, and 20 layers without normalisation barely train.
 _HE = nn.initializers.he_normal()
+BN_EPSILON = 1e-5
+_BN_MOMENTUM = 0.9  # ~40 steps an epoch on a CPU budget: running statistics must keep up
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,25 +131,37 @@ def pad_to_multiple(x, multiple: int):
 
 
 class SegNet(nn.Module):
-    """Encoder-decoder of the module docstring. ``__call__(x)`` maps f32[B, H, W, 6]
-    (H, W multiples of ``2 ** config.levels``) to class logits f32[B, H, W, 2]."""
+    """Encoder-decoder of the module docstring. ``__call__(x, train=False)`` maps
+    f32[B, H, W, 6] (H, W multiples of ``2 ** config.levels``) to class logits
+    f32[B, H, W, 2]. With ``batch_norm``, ``train=True`` normalises by the batch's
+    statistics (apply with ``mutable=["batch_stats"]``), ``train=False`` by the running
+    ones."""
 
     config: CNNConfig
+    batch_norm: bool = False
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, train: bool = False):
         cfg = self.config
+
+        def conv_relu(x, ch, name):
+            x = nn.Conv(ch, (3, 3), kernel_init=_HE, name=name)(x)
+            if self.batch_norm:
+                x = nn.BatchNorm(use_running_average=not train, momentum=_BN_MOMENTUM,
+                                 epsilon=BN_EPSILON, name=f"{name}_bn")(x)
+            return nn.relu(x)
+
         skips, indices = [], []
         for block, n in enumerate(cfg.encoder_convs):
             ch = cfg.channels(block)
             for i in range(n):
-                x = nn.relu(nn.Conv(ch, (3, 3), kernel_init=_HE, name=f"enc{block}_{i}")(x))
+                x = conv_relu(x, ch, f"enc{block}_{i}")
             if block < cfg.levels:
                 skips.append(x)
                 x, idx = max_pool_with_indices(x)
                 indices.append(idx)
         if x.shape[-1] != cfg.channels(cfg.levels - 1):  # only in shallow configurations
-            x = nn.relu(nn.Conv(cfg.channels(cfg.levels - 1), (3, 3), kernel_init=_HE, name="bridge")(x))
+            x = conv_relu(x, cfg.channels(cfg.levels - 1), "bridge")
         for level in reversed(range(cfg.levels)):
             x = max_unpool(x, indices[level])
             x = jnp.concatenate([x, skips[level]], -1)
@@ -150,5 +170,31 @@ class SegNet(nn.Module):
                 # so the indices of that level fit (SegNet's decoder).
                 last = i == cfg.decoder_convs - 1
                 ch = cfg.channels(max(level - 1, 0) if last else level)
-                x = nn.relu(nn.Conv(ch, (3, 3), kernel_init=_HE, name=f"dec{level}_{i}")(x))
+                x = conv_relu(x, ch, f"dec{level}_{i}")
         return nn.Conv(CLASSES, (1, 1), name="classify")(x)
+
+
+def fold_batch_norm(variables) -> dict:
+    """The plain ``SegNet(config)``'s variables ``{"params": ...}`` equal to
+    ``SegNet(config, batch_norm=True)`` in inference mode.
+
+    Each BatchNorm after a convolution ``y = W * x + b`` computes ``s (y - mean) + beta``
+    with ``s = gamma / sqrt(var + eps)``, i.e. the convolution with kernel ``W s`` (per
+    output channel) and bias ``(b - mean) s + beta``.
+
+    Args:
+      variables: ``{"params", "batch_stats"}`` of a batch-normalised SegNet.
+    """
+    params, stats = variables["params"], variables["batch_stats"]
+    out = {}
+    for name, p in params.items():
+        if name.endswith("_bn"):
+            continue
+        bn = params.get(f"{name}_bn")
+        if bn is None:
+            out[name] = p
+            continue
+        st = stats[f"{name}_bn"]
+        s = bn["scale"] * jax.lax.rsqrt(st["var"] + BN_EPSILON)
+        out[name] = {"kernel": p["kernel"] * s, "bias": (p["bias"] - st["mean"]) * s + bn["bias"]}
+    return {"params": out}

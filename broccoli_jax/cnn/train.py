@@ -11,6 +11,11 @@ total weight is unchanged. With ``a = 1`` every head of 200 or more points weigh
 same in the loss whatever its size, so small and mostly hidden heads, which the
 instance metrics count as much as large ones, are not drowned by the large ones.
 
+Batch normalisation (``TrainConfig.batch_norm``, not in the thesis): the network is
+trained with a BatchNorm after each convolution (``SegNet(..., batch_norm=True)``), and
+validated, kept and saved with the running statistics folded into the convolutions
+(``fold_batch_norm``): the model file is the plain network's.
+
 Checkpoints: one msgpack file (``flax.serialization``: arrays and numbers, no code)
 holding the parameters, the Adam state, the best parameters so far, the PRNG key and
 the epoch, plus the run's metadata (configs, data split, history) as JSON inside the
@@ -35,7 +40,7 @@ from flax import serialization
 
 from broccoli_jax.cnn.augment import augment
 from broccoli_jax.cnn.infer import CNNDetectorConfig, CNNModel, logits, surface_input
-from broccoli_jax.cnn.model import SegNet, cnn_input
+from broccoli_jax.cnn.model import SegNet, cnn_input, fold_batch_norm, pad_to_multiple
 from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map
 from broccoli_jax.types import Cloud
@@ -67,6 +72,8 @@ class TrainConfig:
       minutes: stop after this much wall time (the checkpoint keeps the best epoch).
       instance_balance: exponent ``a`` of the per-head weights (module docstring); 0 =
         class weights only, as the thesis.
+      batch_norm: train with batch normalisation, folded away in the model
+        (module docstring); the thesis's VGG16 has none.
     """
 
     epochs: int = 400
@@ -79,6 +86,7 @@ class TrainConfig:
     augment: bool = True
     minutes: float | None = None
     instance_balance: float = 0.0
+    batch_norm: bool = False
 
     def __post_init__(self):
         if self.crop is not None and (self.crop < 16 or self.crop % 16):
@@ -194,10 +202,31 @@ def learning_rate_schedule(tc: TrainConfig, n_train: int):
 
 
 def _loss(params, x, inst, valid, weights, heads, cnn):
-    """Weighted cross-entropy; ``inst`` i32[B, H, W] head ids, ``heads`` f32[B, G + 1]
-    their factors (``head_weights``)."""
+    """Weighted cross-entropy of the plain network; ``inst`` i32[B, H, W] head ids,
+    ``heads`` f32[B, G + 1] their factors (``head_weights``)."""
+    return _weighted_nll(logits(params, x, cnn=cnn), inst, valid, weights, heads)
+
+
+def _bn_loss(params, stats, x, inst, valid, weights, heads, cnn):
+    """``_loss`` of the batch-normalised network in training mode, and its updated
+    running statistics."""
+    h, w = x.shape[1:3]
+    z, new = SegNet(cnn, batch_norm=True).apply(
+        {"params": params["params"], "batch_stats": stats},
+        pad_to_multiple(x, 2 ** cnn.levels), train=True, mutable=["batch_stats"])
+    return _weighted_nll(z[:, :h, :w], inst, valid, weights, heads), new["batch_stats"]
+
+
+def _plain(params, stats):
+    """The plain network's variables: ``params`` as they are, or with the running
+    statistics ``stats`` folded in (batch-normalised training)."""
+    return params if stats is None else fold_batch_norm({"params": params["params"],
+                                                         "batch_stats": stats})
+
+
+def _weighted_nll(z, inst, valid, weights, heads):
     target = (inst > 0).astype(jnp.int32)
-    logp = jax.nn.log_softmax(logits(params, x, cnn=cnn), -1)
+    logp = jax.nn.log_softmax(z, -1)
     nll = -jnp.take_along_axis(logp, target[..., None], -1)[..., 0]
     w = weights[target] * jax.vmap(lambda h, i: h[i])(heads, inst) * valid
     return jnp.sum(w * nll) / jnp.maximum(jnp.sum(w), 1e-6)
@@ -231,11 +260,15 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
     cnn = config.cnn
 
     @jax.jit
-    def train_step(params, opt_state, key, xyz, nrm, inst, weights, heads):
+    def train_step(params, stats, opt_state, key, xyz, nrm, inst, weights, heads):
         x, t, valid = _batch_input(key, xyz, nrm, inst, config=config, tc=tc)
-        loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, heads, cnn)
+        if stats is None:
+            loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, heads, cnn)
+        else:
+            (loss, stats), grads = jax.value_and_grad(_bn_loss, has_aux=True)(
+                params, stats, x, t, valid, weights, heads, cnn)
         updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
+        return optax.apply_updates(params, updates), stats, opt_state, loss
 
     @jax.jit
     def eval_step(params, xyz, nrm, inst, weights, heads):
@@ -285,22 +318,30 @@ def _identity(meta: dict, keys) -> dict:
     """What makes two runs the same run: every entry of the run's metadata, except the
     budget (epochs, minutes), which a resumed run may extend."""
     out = {k: meta.get(k) for k in keys}
-    out["train_config"] = {k: v for k, v in (out["train_config"] or {}).items()
-                           if k not in ("epochs", "minutes")}
+    # Settings added since a checkpoint was written read as their defaults.
+    tcd = {**dataclasses.asdict(TrainConfig()), **(out["train_config"] or {})}
+    out["train_config"] = {k: v for k, v in tcd.items() if k not in ("epochs", "minutes")}
     return out
 
 
 def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
+    def unusable(e):
+        return CheckpointError(f"{path}: cannot resume from it ({type(e).__name__}: {e}); "
+                               f"delete it or choose another checkpoint folder")
+
     try:
         raw = serialization.msgpack_restore(path.read_bytes())
         meta = json.loads(bytes(np.asarray(raw.pop("meta_json"))).decode())
-        state = serialization.from_state_dict(template, raw)
-    except Exception as e:  # msgpack, shape or key mismatches all mean "not resumable"
-        raise CheckpointError(f"{path}: cannot resume from it ({type(e).__name__}: {e}); "
-                              f"delete it or choose another checkpoint folder") from None
+    except Exception as e:  # msgpack or JSON errors mean "not resumable"
+        raise unusable(e) from None
+    # Settings first: another run's state may not even fit this run's template.
     if _identity(meta, run) != _identity(run, run):
         raise CheckpointError(f"{path}: from a run with other settings or frames; delete it "
                               f"or choose another checkpoint folder")
+    try:
+        state = serialization.from_state_dict(template, raw)
+    except Exception as e:  # shape or key mismatches
+        raise unusable(e) from None
     return state, meta
 
 
@@ -326,10 +367,16 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     optimizer = optax.adam(learning_rate_schedule(tc, len(train)))
     run = _run_meta(key, config, tc, train, val, weights, source)
     key, k_init = jax.random.split(key)
-    params = SegNet(config.cnn).init(k_init, jnp.zeros((1, 16, 16, 6)))
-    state = {"params": params, "opt_state": optimizer.init(params), "best_params": params,
+    init = SegNet(config.cnn, batch_norm=tc.batch_norm).init(k_init, jnp.zeros((1, 16, 16, 6)))
+    params = {"params": init["params"]}
+    stats = init.get("batch_stats") if tc.batch_norm else None
+    # "params" are what Adam trains; "best_params" are the plain network's (BN folded).
+    state = {"params": params, "opt_state": optimizer.init(params),
+             "best_params": _plain(params, stats),
              "key": jax.random.key_data(key), "epoch": 0, "best_val": np.inf, "bad_epochs": 0,
              "seconds": 0.0}
+    if stats is not None:
+        state["batch_stats"] = stats
     history: dict = {"loss": [], "val_loss": [], "val_iou": []}
     ckpt = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT
     if ckpt is not None and ckpt.exists():
@@ -356,21 +403,24 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
         key, k_perm, k_steps = jax.random.split(key, 3)
         order = np.asarray(jax.random.permutation(k_perm, len(train)))
         params, opt_state, losses = state["params"], state["opt_state"], []
+        stats = state.get("batch_stats")
         for s, i in enumerate(range(0, len(order), tc.batch_size)):
             idx = np.sort(order[i:i + tc.batch_size])
-            params, opt_state, loss = train_step(params, opt_state,
-                                                 jax.random.fold_in(k_steps, s),
-                                                 train.xyz[idx], train.normals[idx],
-                                                 train.instance[idx], w, heads_train[idx])
+            params, stats, opt_state, loss = train_step(
+                params, stats, opt_state, jax.random.fold_in(k_steps, s), train.xyz[idx],
+                train.normals[idx], train.instance[idx], w, heads_train[idx])
             losses.append(float(loss))
-        val_loss, val_iou = _evaluate(eval_step, params, val, w, heads_val, tc.batch_size)
+        plain = _plain(params, stats)
+        val_loss, val_iou = _evaluate(eval_step, plain, val, w, heads_val, tc.batch_size)
         better = val_loss < float(state["best_val"])
         state = {"params": params, "opt_state": opt_state,
-                 "best_params": params if better else state["best_params"],
+                 "best_params": plain if better else state["best_params"],
                  "key": jax.random.key_data(key), "epoch": int(state["epoch"]) + 1,
                  "best_val": val_loss if better else float(state["best_val"]),
                  "bad_epochs": 0 if better else int(state["bad_epochs"]) + 1,
                  "seconds": time.perf_counter() - t0}
+        if stats is not None:
+            state["batch_stats"] = stats
         history["loss"].append(float(np.mean(losses)))
         history["val_loss"].append(val_loss)
         history["val_iou"].append(val_iou)

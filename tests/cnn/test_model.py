@@ -15,6 +15,7 @@ from broccoli_jax.cnn.model import (
     CNNConfig,
     SegNet,
     cnn_input,
+    fold_batch_norm,
     max_pool_with_indices,
     max_unpool,
     pad_to_multiple,
@@ -91,3 +92,31 @@ def test_config_round_trip_and_validation():
     assert cfg.levels == 2
     with pytest.raises(ValueError, match="width"):
         CNNConfig(width=0)
+
+
+def test_folded_batch_norm_equals_the_normalised_network():
+    # Three levels with a bridge (encoder ends at 8 channels, the decoder starts at 4).
+    cfg = CNNConfig(width=2, encoder_convs=(1, 2, 1), decoder_convs=2)
+    bn = SegNet(cfg, batch_norm=True)
+    x = jax.random.normal(jax.random.key(1), (2, 16, 20, 6))
+    var = bn.init(jax.random.key(0), x)
+    # Running statistics from a few training-mode passes, and scales and offsets far
+    # from their initial 1 and 0, so every term of the fold matters.
+    for i in range(3):
+        _, upd = bn.apply(var, x * (1 + i), train=True, mutable=["batch_stats"])
+        var = {"params": var["params"], "batch_stats": upd["batch_stats"]}
+    leaves, tree = jax.tree.flatten(var["params"])
+    keys = jax.random.split(jax.random.key(2), len(leaves))
+    var = {"params": jax.tree.unflatten(tree, [a + 0.3 * jax.random.normal(k, a.shape)
+                                               for a, k in zip(leaves, keys, strict=True)]),
+           "batch_stats": var["batch_stats"]}
+    want = bn.apply(var, x)
+    folded = fold_batch_norm(var)
+    plain = SegNet(cfg)
+    shapes = jax.tree.map(lambda a: a.shape, plain.init(jax.random.key(0), x))
+    assert jax.tree.map(lambda a: a.shape, folded) == shapes
+    got = plain.apply(folded, x)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-4, atol=2e-4)
+    # Training mode normalises by the batch instead: a different function.
+    train_out, _ = bn.apply(var, x, train=True, mutable=["batch_stats"])
+    assert not np.allclose(np.asarray(train_out), np.asarray(want), atol=1e-3)

@@ -74,8 +74,9 @@ def test_early_stopping_when_validation_stops_improving(data):
     assert rec["epochs_run"] == 3  # the first epoch sets the best; two more without gain
 
 
-def test_resumed_run_equals_an_uninterrupted_one(data, tmp_path):
-    tc = dict(learning_rate=3e-3, batch_size=3, patience=50)
+@pytest.mark.parametrize("batch_norm", [False, True])
+def test_resumed_run_equals_an_uninterrupted_one(data, tmp_path, batch_norm):
+    tc = dict(learning_rate=3e-3, batch_size=3, patience=50, batch_norm=batch_norm)
     full, _ = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=4, **tc))
     train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=2, **tc), checkpoint_dir=tmp_path)
     resumed, rec = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=4, **tc),
@@ -209,3 +210,43 @@ def test_instance_balance_changes_training_and_is_recorded(data):
     assert b.meta["train_config"]["instance_balance"] == 1.0
     with pytest.raises(ValueError, match="instance_balance"):
         TrainConfig(instance_balance=-1.0)
+
+
+def test_batch_norm_trains_and_its_model_is_the_plain_network(data):
+    tc = dict(epochs=6, learning_rate=3e-3, batch_size=3, patience=50)
+    model, rec = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(batch_norm=True, **tc))
+    plain, _ = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(**tc))
+    h = rec["history"]
+    assert np.mean(h["loss"][-2:]) < 0.9 * h["loss"][0]
+    # The model holds the plain network's parameters (BatchNorm folded away) ...
+    shapes = jax.tree.map(lambda a: a.shape, plain.params)
+    assert jax.tree.map(lambda a: a.shape, model.params) == shapes
+    assert model.meta["train_config"]["batch_norm"] is True
+    # ... and they are not the plain run's.
+    assert not _params_equal(model.params, plain.params)
+    # The recorded validation loss is the folded model's own.
+    best = rec["best_epoch"]
+    w = class_weights(data[0])
+    heads = T.head_weights(data[1], power=0.0)
+    _, eval_step = T._make_steps(TINY, TrainConfig(**tc), None)
+    val_loss, _ = T._evaluate(eval_step, model.params, data[1], w, heads, 3)
+    np.testing.assert_allclose(val_loss, h["val_loss"][best - 1], rtol=1e-4)
+
+
+def test_a_checkpoint_from_before_a_setting_existed_still_resumes(data, tmp_path):
+    tc = dict(learning_rate=3e-3, batch_size=3, patience=50)
+    train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=1, **tc), checkpoint_dir=tmp_path)
+    ck = tmp_path / T.CHECKPOINT
+    raw = serialization.msgpack_restore(ck.read_bytes())
+    import json
+
+    meta = json.loads(bytes(np.asarray(raw["meta_json"])).decode())
+    del meta["train_config"]["batch_norm"]  # as written before batch_norm was added
+    raw["meta_json"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    ck.write_bytes(serialization.msgpack_serialize(raw))
+    _, rec = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=2, **tc),
+                       checkpoint_dir=tmp_path)
+    assert rec["epochs_run"] == 2
+    with pytest.raises(CheckpointError, match="other settings"):
+        train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=3, batch_norm=True, **tc),
+                  checkpoint_dir=tmp_path)
