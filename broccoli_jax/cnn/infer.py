@@ -26,7 +26,7 @@ import numpy as np
 from flax import struct, traverse_util
 
 from broccoli_jax.classify.svm import ModelError, read_model_file, write_model_file
-from broccoli_jax.cnn.model import CNNConfig, SegNet, cnn_input, pad_to_multiple
+from broccoli_jax.cnn.model import CNNConfig, SegNet, apply_padded, cnn_input
 from broccoli_jax.describe.vfh import vfh
 from broccoli_jax.detect.pipeline import Detections, _xyz, filtered_surface, vfh_features
 from broccoli_jax.detect.size import segment_sizes
@@ -121,9 +121,7 @@ def logits(params, x, *, cnn: CNNConfig):
     """Class logits f32[..., H, W, 2] of inputs ``x`` f32[..., H, W, 6] (any H, W: padded
     to a multiple of 16 and cropped back)."""
     batched = x.ndim == 4
-    x = x if batched else x[None]
-    h, w = x.shape[1:3]
-    out = SegNet(cnn).apply(params, pad_to_multiple(x, 2 ** cnn.levels))[:, :h, :w]
+    out = apply_padded(SegNet(cnn), params, x if batched else x[None])
     return out if batched else out[0]
 
 

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["CNNConfig", "SegNet", "max_pool_with_indices", "max_unpool", "cnn_input",
-           "pad_to_multiple", "fold_batch_norm", "BN_EPSILON"]
+           "pad_to_multiple", "apply_padded", "fold_batch_norm", "BN_EPSILON"]
 
 CLASSES = 2
 # He initialisation: with flax's default (LeCun) every ReLU layer halves the signal's
@@ -128,6 +128,18 @@ def pad_to_multiple(x, multiple: int):
     ph, pw = -h % multiple, -w % multiple
     pad = [(0, 0)] * (x.ndim - 3) + [(0, ph), (0, pw), (0, 0)]
     return jnp.pad(x, pad)
+
+
+def apply_padded(module: SegNet, variables, x, **kwargs):
+    """``module.apply(variables, x, **kwargs)`` on ``x`` f32[B, H, W, 6] of any H, W:
+    zero-padded to a multiple of ``2 ** levels``, the logits cropped back to
+    f32[B, H, W, 2]. With ``mutable=...`` among ``kwargs``: (logits, updated
+    collections), as flax returns them."""
+    h, w = x.shape[1:3]
+    out = module.apply(variables, pad_to_multiple(x, 2 ** module.config.levels), **kwargs)
+    if "mutable" in kwargs:
+        return out[0][:, :h, :w], out[1]
+    return out[:, :h, :w]
 
 
 class SegNet(nn.Module):

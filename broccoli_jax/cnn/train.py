@@ -40,7 +40,7 @@ from flax import serialization
 
 from broccoli_jax.cnn.augment import augment
 from broccoli_jax.cnn.infer import CNNDetectorConfig, CNNModel, logits, surface_input
-from broccoli_jax.cnn.model import SegNet, cnn_input, fold_batch_norm, pad_to_multiple
+from broccoli_jax.cnn.model import SegNet, apply_padded, cnn_input, fold_batch_norm
 from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map
 from broccoli_jax.types import Cloud
@@ -210,11 +210,10 @@ def _loss(params, x, inst, valid, weights, heads, cnn):
 def _bn_loss(params, stats, x, inst, valid, weights, heads, cnn):
     """``_loss`` of the batch-normalised network in training mode, and its updated
     running statistics."""
-    h, w = x.shape[1:3]
-    z, new = SegNet(cnn, batch_norm=True).apply(
-        {"params": params["params"], "batch_stats": stats},
-        pad_to_multiple(x, 2 ** cnn.levels), train=True, mutable=["batch_stats"])
-    return _weighted_nll(z[:, :h, :w], inst, valid, weights, heads), new["batch_stats"]
+    z, new = apply_padded(SegNet(cnn, batch_norm=True),
+                          {"params": params["params"], "batch_stats": stats}, x, train=True,
+                          mutable=["batch_stats"])
+    return _weighted_nll(z, inst, valid, weights, heads), new["batch_stats"]
 
 
 def _plain(params, stats):
@@ -369,7 +368,7 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     key, k_init = jax.random.split(key)
     init = SegNet(config.cnn, batch_norm=tc.batch_norm).init(k_init, jnp.zeros((1, 16, 16, 6)))
     params = {"params": init["params"]}
-    stats = init.get("batch_stats") if tc.batch_norm else None
+    stats = init.get("batch_stats")  # None without batch_norm
     # "params" are what Adam trains; "best_params" are the plain network's (BN folded).
     state = {"params": params, "opt_state": optimizer.init(params),
              "best_params": _plain(params, stats),
