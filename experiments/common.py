@@ -48,6 +48,17 @@ def cache_digest(fields: dict, frames) -> str:
     return hashlib.sha1(key.encode()).hexdigest()[:12]
 
 
+def cnn_cache_digest(config, tc, data, **fields) -> str:
+    """``cache_digest`` of a CNN trained with detector ``config`` and TrainConfig ``tc``
+    on frames ``data``, with ``fields`` besides. ``tta`` is how a model is run, not how
+    it is trained: it does not name the cache (models cached before it existed are still
+    found)."""
+    import dataclasses
+
+    trained = {k: v for k, v in config.to_dict().items() if k != "tta"}
+    return cache_digest({"config": trained, "train": dataclasses.asdict(tc), **fields}, data)
+
+
 def _prefilter(frames, radius):
     """The sphere filter applied before the compiled segmentation (eagerly: the radius
     is an operand there, not a constant baked into the program), so one compiled

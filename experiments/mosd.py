@@ -8,7 +8,6 @@ for labels >= 20), reported beside the synthetic results.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -56,8 +55,7 @@ def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: boo
     config = CNNDetectorConfig(cnn=CNNConfig(width=width), filter_radius=FILTER_RADIUS)
     tc = TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes, patience=200)
     # Named, as table_4's models are, by every setting that changes the model.
-    digest = common.cache_digest({"config": config.to_dict(), "train": dataclasses.asdict(tc),
-                                  "frames": len(sets["learn"])}, sets["learn"])
+    digest = common.cnn_cache_digest(config, tc, sets["learn"], frames=len(sets["learn"]))
     path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{digest}.npz"
     if path.is_file():
         model = load_cnn(path)

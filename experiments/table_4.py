@@ -17,7 +17,6 @@ only evaluates, an interrupted training resumes, and other settings train anew;
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -45,9 +44,8 @@ def cnn_settings(preset, frames, tr, args, out: Path):
                      batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
                      instance_balance=args.instance_balance, batch_norm=args.batch_norm)
-    digest = common.cache_digest({"config": config.to_dict(), "train": dataclasses.asdict(tc),
-                                  "frames": len(frames), "train_frames": [int(i) for i in tr],
-                                  "seed": common.SEEDS[preset]}, frames)
+    digest = common.cnn_cache_digest(config, tc, frames, frames=len(frames),
+                                     train_frames=[int(i) for i in tr], seed=common.SEEDS[preset])
     return config, tc, out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}_{digest}.npz"
 
 
@@ -73,7 +71,7 @@ def _cnn(preset, frames, tr, args, out: Path):
     return model
 
 
-def probability_figure(model, cloud, path: Path) -> None:
+def probability_figure(model, cloud, path: Path, *, config=None) -> None:
     """Fig. 4.8: the CNN's broccoli probability on one frame, with its uncertain band."""
     import matplotlib
 
@@ -83,7 +81,7 @@ def probability_figure(model, cloud, path: Path) -> None:
     from broccoli_jax.cnn.infer import probabilities
     from broccoli_jax.plot import show_probability
 
-    prob = np.asarray(probabilities(model, cloud.xyz))
+    prob = np.asarray(probabilities(model, cloud.xyz, config=config))
     fig, ax = plt.subplots(figsize=(7, 5.5))
     show_probability(prob, truth=np.asarray(cloud.label) > 0, ax=ax)
     ax.set_title("CNN (trained on spain), a spain test frame (Fig. 4.8)\nwhite: p = 0.5 "
@@ -117,7 +115,7 @@ def run(args) -> dict:
         for test in SETS:
             frames = [data[test][i] for i in splits[test][1]]
             for method, model, config in (
-                    ("cnn", models[train], models[train].config),
+                    ("cnn", models[train], models[train].config.replace(tta=args.tta)),
                     ("oes", oes[train], detector_config_for(test, method="oes"))):
                 rec = evaluate_frames(frames, model, config=config, batch=4,
                                       min_gt_points=common.MIN_GT_POINTS)
@@ -133,6 +131,8 @@ def run(args) -> dict:
                     curves[f"{method.upper()} spain v spain"] = rec
                 common.log(f"{method} train {train} test {test}: mAP {np.mean(aps):.3f} "
                            f"IoU {cells[(method, test, train)]['iou']:.3f} F1 {f1:.3f}")
+    tta = (" The CNN is tested with test-time augmentation (`--tta`): its probabilities are "
+           "the mean of those of each frame and of the frame turned 180 degrees.") if args.tta else ""
     text = common.header("Tables 4.1 and 4.2: the CNN beside OES (synthetic fields)")
     text += (f"\n{args.frames} frames per preset (seeds {common.SEEDS}), the chapter-3 75/25 "
              f"split; every model tested on the 25 % of each preset. CNN: width "
@@ -144,7 +144,7 @@ def run(args) -> dict:
              f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
              f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
              f"cell: ours (thesis, real data). Ground-truth heads of >= "
-             f"{common.MIN_GT_POINTS} points.\n")
+             f"{common.MIN_GT_POINTS} points.{tta}\n")
     for name, key, ref, order in (
             ("Table 4.1: instance mAP@[.5:.95]", "map", thesis.TABLE_4_1, ("oes", "cnn")),
             ("Table 4.2: semantic IoU of the broccoli class", "iou", thesis.TABLE_4_2,
@@ -175,7 +175,7 @@ def run(args) -> dict:
     fig.savefig(out / "fig_4_5.png", dpi=100)
     plt.close(fig)
     probability_figure(models["spain"], data["spain"][int(splits["spain"][1][0])],
-                       out / "fig_4_8.png")
+                       out / "fig_4_8.png", config=models["spain"].config.replace(tta=args.tta))
     histories = {p: models[p].meta["history"] for p in SETS}
     if histories:
         fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -202,6 +202,9 @@ def parser() -> argparse.ArgumentParser:
                     help="per-head loss weights (train --instance-balance; 0 = thesis)")
     ap.add_argument("--batch-norm", action="store_true",
                     help="train with batch normalisation (train --batch-norm)")
+    ap.add_argument("--tta", action="store_true",
+                    help="test the CNN with test-time augmentation (its probabilities averaged "
+                    "with the frame turned 180 degrees); the same trained models")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--crop", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=400)

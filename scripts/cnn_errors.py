@@ -15,6 +15,8 @@ components of the mask after a binary closing of R pixels (only to decide
 connectivity; the detections keep the mask's own pixels), scored the same way. R = 0
 is the detector as it ships. ``--threshold T ...``: score the probability map
 thresholded at each T (and detections scored >= T) instead of the model's 0.5.
+``--tta``: the network's probabilities averaged
+with those of the frame turned 180 degrees (``CNNDetectorConfig.tta``).
 ``--oracle``: the frames' own broccoli points (probability 1 on every head point, 0
 elsewhere) in place of the network's, through the same
 instance step: the F1 a network with every pixel right would get, i.e. what the
@@ -110,6 +112,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threshold", type=float, nargs="+", default=None,
                     help="probability thresholds to score (pixel and detection score alike; "
                          "default: the model's, 0.5)")
+    ap.add_argument("--tta", action="store_true",
+                    help="the probabilities averaged with those of the frames turned 180 degrees")
     ap.add_argument("--oracle", action="store_true",
                     help="score the ground-truth broccoli mask instead of the network's")
     args = ap.parse_args(argv)
@@ -129,7 +133,8 @@ def main(argv=None) -> int:
             head = (np.asarray(instance_map(cloud.label)[0]) > 0) & np.asarray(cloud.valid)
             probs.append(head.astype(np.float32))
         else:
-            probs.append(np.asarray(probabilities(model, cloud.xyz)))
+            probs.append(np.asarray(probabilities(model, cloud.xyz,
+                                                  config=model.config.replace(tta=args.tta))))
         labels.append(np.asarray(cloud.label))
     cfg = model.config
     print(f"{len(names)} frames, {'the ground-truth mask' if args.oracle else args.model}")

@@ -180,8 +180,11 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert len(labels) == 6 and (det_dir / "detections.jsonl").is_file()
     assert np.load(labels[0], allow_pickle=False).shape == (424, 512)
     assert main(["evaluate", str(labelled_folder), "--method", "cnn", "--model", str(model),
-                 "--quiet"]) == 0
-    assert "mIoU" in capsys.readouterr().out
+                 "--tta", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "mIoU" in out and "(cnn + tta)" in out
+    assert main(["evaluate", str(labelled_folder), "--method", "oes", "--tta"]) == 2
+    assert "--tta is for --method cnn, not oes" in capsys.readouterr().err
     # A CNN file given to the feature-based detector, and the CNN without a model, say why.
     assert main(["detect", str(labelled_folder), "--method", "oes", "--model", str(model),
                  "--out", str(tmp_path / "o")]) == 2

@@ -72,13 +72,14 @@ def test_table_4_small(tmp_path):
     import table_4
 
     res = table_4.main(["--frames", "8", "--minutes", "0.05", "--width", "2", "--crop", "64",
-                        "--out", str(tmp_path), "--quiet"])
+                        "--tta", "--out", str(tmp_path), "--quiet"])
     assert res == 0
     cells = json.loads((tmp_path / "table_4.json").read_text())
     assert len(cells) == 18 and all(0 <= v["map"] <= 1 and 0 <= v["iou"] <= 1
                                     for v in cells.values())
     md = (tmp_path / "table_4.md").read_text()
     assert "(94.8)" in md and "(95.1)" in md  # the thesis's CNN mAP and mIoU beside ours
+    assert "test-time augmentation" in md
     for fig in ("fig_4_5.png", "fig_4_8.png", "fig_4_learning.png"):
         assert (tmp_path / fig).stat().st_size > 10_000, fig
     assert len(list((tmp_path / "cache").glob("cnn_*.npz"))) == 3
@@ -98,8 +99,10 @@ def test_table_4_cache_names_every_setting(tmp_path):
 
     base = path()
     assert base == path() and base.parent == tmp_path / "cache"
+    assert path("--tta") == base  # how a model is tested does not retrain it
     others = [path("--minutes", "5"), path("--lr", "1e-4"), path("--crop", "128"),
-              path("--instance-balance", "1"), path("--width", "4"), path(tr=(0, 1, 3)),
+              path("--instance-balance", "1"), path("--batch-norm"), path("--width", "4"),
+              path(tr=(0, 1, 3)),
               path(frames=[types.SimpleNamespace(xyz=np.zeros((2, 2, 3), np.float32))] * 4)]
     assert len({base, *others}) == len(others) + 1
 

@@ -29,7 +29,16 @@ def _overrides(config, args):
         changes["filter_radius"] = None if args.filter_radius <= 0 else args.filter_radius
     if getattr(args, "threshold", None) is not None:
         changes["score_threshold"] = args.threshold
+    if getattr(args, "tta", False):
+        if config.method != "cnn":
+            raise ValueError(f"--tta is for --method cnn, not {config.method}")
+        changes["tta"] = True
     return config.replace(**changes) if changes else config
+
+
+def _method_name(config) -> str:
+    """The method, and the test-time augmentation when on: what a run's header names."""
+    return config.method + (" + tta" if getattr(config, "tta", False) else "")
 
 
 def _model_format(path) -> str | None:
@@ -201,7 +210,7 @@ def cmd_detect(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     frames = _Frames(args.input)
     lines, n_det, t_det = [], 0, []
-    for path, cloud in tqdm(frames, total=len(frames.paths), desc=f"detect ({config.method})",
+    for path, cloud in tqdm(frames, total=len(frames.paths), desc=f"detect ({_method_name(config)})",
                             unit="frame", disable=args.quiet):
         t0 = time.perf_counter()
         det = jax.device_get(run_detector(cloud, model, config))
@@ -216,7 +225,7 @@ def cmd_detect(args) -> int:
         f.write(text)
     warm = f", {1e3 * float(np.median(t_det[1:])):.0f} ms per frame after the first" \
         if len(t_det) > 1 else ""
-    print(f"{n_det} detections in {frames.summary()} ({source}, {config.method}{warm})")
+    print(f"{n_det} detections in {frames.summary()} ({source}, {_method_name(config)}{warm})")
     print(f"wrote {out / 'detections.jsonl'} and one <frame>.labels.npy per frame")
     return 0
 
@@ -231,7 +240,7 @@ def cmd_evaluate(args) -> int:
                           batch=args.batch, min_gt_points=args.min_gt_points,
                           progress=not args.quiet, total=len(frames.paths))
     s = summary(rec, score_threshold=config.score_threshold)
-    print(f"{source} ({config.method}) on {frames.summary()}; {s['n_gt']} ground-truth "
+    print(f"{source} ({_method_name(config)}) on {frames.summary()}; {s['n_gt']} ground-truth "
           f"instances of >= {args.min_gt_points} points")
     print(_table([{"P": s["precision"], "R": s["recall"], "F1": s["f1"], "AP@0.5": s["ap50"],
                    "mAP@[.5:.95]": s["map"], "mIoU": s["miou"],
@@ -256,6 +265,9 @@ def _common(s, *, model: bool):
                        help="model file from `train` (default: the shipped model)")
         s.add_argument("--threshold", type=float, default=None,
                        help="score threshold for a detection (default: the model's, 0.5)")
+        s.add_argument("--tta", action="store_true",
+                       help="--method cnn: average the probabilities of each frame and of it "
+                       "turned 180 degrees (2x the network's time; not in the thesis)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

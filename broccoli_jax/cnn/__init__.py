@@ -10,6 +10,7 @@ from broccoli_jax.cnn.infer import (
     load_cnn,
     probabilities,
     save_cnn,
+    turn_180,
 )
 from broccoli_jax.cnn.model import (
     CNNConfig,
@@ -33,4 +34,4 @@ __all__ = ["augment", "rotate", "translate", "CNNDetectorConfig", "CNNModel", "c
            "instances", "load_cnn", "probabilities", "save_cnn", "CNNConfig", "SegNet",
            "cnn_input", "fold_batch_norm", "max_pool_with_indices", "max_unpool", "CheckpointError",
            "TrainConfig", "TrainingData", "class_weights", "prepare", "split_indices",
-           "train_cnn"]
+           "train_cnn", "turn_180"]

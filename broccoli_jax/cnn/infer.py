@@ -6,6 +6,12 @@ normalisation; subtracting ``log w_c`` from the logits (the prior-shift correcti
 gives back ``p(c | x)``, and the thesis's 0.5 threshold means what it says. Without the
 correction, 0.5 on a network trained with broccoli weighted 10x would mean ~0.09.
 
+Test-time augmentation (``tta``, not in the thesis; off by default): the probability is
+the mean of the network's on the frame and on the frame turned 180 degrees about the
+grid's centre (``turn_180``: the grid reversed along both axes, x and y of the points and
+normals negated, as the training's rotation augmentation turns them), turned back. It
+doubles the network's cost.
+
 Instances: broccoli probability >= 0.5, connected components on the grid
 (4-connected, the label-propagation engine), components under 200 points dropped;
 a component's score is its mean probability. Each instance also gets the size
@@ -33,7 +39,7 @@ from broccoli_jax.detect.size import segment_sizes
 from broccoli_jax.segment.propagate import label_components
 from broccoli_jax.segment.table import segment_table
 
-__all__ = ["CNNDetectorConfig", "CNNModel", "probabilities", "cnn_detect", "instances",
+__all__ = ["CNNDetectorConfig", "CNNModel", "probabilities", "cnn_detect", "instances", "turn_180",
            "save_cnn", "load_cnn", "CNN_FORMAT", "CNN_VERSION"]
 
 CNN_FORMAT = "broccoli-jax/cnn"
@@ -54,6 +60,8 @@ class CNNDetectorConfig:
       min_points: smaller components are dropped (200).
       capacity: instance rows K in Detections.
       score_threshold: mean probability at or above which an instance is a detection.
+      tta: average the probabilities of the frame and of it turned 180 degrees (module
+        docstring; not in the thesis).
       hull_directions, viewpoint: as the feature-based detector's.
     """
 
@@ -66,6 +74,7 @@ class CNNDetectorConfig:
     min_points: int = 200
     capacity: int = 96
     score_threshold: float = 0.5
+    tta: bool = False
     hull_directions: int = 64
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -125,11 +134,28 @@ def logits(params, x, *, cnn: CNNConfig):
     return out if batched else out[0]
 
 
+_TURN_SIGN = (-1.0, -1.0, 1.0, -1.0, -1.0, 1.0)
+
+
+def turn_180(x):
+    """Network inputs f32[..., H, W, 6] (or any [..., H, W, C] with ``C == 6``) turned 180
+    degrees about the grid's centre: pixel (i, j) moves to (H-1-i, W-1-j), and x, y of
+    the points and normals change sign (the camera turned about its optical axis;
+    ``augment.rotate`` by pi about ((H-1)/2, (W-1)/2)). Its own inverse."""
+    return jnp.flip(x, (-3, -2)) * jnp.asarray(_TURN_SIGN, x.dtype)
+
+
 def broccoli_probability(model: CNNModel, x, *, config: CNNDetectorConfig):
     """p(broccoli) f32[..., H, W] of inputs ``x`` f32[..., H, W, 6], corrected for the
-    training class weights (module docstring)."""
-    z = logits(model.params, x, cnn=config.cnn) - jnp.asarray(model.log_prior, jnp.float32)
-    return jax.nn.softmax(z, -1)[..., 1]
+    training class weights (module docstring); with ``config.tta`` the mean with the
+    turned frame's."""
+    def prob(x):
+        z = logits(model.params, x, cnn=config.cnn) - jnp.asarray(model.log_prior, jnp.float32)
+        return jax.nn.softmax(z, -1)[..., 1]
+
+    if not config.tta:
+        return prob(x)
+    return 0.5 * (prob(x) + jnp.flip(prob(turn_180(x)), (-2, -1)))
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

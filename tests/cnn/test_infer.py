@@ -11,15 +11,19 @@ import numpy as np
 import pytest
 
 from broccoli_jax.classify import ModelError
+from broccoli_jax.cnn.augment import rotate
 from broccoli_jax.cnn.infer import (
     CNNDetectorConfig,
     CNNModel,
+    broccoli_probability,
     cnn_detect,
     instances,
     load_cnn,
     save_cnn,
+    surface_input,
+    turn_180,
 )
-from broccoli_jax.cnn.model import CNNConfig, SegNet
+from broccoli_jax.cnn.model import CNNConfig, SegNet, cnn_input
 
 from .conftest import TINY
 
@@ -55,6 +59,9 @@ def test_model_file_round_trip(tmp_path):
     path = save_cnn(tmp_path / "m.npz", model)
     back = load_cnn(path)
     assert back.meta == model.meta and back.config == TINY
+    # A model file written before test-time augmentation existed reads it as off.
+    old = {k: v for k, v in TINY.replace(tta=True).to_dict().items() if k != "tta"}
+    assert CNNDetectorConfig.from_dict(old) == TINY
     for a, b in zip(jax.tree.leaves(model.params), jax.tree.leaves(back.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -105,3 +112,28 @@ def test_probabilities_undo_the_training_class_weights(tiny_frames):
     odds1 = p1[fin] / (1 - p1[fin])
     np.testing.assert_allclose(odds1, odds0 / 16.0, rtol=1e-3)
     assert np.all(p1[~fin] == 0)
+
+
+def test_turn_180_is_the_augmentations_turn_by_pi_and_its_own_inverse(tiny_frames):
+    cloud = tiny_frames[0]
+    xyz, nrm, x = surface_input(jnp.asarray(cloud.xyz), config=TINY)
+    h, w = x.shape[:2]
+    rx, rn, _ = rotate(xyz, nrm, jnp.asarray(cloud.label), jnp.float32(np.pi),
+                       center=((h - 1) / 2, (w - 1) / 2))
+    np.testing.assert_allclose(np.asarray(turn_180(x)), np.asarray(cnn_input(rx, rn)), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(turn_180(turn_180(x))), np.asarray(x))
+
+
+def test_tta_probability_turns_with_the_frame(tiny_frames):
+    """With ``tta`` the probability of the turned frame is the turned probability (the
+    mean of both views is symmetric); the plain network's is not, so the check can fail."""
+    model = _model(seed=3)
+    x = surface_input(jnp.asarray(tiny_frames[1].xyz), config=TINY)[2]
+
+    def gap(config):
+        p = np.asarray(broccoli_probability(model, x, config=config))
+        q = np.asarray(broccoli_probability(model, turn_180(x), config=config))
+        return np.abs(q - p[::-1, ::-1]).max()
+
+    assert gap(TINY.replace(tta=True)) < 1e-5
+    assert gap(TINY) > 1e-3
