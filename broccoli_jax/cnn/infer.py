@@ -138,10 +138,10 @@ _TURN_SIGN = (-1.0, -1.0, 1.0, -1.0, -1.0, 1.0)
 
 
 def turn_180(x):
-    """Network inputs f32[..., H, W, 6] (or any [..., H, W, C] with ``C == 6``) turned 180
-    degrees about the grid's centre: pixel (i, j) moves to (H-1-i, W-1-j), and x, y of
-    the points and normals change sign (the camera turned about its optical axis;
-    ``augment.rotate`` by pi about ((H-1)/2, (W-1)/2)). Its own inverse."""
+    """Network inputs f32[..., H, W, 6] turned 180 degrees about the grid's centre:
+    pixel (i, j) moves to (H-1-i, W-1-j), and x, y of the points and normals change sign
+    (the camera turned about its optical axis; ``augment.rotate`` by pi about
+    ((H-1)/2, (W-1)/2)). Its own inverse."""
     return jnp.flip(x, (-3, -2)) * jnp.asarray(_TURN_SIGN, x.dtype)
 
 
