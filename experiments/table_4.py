@@ -110,12 +110,14 @@ def run(args) -> dict:
                                  "oes", out, cache=not args.no_cache, progress=not args.quiet)
     C, gamma = common.hyperparameters("oes")
     oes = {p: common.fit(sets[p], C=C, gamma=gamma) for p in SETS}
+    # How each CNN is run: its own config, with --tta if asked.
+    run_as = {p: models[p].config.replace(tta=args.tta) for p in SETS}
     cells, curves = {}, {}
     for train in SETS:
         for test in SETS:
             frames = [data[test][i] for i in splits[test][1]]
             for method, model, config in (
-                    ("cnn", models[train], models[train].config.replace(tta=args.tta)),
+                    ("cnn", models[train], run_as[train]),
                     ("oes", oes[train], detector_config_for(test, method="oes"))):
                 rec = evaluate_frames(frames, model, config=config, batch=4,
                                       min_gt_points=common.MIN_GT_POINTS)
@@ -175,7 +177,7 @@ def run(args) -> dict:
     fig.savefig(out / "fig_4_5.png", dpi=100)
     plt.close(fig)
     probability_figure(models["spain"], data["spain"][int(splits["spain"][1][0])],
-                       out / "fig_4_8.png", config=models["spain"].config.replace(tta=args.tta))
+                       out / "fig_4_8.png", config=run_as["spain"])
     histories = {p: models[p].meta["history"] for p in SETS}
     if histories:
         fig, ax = plt.subplots(figsize=(7, 3.5))

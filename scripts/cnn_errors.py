@@ -126,6 +126,7 @@ def main(argv=None) -> int:
     names = args.frames or model.meta.get("test_frames") or []
     if not names:
         ap.error(f"{args.model} records no test frames: give PCD files")
+    run_as = model.config.replace(tta=args.tta)
     probs, labels = [], []
     for name in names:
         cloud = read_pcd(name)
@@ -133,8 +134,7 @@ def main(argv=None) -> int:
             head = (np.asarray(instance_map(cloud.label)[0]) > 0) & np.asarray(cloud.valid)
             probs.append(head.astype(np.float32))
         else:
-            probs.append(np.asarray(probabilities(model, cloud.xyz,
-                                                  config=model.config.replace(tta=args.tta))))
+            probs.append(np.asarray(probabilities(model, cloud.xyz, config=run_as)))
         labels.append(np.asarray(cloud.label))
     cfg = model.config
     print(f"{len(names)} frames, {'the ground-truth mask' if args.oracle else args.model}")
