@@ -152,6 +152,8 @@ def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, cap
 def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     import json
 
+    from broccoli_jax.cnn.train import checkpoint_budget
+
     model = tmp_path / "cnn.npz"
     args = ["train", "--method", "cnn", str(labelled_folder), "--out", str(model), "--width",
             "2", "--crop", "64", "--lr", "3e-3", "--decay-every", "5", "--instance-balance",
@@ -161,9 +163,12 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert "3 train, 1 validation, 2 test frames" in out and "for 1 epochs" in out
     ckpt = tmp_path / "cnn.npz.ckpt" / "checkpoint.msgpack"
     assert model.is_file() and ckpt.is_file()
+    assert checkpoint_budget(ckpt.parent) == {"epochs": 1, "minutes": None}
     # The same command with more epochs resumes from the checkpoint.
     assert main(args + ["--epochs", "2"]) == 0
     assert "for 2 epochs" in capsys.readouterr().out
+    assert checkpoint_budget(ckpt.parent) == {"epochs": 2, "minutes": None}
+    assert checkpoint_budget(tmp_path) is None
     meta = json.loads(bytes(np.load(model)["meta_json"]).decode())
     assert meta["epochs_run"] == 2 and len(meta["history"]["loss"]) == 2
     assert len(meta["test_frames"]) == 2 and "f1" in meta["test"]

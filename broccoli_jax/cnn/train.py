@@ -315,24 +315,45 @@ def _save_checkpoint(path: Path, state: dict, meta: dict) -> None:
 
 def _identity(meta: dict, keys) -> dict:
     """What makes two runs the same run: every entry of the run's metadata, except the
-    budget (epochs, minutes), which a resumed run may extend."""
+    budget (epochs, minutes), which a resumed run may extend, and the detector's ``tta``."""
     out = {k: meta.get(k) for k in keys}
     # Settings added since a checkpoint was written read as their defaults.
     tcd = {**dataclasses.asdict(TrainConfig()), **(out["train_config"] or {})}
     out["train_config"] = {k: v for k, v in tcd.items() if k not in ("epochs", "minutes")}
+    # ``tta`` is how the model is run, not how it is trained.
+    dcd = {**CNNDetectorConfig().to_dict(), **(out["detector_config"] or {})}
+    out["detector_config"] = {k: v for k, v in dcd.items() if k != "tta"}
     return out
 
 
-def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
-    def unusable(e):
-        return CheckpointError(f"{path}: cannot resume from it ({type(e).__name__}: {e}); "
-                               f"delete it or choose another checkpoint folder")
+def _unusable(path: Path, e: Exception) -> CheckpointError:
+    return CheckpointError(f"{path}: cannot resume from it ({type(e).__name__}: {e}); "
+                           f"delete it or choose another checkpoint folder")
 
+
+def _read_checkpoint(path: Path) -> tuple[dict, dict]:
     try:
         raw = serialization.msgpack_restore(path.read_bytes())
         meta = json.loads(bytes(np.asarray(raw.pop("meta_json"))).decode())
     except Exception as e:  # msgpack or JSON errors mean "not resumable"
-        raise unusable(e) from None
+        raise _unusable(path, e) from None
+    return raw, meta
+
+
+def checkpoint_budget(checkpoint_dir) -> dict | None:
+    """The budget (``epochs``, ``minutes``) of the run whose checkpoint is in
+    ``checkpoint_dir``, or None when there is none. A run resumed with a larger budget
+    extends it; one with a smaller budget would return the longer run's model, so a
+    caller that names checkpoints without the budget should check it first."""
+    path = Path(checkpoint_dir) / CHECKPOINT
+    if not path.exists():
+        return None
+    tcd = _read_checkpoint(path)[1].get("train_config") or {}
+    return {"epochs": tcd.get("epochs"), "minutes": tcd.get("minutes")}
+
+
+def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
+    raw, meta = _read_checkpoint(path)
     # Settings first: another run's state may not even fit this run's template.
     if _identity(meta, run) != _identity(run, run):
         raise CheckpointError(f"{path}: from a run with other settings or frames; delete it "
@@ -340,7 +361,7 @@ def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]
     try:
         state = serialization.from_state_dict(template, raw)
     except Exception as e:  # shape or key mismatches
-        raise unusable(e) from None
+        raise _unusable(path, e) from None
     return state, meta
 
 

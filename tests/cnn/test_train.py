@@ -242,10 +242,12 @@ def test_a_checkpoint_from_before_a_setting_existed_still_resumes(data, tmp_path
 
     meta = json.loads(bytes(np.asarray(raw["meta_json"])).decode())
     del meta["train_config"]["batch_norm"]  # as written before batch_norm was added
+    del meta["detector_config"]["tta"]  # and before tta was
     raw["meta_json"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     ck.write_bytes(serialization.msgpack_serialize(raw))
-    _, rec = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=2, **tc),
-                       checkpoint_dir=tmp_path)
+    # tta (how the model is run) does not make it another run either.
+    _, rec = train_cnn(KEY, *data, config=TINY.replace(tta=True),
+                       tc=TrainConfig(epochs=2, **tc), checkpoint_dir=tmp_path)
     assert rec["epochs_run"] == 2
     with pytest.raises(CheckpointError, match="other settings"):
         train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=3, batch_norm=True, **tc),
