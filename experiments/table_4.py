@@ -8,10 +8,13 @@ broccoli class (Table 4.2), and P / R / F1 at IoU 0.5.
 
     .venv/bin/python experiments/table_4.py [--frames 300] [--minutes 20] [--width 8]
 
-Trained models are kept in OUT/cache/ (with their checkpoints), named by a digest of
-every setting that changes them, the budget included: a rerun with the same settings
-only evaluates, an interrupted training resumes, and other settings train anew;
-``--no-cache`` recomputes everything.
+Trained models are kept in OUT/cache/, named by a digest of every setting that changes
+them, the budget included: a rerun with the same settings only evaluates, and other
+settings train anew; ``--no-cache`` recomputes everything. Their checkpoints are named
+without the budget, so an interrupted training resumes and a rerun with a larger
+``--minutes`` (or ``--epochs``) extends the run it finds instead of starting again (a
+30-minute run is then the 20-minute one trained 10 minutes more, as one uninterrupted
+30-minute run would be); a smaller budget than the checkpoint's trains anew beside it.
 """
 
 from __future__ import annotations
@@ -31,10 +34,14 @@ SETS = ("uk1", "uk2", "spain")
 
 
 def cnn_settings(preset, frames, tr, args, out: Path):
-    """(detector config, train config, cache path) of the CNN trained on ``frames[tr]``.
+    """(detector config, train config, cache path, checkpoint folder) of the CNN trained
+    on ``frames[tr]``.
 
     The path is named by everything that changes the model, budget included: a model
-    cached by a 5-minute run is not the answer to a 20-minute one."""
+    cached by a 5-minute run is not the answer to a 20-minute one. The checkpoint folder
+    is named by the same settings less the budget, so a larger budget extends the run."""
+    import dataclasses
+
     from broccoli_jax.cnn.infer import CNNDetectorConfig
     from broccoli_jax.cnn.model import CNNConfig
     from broccoli_jax.cnn.train import TrainConfig
@@ -44,20 +51,32 @@ def cnn_settings(preset, frames, tr, args, out: Path):
                      batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
                      instance_balance=args.instance_balance, batch_norm=args.batch_norm)
-    digest = common.cnn_cache_digest(config, tc, frames, frames=len(frames),
-                                     train_frames=[int(i) for i in tr], seed=common.SEEDS[preset])
-    return config, tc, out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}_{digest}.npz"
+    fields = dict(frames=len(frames), train_frames=[int(i) for i in tr], seed=common.SEEDS[preset])
+    digest = common.cnn_cache_digest(config, tc, frames, **fields)
+    run = common.cnn_cache_digest(config, dataclasses.replace(tc, epochs=1, minutes=None),
+                                  frames, **fields)
+    stem = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}"
+    return config, tc, Path(f"{stem}_{digest}.npz"), Path(f"{stem}_run-{run}.ckpt")
 
 
 def _cnn(preset, frames, tr, args, out: Path):
     import jax
 
     from broccoli_jax.cnn.infer import load_cnn, save_cnn
-    from broccoli_jax.cnn.train import prepare, split_indices, train_cnn
+    from broccoli_jax.cnn.train import checkpoint_budget, prepare, split_indices, train_cnn
 
-    config, tc, path = cnn_settings(preset, frames, tr, args, out)
+    config, tc, path, ckpt = cnn_settings(preset, frames, tr, args, out)
     if path.is_file() and not args.no_cache:
         return load_cnn(path)
+    if args.no_cache:
+        ckpt = None
+    elif (old := checkpoint_budget(ckpt)) is not None and _longer(old, tc):
+        common.log(f"{ckpt.name} holds a longer run ({old}) than this one: training anew "
+                   f"without a checkpoint")
+        ckpt = None
+    elif old is not None:
+        common.log(f"resume {ckpt.name} (a run of {old['minutes']} min, {old['epochs']} epochs "
+                   f"at most) to {tc.minutes} min, {tc.epochs} epochs")
     fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
     data = prepare([frames[i] for i in tr], config=config,
                    names=[f"{preset} frame {i}" for i in tr])
@@ -65,10 +84,19 @@ def _cnn(preset, frames, tr, args, out: Path):
                f"{args.minutes} min")
     model, rec = train_cnn(jax.random.key(common.SEEDS[preset]), data.take(fit),
                            data.take(val), config=config, tc=tc,
-                           checkpoint_dir=None if args.no_cache else path.with_suffix(".ckpt"),
+                           checkpoint_dir=ckpt,
                            progress=not args.quiet, source=f"synthetic {preset}")
     save_cnn(path, model)
     return model
+
+
+def _longer(budget: dict, tc) -> bool:
+    """Whether a checkpoint's budget (``checkpoint_budget``) exceeds ``tc``'s: resuming
+    it would return a model trained for longer than asked."""
+    def minutes(m):  # None: no time limit
+        return float("inf") if m is None else m
+
+    return (budget["epochs"] or 0) > tc.epochs or minutes(budget["minutes"]) > minutes(tc.minutes)
 
 
 def probability_figure(model, cloud, path: Path, *, config=None) -> None:

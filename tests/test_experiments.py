@@ -107,6 +107,62 @@ def test_table_4_cache_names_every_setting(tmp_path):
     assert len({base, *others}) == len(others) + 1
 
 
+def test_table_4_checkpoint_is_named_without_the_budget(tmp_path):
+    """A larger --minutes or --epochs finds the checkpoint of the shorter run and extends
+    it; any setting that changes the training names another."""
+    import types
+
+    import table_4
+
+    frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
+
+    def ckpt(*argv):
+        return table_4.cnn_settings("uk1", frames, [0, 1, 2], table_4.parser().parse_args(argv),
+                                    tmp_path)[3]
+
+    base = ckpt()
+    assert ckpt("--minutes", "30") == base == ckpt("--epochs", "10") == ckpt("--tta")
+    assert base.parent == tmp_path / "cache" and base.suffix == ".ckpt"
+    assert len({base, ckpt("--lr", "1e-4"), ckpt("--batch-norm"), ckpt("--width", "4")}) == 4
+    assert table_4._longer({"epochs": 400, "minutes": 30.0}, _tc(20.0, 400))
+    assert table_4._longer({"epochs": 400, "minutes": None}, _tc(20.0, 400))
+    assert table_4._longer({"epochs": 800, "minutes": 20.0}, _tc(20.0, 400))
+    assert not table_4._longer({"epochs": 400, "minutes": 20.0}, _tc(30.0, 400))
+    assert not table_4._longer({"epochs": 400, "minutes": 20.0}, _tc(None, 400))
+    assert not table_4._longer({"epochs": 400, "minutes": 20.0}, _tc(20.0, 400))
+
+
+def _tc(minutes, epochs):
+    from broccoli_jax.cnn.train import TrainConfig
+
+    return TrainConfig(minutes=minutes, epochs=epochs)
+
+
+@pytest.mark.parametrize("budget, resumes", [({"epochs": 400, "minutes": 10.0}, True),
+                                             ({"epochs": 400, "minutes": 60.0}, False)])
+def test_table_4_resumes_only_a_shorter_run(tmp_path, monkeypatch, budget, resumes):
+    """Without a cached model, a checkpoint of a shorter run is extended; one of a longer
+    run is left alone and the CNN trained without it."""
+    import types
+
+    import table_4
+
+    import broccoli_jax.cnn.infer as infer
+    import broccoli_jax.cnn.train as train
+
+    frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
+    args = table_4.parser().parse_args(["--quiet"])  # --minutes 20
+    path, ckpt = table_4.cnn_settings("uk1", frames, [0, 1, 2], args, tmp_path)[2:]
+    calls = []
+    monkeypatch.setattr(train, "checkpoint_budget", lambda d: budget if d == ckpt else None)
+    monkeypatch.setattr(infer, "save_cnn", lambda p, m: calls.append(("save", p)))
+    monkeypatch.setattr(train, "prepare", lambda *a, **k: types.SimpleNamespace(take=lambda i: i))
+    monkeypatch.setattr(train, "train_cnn", lambda key, fit, val, **k: (
+        calls.append(("train", k["checkpoint_dir"])) or ("trained", None)))
+    assert table_4._cnn("uk1", frames, [0, 1, 2], args, tmp_path) == "trained"
+    assert calls == [("train", ckpt if resumes else None), ("save", path)]
+
+
 @pytest.mark.parametrize("no_cache", [False, True])
 def test_table_4_no_cache_retrains_the_cnn(tmp_path, monkeypatch, no_cache):
     """--no-cache ignores a cached CNN and its checkpoints; without it the cache is read."""
