@@ -63,14 +63,14 @@ def _cnn(preset, frames, tr, args, out: Path):
     import jax
 
     from broccoli_jax.cnn.infer import load_cnn, save_cnn
-    from broccoli_jax.cnn.train import checkpoint_budget, prepare, split_indices, train_cnn
+    from broccoli_jax.cnn.train import checkpoint_budget, exceeds, prepare, split_indices, train_cnn
 
     config, tc, path, ckpt = cnn_settings(preset, frames, tr, args, out)
     if path.is_file() and not args.no_cache:
         return load_cnn(path)
     if args.no_cache:
         ckpt = None
-    elif (old := checkpoint_budget(ckpt)) is not None and _longer(old, tc):
+    elif (old := checkpoint_budget(ckpt)) is not None and exceeds(old, tc):
         common.log(f"{ckpt.name} holds a longer run ({old}) than this one: training anew "
                    f"without a checkpoint")
         ckpt = None
@@ -88,15 +88,6 @@ def _cnn(preset, frames, tr, args, out: Path):
                            progress=not args.quiet, source=f"synthetic {preset}")
     save_cnn(path, model)
     return model
-
-
-def _longer(budget: dict, tc) -> bool:
-    """Whether a checkpoint's budget (``checkpoint_budget``) exceeds ``tc``'s: resuming
-    it would return a model trained for longer than asked."""
-    def minutes(m):  # None: no time limit
-        return float("inf") if m is None else m
-
-    return (budget["epochs"] or 0) > tc.epochs or minutes(budget["minutes"]) > minutes(tc.minutes)
 
 
 def probability_figure(model, cloud, path: Path, *, config=None) -> None:

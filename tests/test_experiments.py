@@ -124,18 +124,6 @@ def test_table_4_checkpoint_is_named_without_the_budget(tmp_path):
     assert ckpt("--minutes", "30") == base == ckpt("--epochs", "10") == ckpt("--tta")
     assert base.parent == tmp_path / "cache" and base.suffix == ".ckpt"
     assert len({base, ckpt("--lr", "1e-4"), ckpt("--batch-norm"), ckpt("--width", "4")}) == 4
-    assert table_4._longer({"epochs": 400, "minutes": 30.0}, _tc(20.0, 400))
-    assert table_4._longer({"epochs": 400, "minutes": None}, _tc(20.0, 400))
-    assert table_4._longer({"epochs": 800, "minutes": 20.0}, _tc(20.0, 400))
-    assert not table_4._longer({"epochs": 400, "minutes": 20.0}, _tc(30.0, 400))
-    assert not table_4._longer({"epochs": 400, "minutes": 20.0}, _tc(None, 400))
-    assert not table_4._longer({"epochs": 400, "minutes": 20.0}, _tc(20.0, 400))
-
-
-def _tc(minutes, epochs):
-    from broccoli_jax.cnn.train import TrainConfig
-
-    return TrainConfig(minutes=minutes, epochs=epochs)
 
 
 @pytest.mark.parametrize("budget, resumes", [({"epochs": 400, "minutes": 10.0}, True),

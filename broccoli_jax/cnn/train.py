@@ -46,7 +46,8 @@ from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_m
 from broccoli_jax.types import Cloud
 
 __all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
-           "head_weights", "train_cnn", "learning_rate_schedule", "CheckpointError"]
+           "head_weights", "train_cnn", "learning_rate_schedule", "CheckpointError",
+           "checkpoint_budget", "exceeds"]
 
 CHECKPOINT = "checkpoint.msgpack"
 
@@ -342,14 +343,27 @@ def _read_checkpoint(path: Path) -> tuple[dict, dict]:
 
 def checkpoint_budget(checkpoint_dir) -> dict | None:
     """The budget (``epochs``, ``minutes``) of the run whose checkpoint is in
-    ``checkpoint_dir``, or None when there is none. A run resumed with a larger budget
-    extends it; one with a smaller budget would return the longer run's model, so a
-    caller that names checkpoints without the budget should check it first."""
+    ``checkpoint_dir``, or None when there is none. A run resumed with the same or a
+    larger budget extends it; ``train_cnn`` refuses one with a smaller budget
+    (``exceeds``), which would return a model trained for longer than asked."""
     path = Path(checkpoint_dir) / CHECKPOINT
     if not path.exists():
         return None
-    tcd = _read_checkpoint(path)[1].get("train_config") or {}
+    return _budget(_read_checkpoint(path)[1])
+
+
+def _budget(meta: dict) -> dict:
+    tcd = meta.get("train_config") or {}
     return {"epochs": tcd.get("epochs"), "minutes": tcd.get("minutes")}
+
+
+def exceeds(budget: dict, tc: TrainConfig) -> bool:
+    """Whether a checkpoint's ``budget`` (``checkpoint_budget``) is larger than ``tc``'s
+    in epochs or minutes (None minutes: no time limit)."""
+    def minutes(m):
+        return float("inf") if m is None else m
+
+    return (budget["epochs"] or 0) > tc.epochs or minutes(budget["minutes"]) > minutes(tc.minutes)
 
 
 def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
@@ -358,6 +372,11 @@ def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]
     if _identity(meta, run) != _identity(run, run):
         raise CheckpointError(f"{path}: from a run with other settings or frames; delete it "
                               f"or choose another checkpoint folder")
+    if exceeds(_budget(meta), tc := TrainConfig(**run["train_config"])):
+        raise CheckpointError(f"{path}: from a run with a larger budget ({_budget(meta)}) than "
+                              f"this one's (epochs {tc.epochs}, minutes {tc.minutes}): resuming "
+                              f"it would return a model trained for longer than asked; delete "
+                              f"it, choose another checkpoint folder, or ask for at least as much")
     try:
         state = serialization.from_state_dict(template, raw)
     except Exception as e:  # shape or key mismatches

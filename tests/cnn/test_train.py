@@ -252,3 +252,27 @@ def test_a_checkpoint_from_before_a_setting_existed_still_resumes(data, tmp_path
     with pytest.raises(CheckpointError, match="other settings"):
         train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=3, batch_norm=True, **tc),
                   checkpoint_dir=tmp_path)
+
+
+@pytest.mark.parametrize("budget, tc, larger", [
+    ({"epochs": 400, "minutes": 30.0}, TrainConfig(minutes=20.0), True),
+    ({"epochs": 400, "minutes": None}, TrainConfig(minutes=20.0), True),  # no time limit
+    ({"epochs": 800, "minutes": 20.0}, TrainConfig(minutes=20.0), True),
+    ({"epochs": 400, "minutes": 20.0}, TrainConfig(minutes=30.0), False),
+    ({"epochs": 400, "minutes": 20.0}, TrainConfig(minutes=None), False),
+    ({"epochs": 400, "minutes": 20.0}, TrainConfig(minutes=20.0), False),
+])
+def test_exceeds_compares_epochs_and_minutes(budget, tc, larger):
+    assert T.exceeds(budget, tc) is larger
+
+
+def test_a_checkpoint_of_a_longer_run_is_refused(data, tmp_path):
+    tc = dict(learning_rate=3e-3, batch_size=3, patience=50)
+    train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=2, **tc), checkpoint_dir=tmp_path)
+    assert T.checkpoint_budget(tmp_path) == {"epochs": 2, "minutes": None}
+    with pytest.raises(CheckpointError, match="larger budget"):
+        train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=1, **tc),
+                  checkpoint_dir=tmp_path)
+    with pytest.raises(CheckpointError, match="larger budget"):  # no limit, then 5 minutes
+        train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=2, minutes=5.0, **tc),
+                  checkpoint_dir=tmp_path)
