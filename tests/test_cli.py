@@ -169,6 +169,9 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert "for 2 epochs" in capsys.readouterr().out
     assert checkpoint_budget(ckpt.parent) == {"epochs": 2, "minutes": None}
     assert checkpoint_budget(tmp_path) is None
+    # Fewer epochs than the checkpoint's run would return the longer run's model: refused.
+    assert main(args + ["--epochs", "1"]) == 2
+    assert "larger budget" in capsys.readouterr().err
     meta = json.loads(bytes(np.load(model)["meta_json"]).decode())
     assert meta["epochs_run"] == 2 and len(meta["history"]["loss"]) == 2
     assert len(meta["test_frames"]) == 2 and "f1" in meta["test"]

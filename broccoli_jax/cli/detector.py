@@ -316,7 +316,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--test-fraction", type=float, default=0.25,
                    help="frames held out for the test figures (thesis 0.25)")
     g.add_argument("--checkpoint", default=None,
-                   help="checkpoint folder (default: OUT.ckpt); a rerun resumes from it")
+                   help="checkpoint folder (default: OUT.ckpt); a rerun resumes from it, "
+                   "and with more --epochs or --minutes extends the run (fewer are refused)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--eval-batch", type=int, default=4)
     g.add_argument("--min-gt-points", type=int, default=200)
