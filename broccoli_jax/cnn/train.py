@@ -366,13 +366,14 @@ def exceeds(budget: dict, tc: TrainConfig) -> bool:
     return (budget["epochs"] or 0) > tc.epochs or minutes(budget["minutes"]) > minutes(tc.minutes)
 
 
-def _load_checkpoint(path: Path, template: dict, run: dict) -> tuple[dict, dict]:
+def _load_checkpoint(path: Path, template: dict, run: dict,
+                     tc: TrainConfig) -> tuple[dict, dict]:
     raw, meta = _read_checkpoint(path)
     # Settings first: another run's state may not even fit this run's template.
     if _identity(meta, run) != _identity(run, run):
         raise CheckpointError(f"{path}: from a run with other settings or frames; delete it "
                               f"or choose another checkpoint folder")
-    if exceeds(_budget(meta), tc := TrainConfig(**run["train_config"])):
+    if exceeds(_budget(meta), tc):
         raise CheckpointError(f"{path}: from a run with a larger budget ({_budget(meta)}) than "
                               f"this one's (epochs {tc.epochs}, minutes {tc.minutes}): resuming "
                               f"it would return a model trained for longer than asked; delete "
@@ -419,7 +420,7 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     history: dict = {"loss": [], "val_loss": [], "val_iou": []}
     ckpt = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT
     if ckpt is not None and ckpt.exists():
-        state, old = _load_checkpoint(ckpt, state, run)
+        state, old = _load_checkpoint(ckpt, state, run, tc)
         history = old.get("history", history)
     train_step, eval_step = _make_steps(config, tc, optimizer)
     w = jnp.asarray(weights)
