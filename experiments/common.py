@@ -48,15 +48,18 @@ def cache_digest(fields: dict, frames) -> str:
     return hashlib.sha1(key.encode()).hexdigest()[:12]
 
 
-def cnn_cache_digest(config, tc, data, **fields) -> str:
+def cnn_cache_digest(config, tc, data, *, budget: bool = True, **fields) -> str:
     """``cache_digest`` of a CNN trained with detector ``config`` and TrainConfig ``tc``
-    on frames ``data``, with ``fields`` besides. ``tta`` is how a model is run, not how
-    it is trained: it does not name the cache (models cached before it existed are still
-    found)."""
+    on frames ``data``, with ``fields`` besides: of its ``cnn.train.trained_settings``,
+    so ``tta`` (how a model is run) does not name it (models cached before it existed
+    are still found), nor, with ``budget=False``, the epochs and minutes."""
     import dataclasses
 
-    trained = {k: v for k, v in config.to_dict().items() if k != "tta"}
-    return cache_digest({"config": trained, "train": dataclasses.asdict(tc), **fields}, data)
+    from broccoli_jax.cnn.train import trained_settings
+
+    s = trained_settings(config.to_dict(), dataclasses.asdict(tc), budget=budget)
+    return cache_digest({"config": s["detector_config"], "train": s["train_config"], **fields},
+                        data)
 
 
 def _prefilter(frames, radius):

@@ -40,8 +40,6 @@ def cnn_settings(preset, frames, tr, args, out: Path):
     The path is named by everything that changes the model, budget included: a model
     cached by a 5-minute run is not the answer to a 20-minute one. The checkpoint folder
     is named by the same settings less the budget, so a larger budget extends the run."""
-    import dataclasses
-
     from broccoli_jax.cnn.infer import CNNDetectorConfig
     from broccoli_jax.cnn.model import CNNConfig
     from broccoli_jax.cnn.train import TrainConfig
@@ -53,8 +51,7 @@ def cnn_settings(preset, frames, tr, args, out: Path):
                      instance_balance=args.instance_balance, batch_norm=args.batch_norm)
     fields = dict(frames=len(frames), train_frames=[int(i) for i in tr], seed=common.SEEDS[preset])
     digest = common.cnn_cache_digest(config, tc, frames, **fields)
-    run = common.cnn_cache_digest(config, dataclasses.replace(tc, epochs=1, minutes=None),
-                                  frames, **fields)
+    run = common.cnn_cache_digest(config, tc, frames, budget=False, **fields)
     stem = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}"
     return config, tc, Path(f"{stem}_{digest}.npz"), Path(f"{stem}_run-{run}.ckpt")
 

@@ -47,7 +47,7 @@ from broccoli_jax.types import Cloud
 
 __all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
            "head_weights", "train_cnn", "learning_rate_schedule", "CheckpointError",
-           "checkpoint_budget", "exceeds"]
+           "checkpoint_budget", "exceeds", "trained_settings", "BUDGET"]
 
 CHECKPOINT = "checkpoint.msgpack"
 
@@ -314,16 +314,27 @@ def _save_checkpoint(path: Path, state: dict, meta: dict) -> None:
         f.write(json.dumps(dict(meta, epoch=int(state["epoch"])), indent=1))
 
 
+BUDGET = ("epochs", "minutes")  # the TrainConfig fields a resumed run may extend
+
+
+def trained_settings(detector_config: dict | None, train_config: dict | None, *,
+                     budget: bool = True) -> dict:
+    """What a CNN's training depends on, from the ``to_dict`` / ``asdict`` of its
+    CNNDetectorConfig and TrainConfig: {"detector_config", "train_config"}, with fields
+    added since the dicts were written read as their defaults, the detector's ``tta``
+    left out (how a model is run, not how it is trained), and the ``BUDGET`` fields left
+    out too unless ``budget``."""
+    tcd = {**dataclasses.asdict(TrainConfig()), **(train_config or {})}
+    dcd = {**CNNDetectorConfig().to_dict(), **(detector_config or {})}
+    return {"detector_config": {k: v for k, v in dcd.items() if k != "tta"},
+            "train_config": {k: v for k, v in tcd.items() if budget or k not in BUDGET}}
+
+
 def _identity(meta: dict, keys) -> dict:
-    """What makes two runs the same run: every entry of the run's metadata, except the
-    budget (epochs, minutes), which a resumed run may extend, and the detector's ``tta``."""
+    """What makes two runs the same run: every entry of the run's metadata, its configs
+    as ``trained_settings`` without the budget, which a resumed run may extend."""
     out = {k: meta.get(k) for k in keys}
-    # Settings added since a checkpoint was written read as their defaults.
-    tcd = {**dataclasses.asdict(TrainConfig()), **(out["train_config"] or {})}
-    out["train_config"] = {k: v for k, v in tcd.items() if k not in ("epochs", "minutes")}
-    # ``tta`` is how the model is run, not how it is trained.
-    dcd = {**CNNDetectorConfig().to_dict(), **(out["detector_config"] or {})}
-    out["detector_config"] = {k: v for k, v in dcd.items() if k != "tta"}
+    out.update(trained_settings(out["detector_config"], out["train_config"], budget=False))
     return out
 
 
