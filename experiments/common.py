@@ -52,14 +52,20 @@ def cnn_cache_digest(config, tc, data, *, budget: bool = True, **fields) -> str:
     """``cache_digest`` of a CNN trained with detector ``config`` and TrainConfig ``tc``
     on frames ``data``, with ``fields`` besides: of its ``cnn.train.trained_settings``,
     so ``tta`` (how a model is run) does not name it (models cached before it existed
-    are still found), nor, with ``budget=False``, the epochs and minutes."""
+    are still found), nor, with ``budget=False``, the epochs and minutes. Training
+    settings added after models were cached (``LATER_TRAIN_FIELDS``) name a model only
+    when they are not at their defaults, so those models are still found too."""
     import dataclasses
 
     from broccoli_jax.cnn.train import trained_settings
 
     s = trained_settings(config.to_dict(), dataclasses.asdict(tc), budget=budget)
-    return cache_digest({"config": s["detector_config"], "train": s["train_config"], **fields},
-                        data)
+    train = {k: v for k, v in s["train_config"].items()
+             if not (k in LATER_TRAIN_FIELDS and v == LATER_TRAIN_FIELDS[k])}
+    return cache_digest({"config": s["detector_config"], "train": train, **fields}, data)
+
+
+LATER_TRAIN_FIELDS = {"head_crops": 0.0}  # TrainConfig fields added since models were cached
 
 
 def _prefilter(frames, radius):

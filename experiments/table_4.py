@@ -48,7 +48,8 @@ def cnn_settings(preset, frames, tr, args, out: Path):
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch,
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
-                     instance_balance=args.instance_balance, batch_norm=args.batch_norm)
+                     instance_balance=args.instance_balance, batch_norm=args.batch_norm,
+                     head_crops=args.head_crops)
     fields = dict(frames=len(frames), train_frames=[int(i) for i in tr], seed=common.SEEDS[preset])
     digest = common.cnn_cache_digest(config, tc, frames, **fields)
     run = common.cnn_cache_digest(config, tc, frames, budget=False, **fields)
@@ -158,7 +159,8 @@ def run(args) -> dict:
              f"CPU (Adam {args.lr:g} x 0.7 every {args.decay_every} epochs, batch "
              f"{args.batch}, {args.crop} px crops, augmented"
              f"{'' if args.instance_balance == 0 else f', heads balanced (a = {args.instance_balance:g})'}"
-             f"{', batch-normalised' if args.batch_norm else ''}), "
+             f"{', batch-normalised' if args.batch_norm else ''}"
+             f"{f', {args.head_crops:.0%} of the crops on a head' if args.head_crops else ''}), "
              f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
              f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
              f"cell: ours (thesis, real data). Ground-truth heads of >= "
@@ -208,9 +210,15 @@ def run(args) -> dict:
     return res
 
 
-def parser() -> argparse.ArgumentParser:
+def parser(*, several_frames: bool = False) -> argparse.ArgumentParser:
+    """The options; ``several_frames``: ``--frames`` takes one field length or more
+    (``cnn_field_size.py``)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=300)
+    if several_frames:
+        ap.add_argument("--frames", type=int, nargs="+", default=[300, 600],
+                        help="field lengths to train on, a model each")
+    else:
+        ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--minutes", type=float, default=20.0, help="training budget per preset")
     ap.add_argument("--width", type=int, default=8)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -220,6 +228,9 @@ def parser() -> argparse.ArgumentParser:
                     help="per-head loss weights (train --instance-balance; 0 = thesis)")
     ap.add_argument("--batch-norm", action="store_true",
                     help="train with batch normalisation (train --batch-norm)")
+    ap.add_argument("--head-crops", type=float, default=0.0, metavar="P",
+                    help="share of the training crops placed on a head (train --head-crops; "
+                    "0 = uniform crops)")
     ap.add_argument("--tta", action="store_true",
                     help="test the CNN with test-time augmentation (its probabilities averaged "
                     "with the frame turned 180 degrees); the same trained models")

@@ -102,6 +102,7 @@ def test_table_4_cache_names_every_setting(tmp_path):
     assert path("--tta") == base  # how a model is tested does not retrain it
     others = [path("--minutes", "5"), path("--lr", "1e-4"), path("--crop", "128"),
               path("--instance-balance", "1"), path("--batch-norm"), path("--width", "4"),
+              path("--head-crops", "0.5"),
               path(tr=(0, 1, 3)),
               path(frames=[types.SimpleNamespace(xyz=np.zeros((2, 2, 3), np.float32))] * 4)]
     assert len({base, *others}) == len(others) + 1
@@ -276,3 +277,20 @@ def test_motion3d_small(tmp_path):
     res = json.loads((tmp_path / "motion3d.json").read_text())
     assert len(res) == 8 and all(0 <= v["loss"] <= 1 for v in res.values())
     assert (tmp_path / "motion3d.png").stat().st_size > 10_000
+
+
+def test_a_training_setting_added_later_names_a_model_only_when_set():
+    """Models cached before ``head_crops`` existed keep their names."""
+    import dataclasses
+    import types
+
+    from broccoli_jax.cnn.infer import CNNDetectorConfig
+    from broccoli_jax.cnn.train import TrainConfig, trained_settings
+
+    frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))]
+    config, tc = CNNDetectorConfig(), TrainConfig(crop=64)
+    s = trained_settings(config.to_dict(), dataclasses.asdict(tc))
+    before = {k: v for k, v in s["train_config"].items() if k != "head_crops"}
+    old = common.cache_digest({"config": s["detector_config"], "train": before}, frames)
+    assert common.cnn_cache_digest(config, tc, frames) == old
+    assert common.cnn_cache_digest(config, dataclasses.replace(tc, head_crops=0.5), frames) != old

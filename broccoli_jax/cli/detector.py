@@ -143,7 +143,8 @@ def cmd_train_cnn(args) -> int:
     tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
                      batch_size=args.batch_size,
                      crop=args.crop or None, patience=args.patience, minutes=args.minutes,
-                     instance_balance=args.instance_balance, batch_norm=args.batch_norm)
+                     instance_balance=args.instance_balance, batch_norm=args.batch_norm,
+                     head_crops=args.head_crops)
     frames = _Frames(args.inputs)
     read = list(frames)
     if not read:
@@ -310,6 +311,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--crop", type=int, default=0,
                    help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "
                    "frames)")
+    g.add_argument("--head-crops", type=float, default=0.0, metavar="P",
+                   help="place this share of the --crop windows on a head pixel drawn at "
+                   "random (for fields whose heads are few pixels; default 0: uniform)")
     g.add_argument("--patience", type=int, default=20,
                    help="stop after this many epochs without a lower validation loss")
     g.add_argument("--minutes", type=float, default=None, help="wall-time budget")

@@ -10,6 +10,9 @@ max(n, 200)) ** a`` times its class weight, ``m`` chosen so that the broccoli pi
 total weight is unchanged. With ``a = 1`` every head of 200 or more points weighs the
 same in the loss whatever its size, so small and mostly hidden heads, which the
 instance metrics count as much as large ones, are not drowned by the large ones.
+Where heads are few pixels (spain's: ~1 % of a 256 px crop), ``TrainConfig.head_crops``
+places that share of the training crops on a head pixel drawn at random (nnU-Net's
+foreground oversampling), so more of each step's pixels are heads.
 
 Batch normalisation (``TrainConfig.batch_norm``, not in the thesis): the network is
 trained with a BatchNorm after each convolution (``SegNet(..., batch_norm=True)``), and
@@ -27,6 +30,7 @@ A readable copy of the metadata is written beside it (``checkpoint.json``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Sequence
@@ -46,7 +50,8 @@ from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_m
 from broccoli_jax.types import Cloud
 
 __all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
-           "head_weights", "train_cnn", "learning_rate_schedule", "CheckpointError",
+           "head_weights", "crop_origin", "prior_weights", "train_cnn", "learning_rate_schedule",
+           "CheckpointError",
            "checkpoint_budget", "exceeds", "trained_settings", "BUDGET"]
 
 CHECKPOINT = "checkpoint.msgpack"
@@ -75,6 +80,9 @@ class TrainConfig:
         class weights only, as the thesis.
       batch_norm: train with batch normalisation, folded away in the model
         (module docstring); the thesis's VGG16 has none.
+      head_crops: share of the crops placed to hold a head pixel drawn at random
+        (nnU-Net's foreground oversampling; needs ``crop``; 0 = uniform crops). For
+        fields whose heads are a small share of the pixels (module docstring).
     """
 
     epochs: int = 400
@@ -88,6 +96,7 @@ class TrainConfig:
     minutes: float | None = None
     instance_balance: float = 0.0
     batch_norm: bool = False
+    head_crops: float = 0.0
 
     def __post_init__(self):
         if self.crop is not None and (self.crop < 16 or self.crop % 16):
@@ -96,6 +105,10 @@ class TrainConfig:
             raise ValueError("epochs, batch_size and decay_every must be >= 1")
         if not 0.0 <= self.instance_balance <= 2.0:
             raise ValueError(f"instance_balance must be in [0, 2], got {self.instance_balance}")
+        if not 0.0 <= self.head_crops <= 1.0:
+            raise ValueError(f"head_crops must be in [0, 1], got {self.head_crops}")
+        if self.head_crops and self.crop is None:
+            raise ValueError("head_crops places crops: it needs crop")
 
 
 @dataclasses.dataclass
@@ -232,6 +245,27 @@ def _weighted_nll(z, inst, valid, weights, heads):
     return jnp.sum(w * nll) / jnp.maximum(jnp.sum(w), 1e-6)
 
 
+def crop_origin(key, inst, *, crop: int, head_crops: float = 0.0):
+    """Top-left corner (row, col) of a ``crop`` x ``crop`` window of the grid ``inst``
+    i32[H, W] (head ids, 0 background): uniform over the grid, or, with probability
+    ``head_crops`` and when the grid has a head pixel, uniform over the windows that
+    hold one head pixel drawn uniformly from them (so larger heads are chosen more)."""
+    h, w = inst.shape
+    ch, cw = min(crop, h), min(crop, w)
+    r = jax.random.randint(key, (), 0, h - ch + 1)
+    c = jax.random.randint(jax.random.fold_in(key, 1), (), 0, w - cw + 1)
+    if not head_crops:
+        return r, c
+    k_px, k_r, k_c, k_use = (jax.random.fold_in(key, i) for i in range(2, 6))
+    heads = (inst > 0).ravel()
+    px = jax.random.categorical(k_px, jnp.where(heads, 0.0, -jnp.inf))
+    pr, pc = px // w, px % w
+    hr = jax.random.randint(k_r, (), jnp.maximum(pr - ch + 1, 0), jnp.minimum(pr, h - ch) + 1)
+    hc = jax.random.randint(k_c, (), jnp.maximum(pc - cw + 1, 0), jnp.minimum(pc, w - cw) + 1)
+    use = heads.any() & (jax.random.uniform(k_use) < head_crops)
+    return jnp.where(use, hr, r), jnp.where(use, hc, c)
+
+
 def _batch_input(key, xyz, nrm, inst, *, config: CNNDetectorConfig, tc: TrainConfig):
     """Augmented (and cropped) network inputs of a batch: x, head ids, valid."""
     keys = jax.random.split(key, xyz.shape[0])
@@ -244,10 +278,8 @@ def _batch_input(key, xyz, nrm, inst, *, config: CNNDetectorConfig, tc: TrainCon
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
         if tc.crop is not None:
-            h, w = inst.shape
-            ch, cw = min(tc.crop, h), min(tc.crop, w)
-            r = jax.random.randint(k_crop, (), 0, h - ch + 1)
-            c = jax.random.randint(jax.random.fold_in(k_crop, 1), (), 0, w - cw + 1)
+            r, c = crop_origin(k_crop, inst, crop=tc.crop, head_crops=tc.head_crops)
+            ch, cw = min(tc.crop, inst.shape[0]), min(tc.crop, inst.shape[1])
             x = jax.lax.dynamic_slice(x, (r, c, 0), (ch, cw, 6))
             inst = jax.lax.dynamic_slice(inst, (r, c), (ch, cw))
             valid = jax.lax.dynamic_slice(valid, (r, c), (ch, cw))
@@ -271,12 +303,13 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
         return optax.apply_updates(params, updates), stats, opt_state, loss
 
     @jax.jit
-    def eval_step(params, xyz, nrm, inst, weights, heads):
+    def eval_step(params, xyz, nrm, inst, weights, heads, prior):
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
         loss = _loss(params, x, inst, valid, weights, heads, cnn)
-        # The detector's mask: probability >= 0.5 once the class weights are undone.
-        pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(weights), -1) == 1
+        # The detector's mask: probability >= 0.5 once the class weights (and the crops'
+        # class shares: ``prior_weights``) are undone. XLA computes the network once.
+        pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(prior), -1) == 1
         truth = inst > 0
         inter = jnp.sum(pred & truth & valid)
         union = jnp.sum((pred | truth) & valid)
@@ -285,15 +318,41 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
     return train_step, eval_step
 
 
-def _evaluate(eval_step, params, data: TrainingData, weights, heads, batch: int):
+def _evaluate(eval_step, params, data: TrainingData, weights, heads, batch: int, prior=None):
     losses, inter, union = [], 0, 0
+    prior = weights if prior is None else prior
     for i in range(0, len(data), batch):
         sl = slice(i, i + batch)
         loss, a, b = eval_step(params, data.xyz[sl], data.normals[sl], data.instance[sl],
-                               weights, heads[sl])
+                               weights, heads[sl], prior)
         losses.append(float(loss) * len(data.names[sl]))
         inter, union = inter + int(a), union + int(b)
     return sum(losses) / len(data), inter / max(union, 1)
+
+
+def prior_weights(key, data: TrainingData, weights, *, config: CNNDetectorConfig,
+                  tc: TrainConfig, passes: int = 4) -> np.ndarray:
+    """f32[2] the weights whose logs the detector subtracts from the logits: the class
+    weights times each class's share of the pixels in the training crops over its share
+    in whole frames (the crops of ``passes`` passes over ``data``, drawn with ``key``).
+    That ratio is 1, and not measured, unless ``tc.head_crops`` places crops on heads,
+    which makes broccoli commoner in training than in the frames the detector sees."""
+    weights = np.asarray(weights, np.float32)
+    if not tc.head_crops:
+        return weights
+    fin = np.isfinite(data.xyz).all(-1)
+    frame = np.array([np.sum(fin & (data.instance == 0)), np.sum(data.instance > 0)], float)
+    crops = np.zeros(2)
+    f = jax.jit(functools.partial(_batch_input, config=config, tc=tc))
+    for p in range(passes):
+        for i in range(0, len(data), tc.batch_size):
+            sl = slice(i, i + tc.batch_size)
+            _, inst, valid = f(jax.random.fold_in(key, p * len(data) + i), data.xyz[sl],
+                               data.normals[sl], data.instance[sl])
+            inst, valid = np.asarray(inst), np.asarray(valid)
+            crops += [np.sum(valid & (inst == 0)), np.sum(inst > 0)]
+    ratio = (crops / crops.sum()) / np.maximum(frame / frame.sum(), 1e-12)
+    return (weights * ratio).astype(np.float32)
 
 
 def _run_meta(key, config, tc, train, val, weights, source):
@@ -435,6 +494,8 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
         history = old.get("history", history)
     train_step, eval_step = _make_steps(config, tc, optimizer)
     w = jnp.asarray(weights)
+    # Measured with a key of its own: the run's stream is that of a run without it.
+    prior = prior_weights(jax.random.fold_in(k_init, 1), train, weights, config=config, tc=tc)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -462,7 +523,8 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
                 train.normals[idx], train.instance[idx], w, heads_train[idx])
             losses.append(float(loss))
         plain = _plain(params, stats)
-        val_loss, val_iou = _evaluate(eval_step, plain, val, w, heads_val, tc.batch_size)
+        val_loss, val_iou = _evaluate(eval_step, plain, val, w, heads_val, tc.batch_size,
+                                      jnp.asarray(prior))
         better = val_loss < float(state["best_val"])
         state = {"params": params, "opt_state": opt_state,
                  "best_params": plain if better else state["best_params"],
@@ -488,5 +550,7 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
               "seconds": round(float(state["seconds"]), 1), "history": history,
               "best_val_loss": float(state["best_val"]),
               "best_val_iou": history["val_iou"][best - 1] if best else None}
+    if tc.head_crops:
+        record["prior_weights"] = [float(v) for v in prior]
     meta = dict(run, **record)
     return CNNModel(params=state["best_params"], info=json.dumps(meta, sort_keys=True)), record

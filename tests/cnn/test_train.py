@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import numpy as np
 import pytest
 from flax import serialization
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from broccoli_jax.cnn import train as T
 from broccoli_jax.cnn.train import (
@@ -276,3 +280,89 @@ def test_a_checkpoint_of_a_longer_run_is_refused(data, tmp_path):
     with pytest.raises(CheckpointError, match="larger budget"):  # no limit, then 5 minutes
         train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=2, minutes=5.0, **tc),
                   checkpoint_dir=tmp_path)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 47), st.integers(0, 63), st.integers(16, 48), st.integers(0, 2**31 - 1))
+def test_a_head_crop_holds_a_head_pixel_and_stays_on_the_grid(pr, pc, crop, seed):
+    inst = np.zeros((48, 64), np.int32)
+    inst[pr, pc] = 3
+    r, c = (int(v) for v in T.crop_origin(jax.random.key(seed), inst, crop=crop, head_crops=1.0))
+    assert 0 <= r <= 48 - crop and 0 <= c <= 64 - crop
+    assert r <= pr < r + crop and c <= pc < c + crop
+
+
+def test_head_crops_share_and_the_uniform_draw_of_earlier_runs():
+    inst = np.zeros((64, 64), np.int32)
+    inst[60:, 60:] = 1  # a head in a corner most uniform 16 px crops miss
+    keys = jax.random.split(jax.random.key(1), 2000)
+
+    def holds(share):
+        f = jax.vmap(lambda k: T.crop_origin(k, inst, crop=16, head_crops=share))
+        r, c = (np.asarray(v) for v in f(keys))
+        return np.mean((r + 16 > 60) & (c + 16 > 60)), r, c
+
+    uniform, r0, c0 = holds(0.0)
+    half, _, _ = holds(0.5)
+    assert holds(1.0)[0] == 1.0 and uniform < 0.05
+    assert abs(half - (0.5 + 0.5 * uniform)) < 0.04
+    # Uniform crops are drawn as before head_crops existed (runs resume the same).
+    k = keys[0]
+    assert (r0[0], c0[0]) == (int(jax.random.randint(k, (), 0, 49)),
+                              int(jax.random.randint(jax.random.fold_in(k, 1), (), 0, 49)))
+    # No head on the grid: the uniform crop.
+    none = np.zeros_like(inst)
+    np.testing.assert_array_equal(T.crop_origin(k, none, crop=16, head_crops=1.0),
+                                  T.crop_origin(k, none, crop=16))
+
+
+def test_head_crops_put_a_head_in_every_training_crop(data):
+    d = data[0]
+    has_head = (d.instance > 0).any((1, 2))
+    assert has_head.any()
+
+    def heads_in_crops(tc):
+        _, inst, valid = T._batch_input(jax.random.key(3), d.xyz, d.normals, d.instance,
+                                        config=TINY, tc=tc)
+        assert inst.shape[1:] == (16, 16) and valid.shape == inst.shape
+        return np.asarray((inst > 0).sum((1, 2)))
+
+    on_heads = heads_in_crops(TrainConfig(crop=16, head_crops=1.0))
+    assert (on_heads[has_head] > 0).all()
+    assert not np.array_equal(on_heads, heads_in_crops(TrainConfig(crop=16)))
+    with pytest.raises(ValueError, match="needs crop"):
+        TrainConfig(head_crops=0.5)
+    with pytest.raises(ValueError, match="head_crops"):
+        TrainConfig(head_crops=1.5, crop=16)
+
+
+def test_prior_weights_undo_the_head_crops_excess_of_broccoli(data):
+    from broccoli_jax.cnn.infer import CNNModel
+
+    d = data[0]
+    w = class_weights(d)
+    tc = TrainConfig(crop=16, head_crops=1.0, batch_size=3)
+    assert np.array_equal(T.prior_weights(KEY, d, w, config=TINY, tc=TrainConfig(crop=16)), w)
+    prior = T.prior_weights(KEY, d, w, config=TINY, tc=tc, passes=2)
+    # Crops on heads hold more broccoli than the frames do, and less background.
+    assert prior[1] > w[1] and prior[0] < w[0]
+    # The ratio is the crops' class shares over the frames': counted here directly.
+    fin = np.isfinite(d.xyz).all(-1)
+    frame = np.array([np.sum(fin & (d.instance == 0)), np.sum(d.instance > 0)], float)
+    crops = np.zeros(2)
+    for p in range(2):
+        for i in range(0, len(d), 3):
+            _, inst, valid = T._batch_input(jax.random.fold_in(KEY, p * len(d) + i),
+                                            d.xyz[i:i + 3], d.normals[i:i + 3],
+                                            d.instance[i:i + 3], config=TINY, tc=tc)
+            crops += [np.sum(np.asarray(valid) & (np.asarray(inst) == 0)),
+                      np.sum(np.asarray(inst) > 0)]
+    np.testing.assert_allclose(prior, w * (crops / crops.sum()) / (frame / frame.sum()),
+                               rtol=1e-5)
+    # The detector subtracts the prior weights' logs when the model has them.
+    meta = {"class_weights": [float(v) for v in w]}
+    np.testing.assert_allclose(CNNModel(params={}, info=json.dumps(meta)).log_prior, np.log(w),
+                               rtol=1e-6)
+    meta["prior_weights"] = [float(v) for v in prior]
+    np.testing.assert_allclose(CNNModel(params={}, info=json.dumps(meta)).log_prior,
+                               np.log(prior), rtol=1e-6)

@@ -1,0 +1,103 @@
+"""How much field the CNN needs: one preset's CNN trained on more frames for the same budget.
+
+Table 4's spain CNN is the weakest (same-set F1 0.80 after 30 minutes, where the uk1
+and uk2 ones reach 0.92 and 0.90) while the UK-trained CNNs do better on spain's test
+frames (F1 0.84-0.85) than spain's own: spain's 300 frames (one row, 1.1 m wide view)
+hold 40 distinct heads in the frames it fits on, uk1's 73, uk2's 146
+(``scripts/field_heads.py``). This trains the same narrow CNN, with the same settings
+and budget, on ``--frames`` N of the preset's field for each N given, each split
+75/25 as Table 4 splits its 300, and tests every model on every run's 25 % and on a
+field none of them saw (``--holdout-seed``, all its frames).
+
+    .venv/bin/python experiments/cnn_field_size.py --preset spain --frames 300 600 \\
+        --minutes 30 --decay-every 8 --instance-balance 1 --batch-norm --tta --out /tmp/t4bn
+
+The models are cached under OUT/cache/ with Table 4's names (the 300-frame run is
+Table 4's own model when OUT is the same), so a rerun only evaluates.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+import table_4  # noqa: E402
+
+
+def _score(frames, model, config) -> dict:
+    from broccoli_jax.evaluate import average_precisions, evaluate_frames
+    from broccoli_jax.evaluate.metrics import precision_recall_f1
+
+    rec = evaluate_frames(frames, model, config=config, batch=4, min_gt_points=common.MIN_GT_POINTS)
+    sem = np.asarray(rec.semantic, np.float64)
+    p, r, f1 = precision_recall_f1(rec.score, rec.tp_at(0.5), rec.n_gt,
+                                   score_threshold=config.score_threshold)
+    return {"map": float(np.mean(average_precisions(rec))), "iou": float(sem[1, 0] / max(sem[1, 1], 1)),
+            "precision": p, "recall": r, "f1": f1, "heads": int(rec.n_gt)}
+
+
+def run(args) -> dict:
+    out, preset = args.out, args.preset
+    fields = {n: common.render(preset, n, progress=not args.quiet) for n in args.frames}
+    splits = {n: common.split(n) for n in args.frames}
+    models = {n: table_4._cnn(preset, fields[n], splits[n][0], args, out) for n in args.frames}
+    holdout = common.render(preset, args.holdout_frames, progress=not args.quiet,
+                            seed=args.holdout_seed)
+    tests = {f"{n}-frame field's 25 %": [fields[n][i] for i in splits[n][1]] for n in args.frames}
+    tests[f"unseen field (seed {args.holdout_seed}, {args.holdout_frames} frames)"] = holdout
+    cells = {}
+    for n, model in models.items():
+        config = model.config.replace(tta=args.tta)
+        for name, frames in tests.items():
+            cells[(n, name)] = c = _score(frames, model, config)
+            common.log(f"trained on {n} frames, tested on {name}: F1 {c['f1']:.3f} "
+                       f"mAP {c['map']:.3f} IoU {c['iou']:.3f}")
+    text = common.header(f"The CNN on more of the {preset} field, the same budget")
+    text += (f"\nThe narrow CNN (width {args.width}) trained on {preset} fields of "
+             f"{', '.join(map(str, args.frames))} frames (seed {common.SEEDS[preset]}, split "
+             f"75/25 as Table 4 splits its 300; 25 % of the 75 % held out for validation), "
+             f"{args.minutes} min each on this CPU, Adam {args.lr:g} x 0.7 every "
+             f"{args.decay_every} epochs, batch {args.batch}, {args.crop} px crops"
+             f"{f', heads balanced (a = {args.instance_balance:g})' if args.instance_balance else ''}"
+             f"{', batch-normalised' if args.batch_norm else ''}"
+             f"{f', {args.head_crops:.0%} of the crops on a head' if args.head_crops else ''}"
+             f"{', tested with --tta' if args.tta else ''}. Each cell: P / R / F1 at IoU 0.5 and "
+             f"score 0.5, then mAP@[.5:.95] and semantic IoU (%). Ground-truth heads of >= "
+             f"{common.MIN_GT_POINTS} points.\n\n")
+    head = ["trained on"] + [f"{name} ({cells[(args.frames[0], name)]['heads']} heads)"
+                             for name in tests]
+    rows = []
+    for n, model in models.items():
+        m = model.meta
+        rows.append([f"{n} frames ({m['epochs_run']} epochs, {m['seconds']:.0f} s)"] + [
+            "{} / {} / **{}**; {}; {}".format(*(common.pct(cells[(n, name)][k]) for k in (
+                "precision", "recall", "f1", "map", "iou"))) for name in tests])
+    text += common.md_table(head, rows)
+    res = {f"{n} {name}": v for (n, name), v in cells.items()}
+    common.publish(out, args.name or f"cnn_field_size_{preset}", text, res)
+    return res
+
+
+def parser():
+    ap = table_4.parser(several_frames=True)
+    ap.description = __doc__.splitlines()[0]
+    ap.add_argument("--preset", default="spain", choices=table_4.SETS)
+    ap.add_argument("--holdout-seed", type=int, default=12)
+    ap.add_argument("--holdout-frames", type=int, default=100)
+    ap.add_argument("--name", default=None,
+                    help="results file name (default cnn_field_size_PRESET): OUT/NAME.md, .json")
+    return ap
+
+
+def main(argv=None) -> int:
+    run(parser().parse_args(argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
