@@ -3,9 +3,7 @@
 Probabilities are those of the unweighted classes: the network is trained with class
 weights ``w`` (``train.class_weights``), so its softmax estimates ``p(c | x) w_c`` up to
 normalisation; subtracting ``log w_c`` from the logits (the prior-shift correction)
-gives back ``p(c | x)``, and the thesis's 0.5 threshold means what it says. A model
-trained on crops placed on heads also saw broccoli more often than frames show it:
-its ``prior_weights`` (the class weights times that excess) are subtracted instead. Without the
+gives back ``p(c | x)``, and the thesis's 0.5 threshold means what it says. Without the
 correction, 0.5 on a network trained with broccoli weighted 10x would mean ~0.09.
 
 Test-time augmentation (``tta``, not in the thesis; off by default): the probability is
@@ -117,10 +115,8 @@ class CNNModel:
 
     @property
     def log_prior(self) -> tuple[float, ...]:
-        """``log w_c`` of the class weights the model was trained with (0 if none), or
-        of its ``prior_weights`` where training crops were placed on heads
-        (``train.prior_weights``)."""
-        w = self.meta.get("prior_weights") or self.meta.get("class_weights")
+        """``log w_c`` of the class weights the model was trained with (0 if none)."""
+        w = self.meta.get("class_weights")
         return tuple(float(np.log(v)) for v in w) if w else (0.0, 0.0)
 
 

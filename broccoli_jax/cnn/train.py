@@ -12,7 +12,11 @@ same in the loss whatever its size, so small and mostly hidden heads, which the
 instance metrics count as much as large ones, are not drowned by the large ones.
 Where heads are few pixels (spain's: ~1 % of a 256 px crop), ``TrainConfig.head_crops``
 places that share of the training crops on a head pixel drawn at random (nnU-Net's
-foreground oversampling), so more of each step's pixels are heads.
+foreground oversampling), so more of each step's pixels are heads. The class weights'
+correction at inference stays as it is: placing crops changes which patches the
+network sees, not the labels of a patch (a covariate shift, not a label shift);
+dividing the odds by the crops' excess of broccoli as well (tried at commit ac79d77)
+cut spain's F1 from 0.79 to 0.36.
 
 Batch normalisation (``TrainConfig.batch_norm``, not in the thesis): the network is
 trained with a BatchNorm after each convolution (``SegNet(..., batch_norm=True)``), and
@@ -30,7 +34,6 @@ A readable copy of the metadata is written beside it (``checkpoint.json``).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import time
 from collections.abc import Sequence
@@ -50,7 +53,7 @@ from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_m
 from broccoli_jax.types import Cloud
 
 __all__ = ["TrainConfig", "TrainingData", "prepare", "split_indices", "class_weights",
-           "head_weights", "crop_origin", "prior_weights", "train_cnn", "learning_rate_schedule",
+           "head_weights", "crop_origin", "train_cnn", "learning_rate_schedule",
            "CheckpointError",
            "checkpoint_budget", "exceeds", "trained_settings", "BUDGET"]
 
@@ -303,13 +306,13 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
         return optax.apply_updates(params, updates), stats, opt_state, loss
 
     @jax.jit
-    def eval_step(params, xyz, nrm, inst, weights, heads, prior):
+    def eval_step(params, xyz, nrm, inst, weights, heads):
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
         loss = _loss(params, x, inst, valid, weights, heads, cnn)
-        # The detector's mask: probability >= 0.5 once the class weights (and the crops'
-        # class shares: ``prior_weights``) are undone. XLA computes the network once.
-        pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(prior), -1) == 1
+        # The detector's mask: probability >= 0.5 once the class weights are undone
+        # (XLA computes the network once for both).
+        pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(weights), -1) == 1
         truth = inst > 0
         inter = jnp.sum(pred & truth & valid)
         union = jnp.sum((pred | truth) & valid)
@@ -318,41 +321,15 @@ def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
     return train_step, eval_step
 
 
-def _evaluate(eval_step, params, data: TrainingData, weights, heads, batch: int, prior=None):
+def _evaluate(eval_step, params, data: TrainingData, weights, heads, batch: int):
     losses, inter, union = [], 0, 0
-    prior = weights if prior is None else prior
     for i in range(0, len(data), batch):
         sl = slice(i, i + batch)
         loss, a, b = eval_step(params, data.xyz[sl], data.normals[sl], data.instance[sl],
-                               weights, heads[sl], prior)
+                               weights, heads[sl])
         losses.append(float(loss) * len(data.names[sl]))
         inter, union = inter + int(a), union + int(b)
     return sum(losses) / len(data), inter / max(union, 1)
-
-
-def prior_weights(key, data: TrainingData, weights, *, config: CNNDetectorConfig,
-                  tc: TrainConfig, passes: int = 4) -> np.ndarray:
-    """f32[2] the weights whose logs the detector subtracts from the logits: the class
-    weights times each class's share of the pixels in the training crops over its share
-    in whole frames (the crops of ``passes`` passes over ``data``, drawn with ``key``).
-    That ratio is 1, and not measured, unless ``tc.head_crops`` places crops on heads,
-    which makes broccoli commoner in training than in the frames the detector sees."""
-    weights = np.asarray(weights, np.float32)
-    if not tc.head_crops:
-        return weights
-    fin = np.isfinite(data.xyz).all(-1)
-    frame = np.array([np.sum(fin & (data.instance == 0)), np.sum(data.instance > 0)], float)
-    crops = np.zeros(2)
-    f = jax.jit(functools.partial(_batch_input, config=config, tc=tc))
-    for p in range(passes):
-        for i in range(0, len(data), tc.batch_size):
-            sl = slice(i, i + tc.batch_size)
-            _, inst, valid = f(jax.random.fold_in(key, p * len(data) + i), data.xyz[sl],
-                               data.normals[sl], data.instance[sl])
-            inst, valid = np.asarray(inst), np.asarray(valid)
-            crops += [np.sum(valid & (inst == 0)), np.sum(inst > 0)]
-    ratio = (crops / crops.sum()) / np.maximum(frame / frame.sum(), 1e-12)
-    return (weights * ratio).astype(np.float32)
 
 
 def _run_meta(key, config, tc, train, val, weights, source):
@@ -494,8 +471,6 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
         history = old.get("history", history)
     train_step, eval_step = _make_steps(config, tc, optimizer)
     w = jnp.asarray(weights)
-    # Measured with a key of its own: the run's stream is that of a run without it.
-    prior = prior_weights(jax.random.fold_in(k_init, 1), train, weights, config=config, tc=tc)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -523,8 +498,7 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
                 train.normals[idx], train.instance[idx], w, heads_train[idx])
             losses.append(float(loss))
         plain = _plain(params, stats)
-        val_loss, val_iou = _evaluate(eval_step, plain, val, w, heads_val, tc.batch_size,
-                                      jnp.asarray(prior))
+        val_loss, val_iou = _evaluate(eval_step, plain, val, w, heads_val, tc.batch_size)
         better = val_loss < float(state["best_val"])
         state = {"params": params, "opt_state": opt_state,
                  "best_params": plain if better else state["best_params"],
@@ -550,7 +524,5 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
               "seconds": round(float(state["seconds"]), 1), "history": history,
               "best_val_loss": float(state["best_val"]),
               "best_val_iou": history["val_iou"][best - 1] if best else None}
-    if tc.head_crops:
-        record["prior_weights"] = [float(v) for v in prior]
     meta = dict(run, **record)
     return CNNModel(params=state["best_params"], info=json.dumps(meta, sort_keys=True)), record

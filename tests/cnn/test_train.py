@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import jax
 import numpy as np
 import pytest
@@ -334,35 +332,3 @@ def test_head_crops_put_a_head_in_every_training_crop(data):
         TrainConfig(head_crops=0.5)
     with pytest.raises(ValueError, match="head_crops"):
         TrainConfig(head_crops=1.5, crop=16)
-
-
-def test_prior_weights_undo_the_head_crops_excess_of_broccoli(data):
-    from broccoli_jax.cnn.infer import CNNModel
-
-    d = data[0]
-    w = class_weights(d)
-    tc = TrainConfig(crop=16, head_crops=1.0, batch_size=3)
-    assert np.array_equal(T.prior_weights(KEY, d, w, config=TINY, tc=TrainConfig(crop=16)), w)
-    prior = T.prior_weights(KEY, d, w, config=TINY, tc=tc, passes=2)
-    # Crops on heads hold more broccoli than the frames do, and less background.
-    assert prior[1] > w[1] and prior[0] < w[0]
-    # The ratio is the crops' class shares over the frames': counted here directly.
-    fin = np.isfinite(d.xyz).all(-1)
-    frame = np.array([np.sum(fin & (d.instance == 0)), np.sum(d.instance > 0)], float)
-    crops = np.zeros(2)
-    for p in range(2):
-        for i in range(0, len(d), 3):
-            _, inst, valid = T._batch_input(jax.random.fold_in(KEY, p * len(d) + i),
-                                            d.xyz[i:i + 3], d.normals[i:i + 3],
-                                            d.instance[i:i + 3], config=TINY, tc=tc)
-            crops += [np.sum(np.asarray(valid) & (np.asarray(inst) == 0)),
-                      np.sum(np.asarray(inst) > 0)]
-    np.testing.assert_allclose(prior, w * (crops / crops.sum()) / (frame / frame.sum()),
-                               rtol=1e-5)
-    # The detector subtracts the prior weights' logs when the model has them.
-    meta = {"class_weights": [float(v) for v in w]}
-    np.testing.assert_allclose(CNNModel(params={}, info=json.dumps(meta)).log_prior, np.log(w),
-                               rtol=1e-6)
-    meta["prior_weights"] = [float(v) for v in prior]
-    np.testing.assert_allclose(CNNModel(params={}, info=json.dumps(meta)).log_prior,
-                               np.log(prior), rtol=1e-6)
