@@ -1,10 +1,11 @@
 """Where a CNN model's instance F1 is lost: head fragments, spurious detections, missed
 heads, and what bridging small gaps in the broccoli mask would change.
 
-    .venv/bin/python scripts/cnn_errors.py MODEL [PCD ...] [--close 0 2 5]
+    .venv/bin/python scripts/cnn_errors.py MODEL [PCD ... | --preset spain] [--close 0 2 5]
 
-Frames: the PCDs given, else the model's own held-out test frames (``train --method
-cnn`` records them). Matching is ``evaluate``'s own (the thesis's IoU >= 0.5, greedy
+Frames: the PCDs given, or with ``--preset`` the 75 test frames of Table 4's field of
+that preset (``experiments/table_4.py``), else the model's own held-out test frames
+(``train --method cnn`` records them). Matching is ``evaluate``'s own (the thesis's IoU >= 0.5, greedy
 by score, heads of >= ``--min-gt-points`` points). Each detection that is not a true positive overlaps a
 head (IoU < 0.5, or a head already matched) and is a *fragment* (fewer points than the
 head it overlaps most) or *oversize* (more), or overlaps none and is *spurious*; one
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -114,6 +116,9 @@ def main(argv=None) -> int:
                          "default: the model's, 0.5)")
     ap.add_argument("--tta", action="store_true",
                     help="the probabilities averaged with those of the frames turned 180 degrees")
+    ap.add_argument("--preset", default=None,
+                    help="instead of PCDs: the test frames of Table 4's field of this synthetic "
+                         "preset (experiments/common: its seed, 300 frames, the 75/25 split)")
     ap.add_argument("--oracle", action="store_true",
                     help="score the ground-truth broccoli mask instead of the network's")
     args = ap.parse_args(argv)
@@ -123,13 +128,20 @@ def main(argv=None) -> int:
     from broccoli_jax.segment.overlap import instance_map
 
     model = load_cnn(args.model)
-    names = args.frames or model.meta.get("test_frames") or []
-    if not names:
-        ap.error(f"{args.model} records no test frames: give PCD files")
+    if args.preset:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+        import common
+
+        field = common.render(args.preset, 300, progress=False)
+        clouds = [field[i] for i in common.split(len(field))[1]]
+    else:
+        names = args.frames or model.meta.get("test_frames") or []
+        if not names:
+            ap.error(f"{args.model} records no test frames: give PCD files or --preset")
+        clouds = (read_pcd(name) for name in names)
     run_as = model.config.replace(tta=args.tta)
     probs, labels = [], []
-    for name in names:
-        cloud = read_pcd(name)
+    for cloud in clouds:
         if args.oracle:
             head = (np.asarray(instance_map(cloud.label)[0]) > 0) & np.asarray(cloud.valid)
             probs.append(head.astype(np.float32))
@@ -137,7 +149,7 @@ def main(argv=None) -> int:
             probs.append(np.asarray(probabilities(model, cloud.xyz, config=run_as)))
         labels.append(np.asarray(cloud.label))
     cfg = model.config
-    print(f"{len(names)} frames, {'the ground-truth mask' if args.oracle else args.model}")
+    print(f"{len(labels)} frames, {'the ground-truth mask' if args.oracle else args.model}")
     print("close px  threshold  heads  dets  TP  fragments  oversize  spurious  partly found"
           "  not found      P      R     F1")
     settings = [(r, t, t) for r in args.close for t in args.threshold] if args.threshold else \
