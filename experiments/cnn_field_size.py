@@ -21,24 +21,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
 import table_4  # noqa: E402
-
-
-def _score(frames, model, config) -> dict:
-    from broccoli_jax.evaluate import average_precisions, evaluate_frames
-    from broccoli_jax.evaluate.metrics import precision_recall_f1
-
-    rec = evaluate_frames(frames, model, config=config, batch=4, min_gt_points=common.MIN_GT_POINTS)
-    sem = np.asarray(rec.semantic, np.float64)
-    p, r, f1 = precision_recall_f1(rec.score, rec.tp_at(0.5), rec.n_gt,
-                                   score_threshold=config.score_threshold)
-    return {"map": float(np.mean(average_precisions(rec))), "iou": float(sem[1, 0] / max(sem[1, 1], 1)),
-            "precision": p, "recall": r, "f1": f1, "heads": int(rec.n_gt)}
 
 
 def run(args) -> dict:
@@ -54,7 +40,8 @@ def run(args) -> dict:
     for n, model in models.items():
         config = model.config.replace(tta=args.tta)
         for name, frames in tests.items():
-            cells[(n, name)] = c = _score(frames, model, config)
+            c, rec = table_4.score(frames, model, config)
+            cells[(n, name)] = c = dict(c, heads=int(rec.n_gt))
             common.log(f"trained on {n} frames, tested on {name}: F1 {c['f1']:.3f} "
                        f"mAP {c['map']:.3f} IoU {c['iou']:.3f}")
     text = common.header(f"The CNN on more of the {preset} field, the same budget")

@@ -108,6 +108,23 @@ def probability_figure(model, cloud, path: Path, *, config=None) -> None:
     plt.close(fig)
 
 
+def score(frames, model, config) -> tuple[dict, object]:
+    """A cell's figures (mAP, AP@0.5, broccoli IoU, P / R / F1 at IoU 0.5 and the
+    config's score threshold) of ``model`` run as ``config`` on ``frames``, and the
+    DetectionRecord they come from."""
+    from broccoli_jax.evaluate import average_precisions, evaluate_frames
+    from broccoli_jax.evaluate.metrics import precision_recall_f1
+
+    rec = evaluate_frames(frames, model, config=config, batch=4,
+                          min_gt_points=common.MIN_GT_POINTS)
+    aps = average_precisions(rec)
+    sem = np.asarray(rec.semantic, np.float64)
+    p, r, f1 = precision_recall_f1(rec.score, rec.tp_at(0.5), rec.n_gt,
+                                   score_threshold=config.score_threshold)
+    return {"map": float(np.mean(aps)), "ap50": aps[0], "iou": float(sem[1, 0] / max(sem[1, 1], 1)),
+            "precision": p, "recall": r, "f1": f1}, rec
+
+
 def run(args) -> dict:
     import matplotlib
 
@@ -115,8 +132,6 @@ def run(args) -> dict:
     import matplotlib.pyplot as plt
 
     from broccoli_jax.detect import detector_config_for
-    from broccoli_jax.evaluate import average_precisions, evaluate_frames
-    from broccoli_jax.evaluate.metrics import precision_recall_f1
     from broccoli_jax.plot import plot_learning_curves, plot_pr_curves
 
     out = args.out
@@ -136,20 +151,12 @@ def run(args) -> dict:
             for method, model, config in (
                     ("cnn", models[train], run_as[train]),
                     ("oes", oes[train], detector_config_for(test, method="oes"))):
-                rec = evaluate_frames(frames, model, config=config, batch=4,
-                                      min_gt_points=common.MIN_GT_POINTS)
-                aps = average_precisions(rec)
-                sem = np.asarray(rec.semantic, np.float64)
-                p, r, f1 = precision_recall_f1(rec.score, rec.tp_at(0.5), rec.n_gt,
-                                               score_threshold=config.score_threshold)
-                cells[(method, test, train)] = {
-                    "map": float(np.mean(aps)), "ap50": aps[0],
-                    "iou": float(sem[1, 0] / max(sem[1, 1], 1)), "precision": p,
-                    "recall": r, "f1": f1}
+                cells[(method, test, train)], rec = score(frames, model, config)
                 if train == test == "spain":
                     curves[f"{method.upper()} spain v spain"] = rec
-                common.log(f"{method} train {train} test {test}: mAP {np.mean(aps):.3f} "
-                           f"IoU {cells[(method, test, train)]['iou']:.3f} F1 {f1:.3f}")
+                c = cells[(method, test, train)]
+                common.log(f"{method} train {train} test {test}: mAP {c['map']:.3f} "
+                           f"IoU {c['iou']:.3f} F1 {c['f1']:.3f}")
     tta = (" The CNN is tested with test-time augmentation (`--tta`): its probabilities are "
            "the mean of those of each frame and of the frame turned 180 degrees.") if args.tta else ""
     text = common.header("Tables 4.1 and 4.2: the CNN beside OES (synthetic fields)")
