@@ -89,7 +89,10 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     scheme = scheme or InstanceScheme()
     path = None
     if cache is not None:
-        digest = cache_digest({"name": name, "n": len(frames), "config": config.to_dict(),
+        settings = config.to_dict()
+        if settings.get("features") == "vfh":  # sets cached before the option are still found
+            del settings["features"]
+        digest = cache_digest({"name": name, "n": len(frames), "config": settings,
                                "scheme": [scheme.first, scheme.divisor],
                                "min_gt": MIN_GT_POINTS}, frames)
         path = cache / f"{name}_{config.method}_{len(frames)}_{digest}.npz"
@@ -107,18 +110,21 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
 
 
 def preset_set(name: str, preset: str, frames, method: str, out: Path, *, cache: bool,
-               progress: bool):
+               progress: bool, features: str = "vfh"):
     """CandidateSet of a rendered field of ``preset`` (its own sphere filter), cached
-    under ``name``."""
+    under ``name``; ``features`` as ``DetectorConfig.features``."""
     from broccoli_jax.detect import detector_config_for
 
-    return candidates_for(name, frames, detector_config_for(preset, method=method),
-                          cache=out / "cache" if cache else None, progress=progress)
+    config = detector_config_for(preset, method=method).replace(features=features)
+    return candidates_for(name, frames, config, cache=out / "cache" if cache else None,
+                          progress=progress)
 
 
-def synthetic_sets(data: dict, method: str, out: Path, *, cache: bool, progress: bool) -> dict:
+def synthetic_sets(data: dict, method: str, out: Path, *, cache: bool, progress: bool,
+                   features: str = "vfh") -> dict:
     """{preset: CandidateSet} of rendered presets, each with its own sphere filter."""
-    return {p: preset_set(p, p, frames, method, out, cache=cache, progress=progress)
+    return {p: preset_set(p, p, frames, method, out, cache=cache, progress=progress,
+                          features=features)
             for p, frames in data.items()}
 
 
@@ -136,9 +142,23 @@ def publish(out: Path, name: str, text: str, results) -> None:
     print(text)
 
 
-def hyperparameters(method: str) -> tuple[float, float]:
+# C and gamma of the SVM on VFH + shape features, by the default models' grid search on
+# the same development frames (first 100 of each preset, seed 1000):
+# `.venv/bin/python scripts/train_default_models.py --methods oes fec --features vfh+shape
+# --out results/shape_models` (2026-12-17; it prints them; 5-fold accuracy 0.972 for OES,
+# 0.962 on VFH alone; FEC 0.973).
+SHAPE_HYPERPARAMETERS = {"oes": (1.72995, 12.32541), "fec": (5.7665, 12.32541)}
+
+
+def hyperparameters(method: str, *, features: str = "vfh") -> tuple[float, float]:
+    """The fixed (C, gamma) of the experiments: the default models' for VFH."""
     from broccoli_jax.detect import default_model
 
+    if features == "vfh+shape":
+        if method not in SHAPE_HYPERPARAMETERS:
+            raise ValueError(f"no C and gamma for {method} on vfh+shape features: run the "
+                             "grid search in SHAPE_HYPERPARAMETERS' comment")
+        return SHAPE_HYPERPARAMETERS[method]
     meta = default_model(method)[0].meta
     return float(meta["C"]), float(meta["gamma"])
 
@@ -205,8 +225,9 @@ def md_table(head: list[str], rows: list[list]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def synthetic_main(doc: str, run, argv=None) -> int:
-    """The command line the synthetic-field experiments share."""
+def synthetic_main(doc: str, run, argv=None, *, features: bool = False) -> int:
+    """The command line the synthetic-field experiments share; ``features``: ``run``
+    takes ``features=`` (``DetectorConfig.features``) and the command ``--features``."""
     import argparse
 
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
@@ -215,6 +236,12 @@ def synthetic_main(doc: str, run, argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
+    if features:
+        ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh",
+                        help="the classifier's features: the thesis's VFH, or VFH and the "
+                        "segment's size and shape (writes the table as NAME_shape)")
     args = ap.parse_args(argv)
-    run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet)
+    extra = {"features": args.features} if features else {}
+    run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet,
+        **extra)
     return 0

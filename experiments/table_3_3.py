@@ -3,6 +3,10 @@ train x test pair of uk1, uk2, spain and each clustering (75/25 split on the sam
 with means and standard deviations as in the thesis; PR curves per IoU threshold.
 
     .venv/bin/python experiments/table_3_3.py [--frames 300] [--methods oes fec eac orgs]
+        [--features vfh+shape]
+
+``--features vfh+shape`` (past the thesis) adds the segment size and shape block to
+VFH and writes ``table_3_3_shape`` and ``fig_3_12_shape.png``.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ import thesis  # noqa: E402
 SETS = ("uk1", "uk2", "spain")
 
 
-def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True) -> dict:
+def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
+        features: str = "vfh") -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -32,8 +37,9 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     data = {p: common.render(p, frames, progress=progress) for p in SETS}
     ap, mp, curves = {}, {}, {}
     for method in methods:
-        C, gamma = common.hyperparameters(method)
-        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress)
+        C, gamma = common.hyperparameters(method, features=features)
+        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress,
+                                     features=features)
         for train in SETS:
             for test in SETS:
                 model, test_set = common.train_test(sets, train, test, C=C, gamma=gamma)
@@ -44,7 +50,9 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                     curves[f"{method.upper()} {train} v {test}"] = rec
                 common.log(f"{method} train {train} test {test}: AP50 {aps[0]:.3f} "
                            f"mAP {np.mean(aps):.3f}")
-    text = common.header("Table 3.3: AP@0.5 and mAP@[.5:.95] (synthetic fields)")
+    suffix = "_shape" if features == "vfh+shape" else ""
+    text = common.header("Table 3.3: AP@0.5 and mAP@[.5:.95] (synthetic fields)"
+                         + (", VFH + shape features" if suffix else ""))
     text += (f"\n{frames} frames per preset (seeds {common.SEEDS}); rows: test set, columns: "
              f"training set; same set = 75/25 frame split. Ground-truth heads of >= "
              f"{common.MIN_GT_POINTS} points. Each cell: ours (thesis, real data).\n")
@@ -70,17 +78,17 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     fig.suptitle("PR curves per IoU threshold (Fig. 3.12), synthetic fields", fontsize=10)
     fig.tight_layout()
     out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out / "fig_3_12.png", dpi=100)
+    fig.savefig(out / f"fig_3_12{suffix}.png", dpi=100)
     plt.close(fig)
-    text += "\n![PR curves](fig_3_12.png)\n"
+    text += f"\n![PR curves](fig_3_12{suffix}.png)\n"
     res = {"ap50": {" ".join(k): v for k, v in ap.items()},
            "map": {" ".join(k): v for k, v in mp.items()}, "summary": summary}
-    common.publish(out, "table_3_3", text, res)
+    common.publish(out, f"table_3_3{suffix}", text, res)
     return res
 
 
 def main(argv=None) -> int:
-    return common.synthetic_main(__doc__, run, argv)
+    return common.synthetic_main(__doc__, run, argv, features=True)
 
 
 if __name__ == "__main__":

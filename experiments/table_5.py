@@ -7,7 +7,7 @@ Same set: the SVM is trained on the first 75% of the sequence and tracks the las
 and tracks all of the other. Boxes are scored per frame at IoU >= 0.5 (§5.6.2).
 
     .venv/bin/python experiments/table_5.py [--frames 300] [--methods oes fec eac orgs]
-        [--reid-frames N]
+        [--reid-frames N] [--features vfh+shape]
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def evaluate(key, obs, meas, truths, config):
 
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
-        reid_frames: int = 0) -> dict:
+        reid_frames: int = 0, features: str = "vfh") -> dict:
     import jax
 
     data = {p: common.render(p, frames, progress=progress) for p in SETS}
@@ -90,8 +90,9 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     obs_all = {}
     truth_all = {p: common.frame_truths(data[p]) for p in SETS}
     for method in methods:
-        C, gamma = common.hyperparameters(method)
-        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress)
+        C, gamma = common.hyperparameters(method, features=features)
+        sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress,
+                                     features=features)
         for train in SETS:
             for test in SETS:
                 tr_idx = index[train][:cut] if train == test else index[train]
@@ -156,7 +157,11 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     if reid_frames:
         text += (f"\nWith re-identification: TrackerConfig(reid_frames={reid_frames}), other "
                  "settings as above.\n")
-    common.publish(out, "table_5_reid" if reid_frames else "table_5", text, results)
+    if features != "vfh":
+        text += (f"\nDetector features: {features} (VFH and the segment's size and shape; "
+                 "past the thesis).\n")
+    name = "table_5" + ("_reid" if reid_frames else "") + ("_shape" if features != "vfh" else "")
+    common.publish(out, name, text, results)
     return results
 
 
@@ -169,7 +174,7 @@ def main(argv=None) -> int:
                     help="re-identification window (0: off, the thesis); writes table_5_reid")
     known, rest = ap.parse_known_args(argv)
     return common.synthetic_main(__doc__, functools.partial(run, reid_frames=known.reid_frames),
-                                 rest)
+                                 rest, features=True)
 
 
 if __name__ == "__main__":

@@ -1,12 +1,15 @@
 """Trains the default models shipped in broccoli_jax/detect/models/ (one per clustering).
 
     .venv/bin/python scripts/train_default_models.py [--frames 100] [--seed 1000]
+        [--methods oes ...] [--features vfh|vfh+shape] [--out DIR]
 
 Training frames: the first ``--frames`` frames of each synthetic preset (uk1, uk2,
 spain) rendered with ``--seed`` (the experiments use other seeds), each preset with
 its own sphere filter (``detector_config_for``). C and gamma: 5-fold grid search around
 the thesis's values (our features are scaled differently from the thesis's, so its
-gamma does not carry over). The stored detector config is uk1's.
+gamma does not carry over). The stored detector config is uk1's. ``--features
+vfh+shape`` fits the same way on VFH and the shape block (not shipped: the experiments
+take the C and gamma it prints, ``experiments/common.py``), into ``--out``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 
 from broccoli_jax._version import __version__
 from broccoli_jax.classify import fit_svm, save_model
-from broccoli_jax.detect import FEATURE_LAYOUT, detector_config_for, training_set
+from broccoli_jax.detect import detector_config_for, feature_layout, training_set
 from broccoli_jax.synth import iter_sequence
 
 OUT = Path(__file__).resolve().parents[1] / "broccoli_jax" / "detect" / "models"
@@ -31,6 +34,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs"])
+    ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh")
+    ap.add_argument("--out", type=Path, default=OUT, help="folder for the models")
     args = ap.parse_args()
     presets = ("uk1", "uk2", "spain")
     frames = {p: list(iter_sequence(jax.random.key(args.seed), p, frames=args.frames,
@@ -39,18 +44,19 @@ def main() -> None:
         t0 = time.perf_counter()
         xs, ys = [], []
         for p in presets:
-            x, y, _ = training_set(frames[p], config=detector_config_for(p, method=method),
-                                   progress=True)
+            cfg = detector_config_for(p, method=method).replace(features=args.features)
+            x, y, _ = training_set(frames[p], config=cfg, progress=True)
             xs.append(x)
             ys.append(y)
-        config = detector_config_for("uk1", method=method)
+        config = detector_config_for("uk1", method=method).replace(features=args.features)
         meta = {"method": method, "detector_config": config.to_dict(),
-                "feature_layout": FEATURE_LAYOUT, "positive_iou": 0.5,
+                "feature_layout": feature_layout(config), "positive_iou": 0.5,
                 "instance_scheme": {"first": 1, "divisor": 1}, "library_version": __version__,
                 "trained_on": f"synthetic {', '.join(presets)}: first {args.frames} frames "
                               f"each, seed {args.seed}"}
         model = fit_svm(np.concatenate(xs), np.concatenate(ys), grid_search=True, meta=meta)
-        path = save_model(OUT / f"{method}.npz", model)
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = save_model(args.out / f"{method}.npz", model)
         m = model.meta
         print(f"{method}: {m['n_train']} segments ({m['n_positive']} broccoli), "
               f"{m['n_support']} support vectors, C {m['C']:.4g}, gamma {m['gamma']:.4g}, "

@@ -143,6 +143,22 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert 0 <= figures["precision"] <= 1 and figures["n_gt"] > 0
 
 
+def test_train_with_shape_features_and_detect_with_them(labelled_folder, tmp_path, capsys):
+    from broccoli_jax.classify import load_model
+
+    model = tmp_path / "shape.npz"
+    assert main(["train", str(labelled_folder), "--features", "vfh+shape", "--out", str(model),
+                 "--quiet"]) == 0
+    m = load_model(model)
+    assert m.n_features == 269 and m.meta["detector_config"]["features"] == "vfh+shape"
+    capsys.readouterr()
+    # detect reads the feature set from the model file, as it reads the clustering.
+    out = tmp_path / "det"
+    assert main(["detect", str(labelled_folder / "frame_000001.pcd"), "--model", str(model),
+                 "--out", str(out), "--quiet"]) == 0
+    assert (out / "frame_000001.labels.npy").is_file()
+
+
 def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, capsys):
     assert main(["detect", str(labelled_folder), "--method", "fec", "--model",
                  str(labelled_folder / "nothing.npz"), "--out", str(tmp_path / "o")]) == 2

@@ -32,6 +32,29 @@ def test_table_3_2_small(tmp_path):
     assert json.loads((tmp_path / "table_3_2.json").read_text()) == json.loads(json.dumps(res))
 
 
+def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
+    monkeypatch.setitem(common.SHAPE_HYPERPARAMETERS, "oes", (5.0, 10.0))
+    args = ["--frames", "6", "--methods", "oes", "--out", str(tmp_path), "--quiet"]
+    assert table_3_2.main(args) == 0 and table_3_2.main(args + ["--features", "vfh+shape"]) == 0
+    md = (tmp_path / "table_3_2_shape.md").read_text()
+    assert "VFH + shape features" in md and "| OES | UK v UK |" in md
+    # Each feature set is cached under its own name; the VFH sets keep the names they had
+    # before the option existed (the "features" field is left out of their digest).
+    names = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
+    assert len(names) == 6
+    from broccoli_jax.detect import detector_config_for
+
+    frames = common.render("uk1", 6, progress=False)
+    old = detector_config_for("uk1").to_dict()
+    del old["features"]
+    digest = common.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
+                                  "min_gt": common.MIN_GT_POINTS}, frames)
+    assert f"uk1_oes_6_{digest}.npz" in names
+    monkeypatch.delitem(common.SHAPE_HYPERPARAMETERS, "fec", raising=False)
+    with pytest.raises(ValueError, match="no C and gamma for fec"):
+        common.hyperparameters("fec", features="vfh+shape")
+
+
 def test_table_3_3_small_and_its_cache(tmp_path):
     res = table_3_3.run(8, ["oes"], tmp_path, cache=True, progress=False)
     assert len(res["ap50"]) == 9 and all(0 <= v <= 1 for v in res["map"].values())

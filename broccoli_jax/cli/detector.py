@@ -111,6 +111,7 @@ def cmd_train(args) -> int:
     from broccoli_jax.detect import DetectorConfig, train_detector
 
     config = _overrides(DetectorConfig().with_method(args.method or "oes"), args)
+    config = config.replace(features=args.features)
     frames = _Frames(args.inputs)
     t0 = time.perf_counter()
     model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
@@ -289,6 +290,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--gamma", type=float, default=0.410847)
     s.add_argument("--positive-iou", type=float, default=0.5,
                    help="a segment is broccoli when it overlaps a head by this IoU")
+    s.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh",
+                   help="what the SVM reads per segment: the thesis's 263 VFH bins, or "
+                   "those and 6 size/shape numbers (past the thesis); default vfh")
     g = s.add_argument_group("--method cnn")
     g.add_argument("--epochs", type=int, default=400, help="most epochs (default 400)")
     g.add_argument("--width", type=int, default=8,

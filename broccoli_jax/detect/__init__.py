@@ -1,7 +1,12 @@
 """Stage 7, detection: the chapter-3 pipeline composed, its training and its shipped
 default models."""
 
-from broccoli_jax.detect.config import METHOD_DEFAULTS, DetectorConfig, detector_config_for
+from broccoli_jax.detect.config import (
+    FEATURE_SETS,
+    METHOD_DEFAULTS,
+    DetectorConfig,
+    detector_config_for,
+)
 from broccoli_jax.detect.pipeline import (
     FEATURE_LAYOUT,
     FEATURES,
@@ -9,6 +14,8 @@ from broccoli_jax.detect.pipeline import (
     Detections,
     candidates,
     detect,
+    feature_count,
+    feature_layout,
     score_candidates,
     vfh_features,
 )
@@ -22,8 +29,9 @@ from broccoli_jax.detect.training import (
 )
 
 __all__ = [
-    "DEFAULT_MODELS", "FEATURES", "FEATURE_LAYOUT", "METHOD_DEFAULTS", "Candidates",
-    "DetectorConfig", "Detections", "candidates", "default_model", "detect",
-    "detector_config_for", "fibonacci_directions", "score_candidates", "segment_samples",
-    "segment_sizes", "train_detector", "training_set", "vfh_features",
+    "DEFAULT_MODELS", "FEATURES", "FEATURE_LAYOUT", "FEATURE_SETS", "METHOD_DEFAULTS",
+    "Candidates", "DetectorConfig", "Detections", "candidates", "default_model", "detect",
+    "detector_config_for", "feature_count", "feature_layout", "fibonacci_directions",
+    "score_candidates", "segment_samples", "segment_sizes", "train_detector", "training_set",
+    "vfh_features",
 ]

@@ -6,7 +6,7 @@ import dataclasses
 
 from broccoli_jax.segment.clusterings import METHODS, ClusterConfig
 
-__all__ = ["DetectorConfig", "METHOD_DEFAULTS", "detector_config_for"]
+__all__ = ["DetectorConfig", "FEATURE_SETS", "METHOD_DEFAULTS", "detector_config_for"]
 
 # Per-clustering parameters tuned on the synthetic fields (the thesis prints none but
 # FEC's). FEC and OES use 7 mm between neighbours rather than PCL's 1 cm / 5 cm: at
@@ -19,6 +19,9 @@ METHOD_DEFAULTS = {
     "orgs": ClusterConfig(method="orgs", angle_deg=45.0, curvature=0.3, capacity=96),
     "oes": ClusterConfig(method="oes", oes_distance=0.007, absorb_passes=2, capacity=96),
 }
+
+
+FEATURE_SETS = ("vfh", "vfh+shape")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +40,9 @@ class DetectorConfig:
       viewpoint: sensor position for VFH (metres).
       vfh_temperature: None for PCL's hard VFH; a kernel width in bins for the soft,
         differentiable histogram (``describe.vfh``), e.g. for ``classify.mlp``.
+      features: what the classifier reads per segment: "vfh", the thesis's 263 VFH
+        bins, or "vfh+shape", those and ``describe.segment_shape``'s 6 numbers (size
+        and principal spreads; past the thesis: VFH is blind to scale).
     """
 
     filter_radius: float | None = 0.84
@@ -48,6 +54,11 @@ class DetectorConfig:
     hull_directions: int = 64
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vfh_temperature: float | None = None
+    features: str = "vfh"
+
+    def __post_init__(self):
+        if self.features not in FEATURE_SETS:
+            raise ValueError(f"features must be one of {FEATURE_SETS}, got {self.features!r}")
 
     @property
     def method(self) -> str:

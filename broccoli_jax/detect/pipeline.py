@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from broccoli_jax.classify.svm import SVMModel, decision_function, platt_score
+from broccoli_jax.describe.shape import SHAPE_FEATURES, SHAPE_LAYOUT, segment_shape
 from broccoli_jax.describe.vfh import BLOCKS, vfh
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.size import segment_sizes
@@ -27,13 +28,23 @@ from broccoli_jax.segment.table import Segments, segment_table
 from broccoli_jax.types import Cloud
 
 __all__ = ["Detections", "Candidates", "filtered_surface", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
-           "candidates", "detect", "score_candidates"]
+           "feature_count", "feature_layout", "candidates", "detect", "score_candidates"]
 
 # The thesis's 263 used VFH bins (f1, f2, f3, viewpoint; the distance block is off),
 # each block divided by 100 so it sums to 1 (PCL fills each block to 100).
 _USED = ("f1", "f2", "f3", "viewpoint")
 FEATURES = sum(BLOCKS[b].stop - BLOCKS[b].start for b in _USED)
 FEATURE_LAYOUT = "vfh308 blocks f1,f2,f3,viewpoint / 100 (263)"
+
+
+def feature_count(config) -> int:
+    """Features per segment that ``config.features`` gives the classifier."""
+    return FEATURES + (SHAPE_FEATURES if config.features == "vfh+shape" else 0)
+
+
+def feature_layout(config) -> str:
+    """The feature layout a model trained with ``config`` records."""
+    return FEATURE_LAYOUT + (" + " + SHAPE_LAYOUT if config.features == "vfh+shape" else "")
 
 
 def vfh_features(signatures):
@@ -51,7 +62,7 @@ class Candidates:
     normals: jnp.ndarray  # f32[H, W, 3]
     curvature: jnp.ndarray  # f32[H, W]
     segments: Segments
-    features: jnp.ndarray  # f32[K, 263]
+    features: jnp.ndarray  # f32[K, 263], or f32[K, 269] with the shape block
 
 
 @struct.dataclass
@@ -70,7 +81,8 @@ class Detections:
         hull's centroid, metres.
       size: i32[K] points.
       bbox_px: i32[K, 4] (row0, col0, row1, col1) inclusive image box.
-      features: f32[K, 263] the VFH features the SVM scored.
+      features: f32[K, F] the features the SVM scored (``feature_count(config)``:
+        263 VFH bins, then the 6 shape numbers with ``features="vfh+shape"``).
       dropped: i32 segments beyond capacity K (not scored).
     """
 
@@ -109,7 +121,7 @@ def filtered_surface(cloud, *, config):
 
 
 def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidates:
-    """Filter, normals, clustering, segment table and VFH features of one frame."""
+    """Filter, normals, clustering, segment table and the features of one frame."""
     xyz, surf = filtered_surface(cloud, config=config)
     cc = config.cluster
     edges = organized_edges(xyz, surf.normals) if cc.method == "oes" else None
@@ -118,8 +130,12 @@ def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidate
                         max_size=cc.max_size)
     sig = vfh(xyz, surf.normals, seg.label, capacity=cc.capacity, viewpoint=config.viewpoint,
               temperature=config.vfh_temperature)
+    feats = vfh_features(sig)
+    if config.features == "vfh+shape":
+        feats = jnp.concatenate(
+            [feats, segment_shape(xyz, seg.label, seg.centroid, capacity=cc.capacity)], -1)
     return Candidates(xyz=xyz, normals=surf.normals, curvature=surf.curvature, segments=seg,
-                      features=vfh_features(sig))
+                      features=feats)
 
 
 def score_candidates(cand: Candidates, model: SVMModel, *,
@@ -157,7 +173,7 @@ def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) ->
     if meta_method is not None and meta_method != config.method:
         raise ValueError(f"the model was trained on {meta_method!r} segments; the config "
                          f"clusters with {config.method!r}")
-    if model.n_features != FEATURES:
+    if model.n_features != feature_count(config):
         raise ValueError(f"the model takes {model.n_features} features, the detector makes "
-                         f"{FEATURES}")
+                         f"{feature_count(config)} (features={config.features!r})")
     return score_candidates(candidates(cloud, config=config), model, config=config)

@@ -15,7 +15,7 @@ import numpy as np
 from broccoli_jax._version import __version__
 from broccoli_jax.classify.svm import THESIS_C, THESIS_GAMMA, SVMModel, fit_svm, load_model
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.pipeline import FEATURE_LAYOUT, candidates
+from broccoli_jax.detect.pipeline import candidates, feature_layout
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
@@ -71,7 +71,7 @@ def train_detector(frames: Iterable[Cloud], *, config: DetectorConfig = Detector
     x, y, _ = training_set(frames, config=config, scheme=scheme, positive_iou=positive_iou,
                            progress=progress)
     meta = {"method": config.method, "detector_config": config.to_dict(),
-            "feature_layout": FEATURE_LAYOUT, "positive_iou": positive_iou,
+            "feature_layout": feature_layout(config), "positive_iou": positive_iou,
             "instance_scheme": {"first": scheme.first, "divisor": scheme.divisor},
             "library_version": __version__, "trained_on": source}
     return fit_svm(x, y, C=C, gamma=gamma, grid_search=grid_search, meta=meta)

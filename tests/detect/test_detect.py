@@ -105,3 +105,29 @@ def test_default_models_load_and_detect(method, uk1_frames):
     assert model.meta["trained_on"].startswith("synthetic")
     det = detect(uk1_frames[9], model, config)
     assert int(det.valid.sum()) > 0
+
+
+def test_shape_features_extend_the_vfh_rows(uk1_frames, small_model, oes_config):
+    from broccoli_jax.describe import segment_shape
+    from broccoli_jax.detect import feature_count, train_detector
+
+    config = oes_config.replace(features="vfh+shape")
+    cloud = uk1_frames[8]
+    plain = candidates(cloud, config=oes_config)
+    both = candidates(cloud, config=config)
+    assert both.features.shape == (oes_config.capacity, feature_count(config)) == (96, 269)
+    np.testing.assert_array_equal(both.features[:, :263], plain.features)
+    seg = plain.segments
+    np.testing.assert_array_equal(
+        both.features[:, 263:], segment_shape(plain.xyz, seg.label, seg.centroid,
+                                              capacity=oes_config.capacity))
+    model = train_detector(uk1_frames[:4], config=config)
+    assert model.n_features == 269 and "shape" in model.meta["feature_layout"]
+    det = jax.device_get(detect(cloud, model, config))
+    d = np.asarray(decision_function(model, det.features[det.valid]))
+    np.testing.assert_allclose(det.decision[det.valid], d, rtol=1e-4, atol=1e-4)
+    # A model of one feature set is refused by a detector of the other, naming both.
+    with pytest.raises(ValueError, match=r"takes 263 features.*269 \(features='vfh\+shape'\)"):
+        detect(cloud, small_model, config)
+    with pytest.raises(ValueError, match="features must be one of"):
+        oes_config.replace(features="rgb")
