@@ -315,7 +315,9 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
         out.update(_bench_cnn(xyz, repeats=repeats))
     if "track" in methods:
         out.update(_bench_track(xyz, repeats=repeats))
-    for method in (m for m in methods if m not in ("cnn", "track")):
+    if "shape" in methods:
+        out.update(_bench_shape(xyz, repeats=repeats))
+    for method in (m for m in methods if m not in ("cnn", "track", "shape")):
         model, config = default_model(method)
         out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
                                             repeats=repeats)
@@ -324,6 +326,28 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
             ms = median_ms(fn, batch, repeats=max(3, repeats // 2))
             out["detect_oes_vmap_fps"] = 1e3 * batch.shape[0] / ms
     return out
+
+
+def _bench_shape(xyz, *, repeats: int) -> dict:
+    """The OES detector's stages up to its features (filter to VFH), with VFH alone and
+    with the size and shape block (``features="vfh+shape"``): the lower of two
+    alternating rounds' medians of each."""
+    import jax
+
+    from broccoli_jax.detect import candidates, default_model
+    from broccoli_jax.evaluate.timing import median_ms
+
+    config = default_model("oes")[1]
+
+    def features_of(c):
+        return jax.jit(lambda x: candidates(x, config=c).features)
+
+    runs = {f: features_of(config.replace(features=f)) for f in ("vfh", "vfh+shape")}
+    times = {f: [] for f in runs}
+    for _ in range(2):  # two alternating rounds: the machine's load drifts
+        for f, fn in runs.items():
+            times[f].append(median_ms(fn, xyz, repeats=repeats))
+    return {f"oes_features_{f}": min(t) for f, t in times.items()}
 
 
 def _bench_cnn(xyz, *, repeats: int) -> dict:
@@ -409,8 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--render-repeats", type=int, default=3)
     s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
     s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn", "track"],
-                   choices=("oes", "fec", "eac", "orgs", "cnn", "track"),
-                   help="detectors to time (cnn: width 8, random weights) and the tracker")
+                   choices=("oes", "fec", "eac", "orgs", "cnn", "track", "shape"),
+                   help="detectors to time (cnn: width 8, random weights), the tracker, and "
+                   "shape: OES's features with and without the size and shape block")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)
