@@ -9,6 +9,7 @@ default models' (chosen by 5-fold grid search on a separate development field, s
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import os
@@ -225,12 +226,15 @@ def md_table(head: list[str], rows: list[list]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def synthetic_main(doc: str, run, argv=None, *, features: bool = False) -> int:
+def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
+                   options: argparse.ArgumentParser | None = None) -> int:
     """The command line the synthetic-field experiments share; ``features``: ``run``
-    takes ``features=`` (``DetectorConfig.features``) and the command ``--features``."""
-    import argparse
+    takes ``features=`` (``DetectorConfig.features``) and the command ``--features``.
+    ``options``: a parser (``add_help=False``) of an experiment's own options, listed in
+    ``--help`` with the rest and passed to ``run`` as keywords (their ``dest`` names)."""
 
-    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0],
+                                 parents=[options] if options is not None else [])
     ap.add_argument("--frames", type=int, default=300, help="frames per preset (thesis: 300)")
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--out", type=Path, default=RESULTS)
@@ -242,6 +246,8 @@ def synthetic_main(doc: str, run, argv=None, *, features: bool = False) -> int:
                         "segment's size and shape (writes the table as NAME_shape)")
     args = ap.parse_args(argv)
     extra = {"features": args.features} if features else {}
+    if options is not None:
+        extra.update({k: getattr(args, k) for k in vars(options.parse_args([]))})
     run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet,
         **extra)
     return 0

@@ -167,14 +167,11 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
 
 def main(argv=None) -> int:
     import argparse
-    import functools
 
-    ap = argparse.ArgumentParser(add_help=False)
-    ap.add_argument("--reid-frames", type=int, default=0,
-                    help="re-identification window (0: off, the thesis); writes table_5_reid")
-    known, rest = ap.parse_known_args(argv)
-    return common.synthetic_main(__doc__, functools.partial(run, reid_frames=known.reid_frames),
-                                 rest, features=True)
+    own = argparse.ArgumentParser(add_help=False)
+    own.add_argument("--reid-frames", type=int, default=0,
+                     help="re-identification window (0: off, the thesis); writes table_5_reid")
+    return common.synthetic_main(__doc__, run, argv, features=True, options=own)
 
 
 if __name__ == "__main__":

@@ -84,6 +84,26 @@ def test_mosd_small(tmp_path, shared_data):
     assert "mOSD" in (tmp_path / "mosd.md").read_text()
 
 
+def test_synthetic_main_passes_an_experiments_own_options(capsys):
+    import argparse
+
+    seen = {}
+
+    def run(frames, methods, out, **kw):
+        seen.update(frames=frames, methods=methods, **kw)
+
+    own = argparse.ArgumentParser(add_help=False)
+    own.add_argument("--reid-frames", type=int, default=0)
+    common.synthetic_main("doc", run, ["--frames", "7", "--reid-frames", "20", "--features",
+                                       "vfh+shape", "--methods", "oes"],
+                          features=True, options=own)
+    assert seen == {"frames": 7, "methods": ["oes"], "cache": True, "progress": True,
+                    "features": "vfh+shape", "reid_frames": 20}
+    with pytest.raises(SystemExit):
+        common.synthetic_main("doc", run, ["--help"], options=own)
+    assert "--reid-frames" in capsys.readouterr().out
+
+
 def test_split_is_the_thesis_75_25():
     tr, te = common.split(300)
     assert len(tr) == 225 and len(te) == 75 and not set(tr) & set(te)

@@ -1,0 +1,192 @@
+"""The README is the front door: its commands, its Python example and its links must
+stay true as the code changes; so must the "Reproduce" lines of docs/results/*.md.
+
+Checked without running anything long: every ``broccoli-jax`` command line in them
+names a real subcommand and only options that subcommand takes; every
+``experiments/*.py`` or ``scripts/*.py`` it runs exists and takes the options given;
+every ``make`` target exists; every relative link points at a file in the repository;
+and every ``bj.<name>(...)`` call in the Python example names an exported function
+whose signature takes the keywords used.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+# The copied result tables: each says the command that made it.
+RESULTS = {p.relative_to(ROOT): p.read_text() for p in sorted((ROOT / "docs/results").glob("*.md"))}
+
+_FENCE = re.compile(r"```(\w*)\n(.*?)```", re.S)
+_OPTION = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+
+
+def _blocks(lang: str, text: str | None = None) -> list[str]:
+    return [body for kind, body in _FENCE.findall(README if text is None else text)
+            if kind == lang]
+
+
+def _commands(text: str | None = None) -> list[str]:
+    """Every command written in the README: the lines of its bash blocks (continuation
+    lines joined, comments dropped) and its inline code spans, whitespace collapsed."""
+    text = README if text is None else text
+    out = []
+    for body in _blocks("bash", text):
+        for line in body.replace("\\\n", " ").splitlines():
+            line = line.split(" #")[0].split("# ")[0] if not line.lstrip().startswith("#") \
+                else ""
+            if line.strip():
+                out.append(" ".join(line.split()))
+    prose = _FENCE.sub("", text)
+    out += [" ".join(span.split()) for span in re.findall(r"`([^`]+)`", prose, re.S)]
+    return out
+
+
+def _after(command: str, marker: str) -> list[str]:
+    """The tokens after each occurrence of ``marker`` (a program), up to the next
+    shell separator (a ``|`` between spaces: ``oes|fec`` lists alternatives)."""
+    rest = []
+    for part in re.split(r"\s+(?:&&|\|\||\|)\s+|;\s*", command):
+        toks = part.split()
+        for i, t in enumerate(toks):
+            if t == marker or t.endswith("/" + marker):
+                rest.append(toks[i + 1:])
+    return rest
+
+
+def _cli_invocations(text: str | None = None):
+    found = []
+    for c in _commands(text):
+        for toks in _after(c, "broccoli-jax"):
+            if toks and re.fullmatch(r"[a-z]+", toks[0]):
+                found.append((toks[0], " ".join(toks)))
+    return found
+
+
+def test_the_readme_has_commands_to_check():
+    # Guards the parsing below: a change of the README's format must not silently
+    # leave every later test with nothing to look at.
+    subs = {s for s, _ in _cli_invocations()}
+    assert {"synth", "train", "detect", "evaluate", "track", "bench", "show"} <= subs
+    assert len(_script_invocations()) >= 10
+    assert _blocks("python")
+
+
+def test_cli_commands_name_real_subcommands_and_options():
+    from broccoli_jax.cli import build_parser
+
+    parser = build_parser()
+    (action,) = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"]
+    wrong = []
+    for doc, body in [("README.md", README)] + list(RESULTS.items()):
+        for sub, text in _cli_invocations(body):
+            if sub not in action.choices:
+                wrong.append(f"{doc}: `broccoli-jax {text}`: no subcommand {sub!r}")
+                continue
+            known = set(action.choices[sub]._option_string_actions)
+            wrong += [f"{doc}: `broccoli-jax {text}`: {sub} takes no {o}"
+                      for o in _OPTION.findall(text) if o not in known]
+    assert not wrong, "\n".join(wrong)
+
+
+def _script_invocations(texts=None) -> dict[str, set[str]]:
+    """{experiments/x.py or scripts/x.py: options the documents pass to it}."""
+    runs: dict[str, set[str]] = {}
+    for c in (c for t in (texts or [README]) for c in _commands(t)):
+        for m in re.finditer(r"(?:^|\s|/)((?:experiments|scripts)/[a-z0-9_]+\.py)((?:\s+[^\s&|;]+)*)",
+                             c):
+            runs.setdefault(m.group(1), set()).update(_OPTION.findall(m.group(2)))
+    return runs
+
+
+def test_scripts_the_readme_runs_exist_and_take_its_options():
+    runs = _script_invocations([README, *RESULTS.values()])
+    missing = [p for p in runs if not (ROOT / p).is_file()]
+    assert not missing, f"README or docs/results run scripts that do not exist: {missing}"
+    wrong = []
+    for path, options in sorted(runs.items()):
+        if not options:
+            continue
+        # --help only: argparse prints the options and exits before any work starts.
+        r = subprocess.run([sys.executable, str(ROOT / path), "--help"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, f"{path} --help failed:\n{r.stderr[-2000:]}"
+        wrong += [f"{path}: no {o}" for o in sorted(options)
+                  if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", r.stdout)]
+    assert not wrong, ("README or docs/results pass options these scripts do not take:\n"
+                       + "\n".join(wrong))
+
+
+def test_make_targets_exist():
+    makefile = (ROOT / "Makefile").read_text()
+    targets = set(re.findall(r"^([a-z][\w-]*):", makefile, re.M))
+    used = {t for c in _commands() for toks in _after(c, "make") for t in toks[:1]
+            if re.fullmatch(r"[a-z][\w-]*", t)}
+    assert {"demo", "test"} <= used
+    assert used <= targets, f"README uses make targets the Makefile lacks: {used - targets}"
+
+
+def _local_links(text: str) -> list[str]:
+    links = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text)
+    return [p for p in links if not re.match(r"[a-z]+:", p)]
+
+
+def test_relative_links_point_at_files():
+    assert _local_links(README), "expected links to docs/results in the README"
+    missing = sorted({f"README.md -> {p}" for p in _local_links(README) if not (ROOT / p).exists()})
+    missing += sorted({f"{doc} -> {p}" for doc, body in RESULTS.items()
+                       for p in _local_links(body) if not (ROOT / doc.parent / p).exists()})
+    assert not missing, f"links to files that do not exist: {missing}"
+
+
+def _python_calls():
+    (body,) = [b for b in _blocks("python") if "import broccoli_jax as bj" in b]
+    tree = ast.parse(body)
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                and isinstance(node.func.value, ast.Name)
+                and node.func.value.id in ("bj", "cnn")):
+            yield node.func.value.id, node.func.attr, [k.arg for k in node.keywords if k.arg]
+
+
+def test_python_example_calls_exist_with_those_keywords():
+    import broccoli_jax as bj
+    from broccoli_jax import cnn
+
+    modules = {"bj": bj, "cnn": cnn}
+    calls = list(_python_calls())
+    assert len(calls) >= 10
+    wrong = []
+    for mod, name, keywords in calls:
+        fn = getattr(modules[mod], name, None)
+        if fn is None:
+            wrong.append(f"{mod}.{name} does not exist")
+            continue
+        try:
+            params = inspect.signature(fn).parameters
+        except (TypeError, ValueError):
+            continue
+        if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+            continue
+        wrong += [f"{mod}.{name} takes no keyword {k!r}" for k in keywords if k not in params]
+    assert not wrong, "\n".join(wrong)
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("`.venv/bin/broccoli-jax bench a.pcd\n  --methods shape`", [("bench", "bench a.pcd --methods shape")]),
+    ("```bash\n.venv/bin/broccoli-jax train d --out m [--method oes|fec] \\\n"
+     "    [--features vfh]  # note\n```",
+     [("train", "train d --out m [--method oes|fec] [--features vfh]")]),
+    ("`make demo && broccoli-jax synth --out d | head`", [("synth", "synth --out d")]),
+])
+def test_the_command_parser_reads_wrapped_and_continued_lines(monkeypatch, text, expected):
+    monkeypatch.setattr(sys.modules[__name__], "README", text)
+    assert _cli_invocations() == expected
