@@ -152,12 +152,13 @@ def test_train_with_shape_features_and_detect_with_them(labelled_folder, tmp_pat
                  "--quiet"]) == 0
     m = load_model(model)
     assert m.n_features == 269 and m.meta["detector_config"]["features"] == "vfh+shape"
-    capsys.readouterr()
+    assert "trained a oes model with VFH + size and shape features on" in capsys.readouterr().out
     # detect reads the feature set from the model file, as it reads the clustering.
     out = tmp_path / "det"
     assert main(["detect", str(labelled_folder / "frame_000001.pcd"), "--model", str(model),
                  "--out", str(out), "--quiet"]) == 0
     assert (out / "frame_000001.labels.npy").is_file()
+    assert "(" + str(model) + ", oes, VFH + size and shape features" in capsys.readouterr().out
 
 
 def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, capsys):

@@ -37,8 +37,16 @@ def _overrides(config, args):
 
 
 def _method_name(config) -> str:
-    """The method, and the test-time augmentation when on: what a run's header names."""
-    return config.method + (" + tta" if getattr(config, "tta", False) else "")
+    """The method, and what is not the thesis's default (test-time augmentation, the
+    size and shape features): what a run's header names."""
+    return (config.method + (" + tta" if getattr(config, "tta", False) else "")
+            + _features_note(config, ", "))
+
+
+def _features_note(config, sep: str) -> str:
+    """``sep`` + the feature set when it is not the thesis's VFH alone, else ''."""
+    return sep + "VFH + size and shape features" \
+        if getattr(config, "features", "vfh") == "vfh+shape" else ""
 
 
 def _model_format(path) -> str | None:
@@ -120,8 +128,9 @@ def cmd_train(args) -> int:
                            source=" ".join(str(p) for p in args.inputs))
     path = save_model(args.out, model)
     m = model.meta
-    print(f"trained a {config.method} model on {m['n_train']} segments ({m['n_positive']} "
-          f"broccoli) from {frames.summary()}: {m['n_support']} support vectors, C = "
+    print(f"trained a {config.method} model{_features_note(config, ' with ')} on "
+          f"{m['n_train']} segments ({m['n_positive']} broccoli) from {frames.summary()}: "
+          f"{m['n_support']} support vectors, C = "
           f"{m['C']:.4g}, gamma = {m['gamma']:.4g}, in {time.perf_counter() - t0:.1f} s")
     print(f"model written to {path}")
     return 0
