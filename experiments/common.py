@@ -151,6 +151,12 @@ def publish(out: Path, name: str, text: str, results) -> None:
 SHAPE_HYPERPARAMETERS = {"oes": (1.72995, 12.32541), "fec": (5.7665, 12.32541)}
 
 
+def feature_suffix(features: str) -> str:
+    """What an experiment appends to its output names for ``DetectorConfig.features``:
+    "" for the thesis's VFH, "_shape" with the size and shape block."""
+    return "_shape" if features == "vfh+shape" else ""
+
+
 def hyperparameters(method: str, *, features: str = "vfh") -> tuple[float, float]:
     """The fixed (C, gamma) of the experiments: the default models' for VFH."""
     from broccoli_jax.detect import default_model
@@ -241,7 +247,9 @@ def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     if features:
-        ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh",
+        from broccoli_jax.detect import FEATURE_SETS
+
+        ap.add_argument("--features", choices=FEATURE_SETS, default="vfh",
                         help="the classifier's features: the thesis's VFH, or VFH and the "
                         "segment's size and shape (writes the table as NAME_shape)")
     args = ap.parse_args(argv)

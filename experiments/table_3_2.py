@@ -48,18 +48,18 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
         rows.append([method.upper(), combo, common.pct(v["precision"]), common.pct(v["recall"]),
                      common.pct(v["f1"]), f"{t[0]:.1f}", f"{t[1]:.1f}", f"{t[2]:.1f}",
                      v["n_gt"]])
-    shape = features == "vfh+shape"
+    suffix = common.feature_suffix(features)
     text = common.header("Table 3.2: precision, recall, F1 (synthetic fields)"
-                         + (", VFH + shape features" if shape else ""))
+                         + (", VFH + shape features" if suffix else ""))
     text += (f"\n{frames} frames per synthetic preset (seeds {common.SEEDS}); confidence 0.5, "
              f"IoU 0.5; ground-truth heads of >= {common.MIN_GT_POINTS} visible points. "
              "Ours on synthetic fields, the thesis's on the real UK/Spain sets: a "
              "stand-in, not the same data."
              + (" Features: VFH and the segment's size and shape (describe.segment_shape; "
-                "past the thesis, which classifies VFH alone)." if shape else "") + "\n\n")
+                "past the thesis, which classifies VFH alone)." if suffix else "") + "\n\n")
     text += common.md_table(["method", "train v test", "P", "R", "F1", "thesis P", "thesis R",
                              "thesis F1", "heads"], rows)
-    common.publish(out, "table_3_2_shape" if shape else "table_3_2", text, results)
+    common.publish(out, f"table_3_2{suffix}", text, results)
     return results
 
 

@@ -50,7 +50,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                     curves[f"{method.upper()} {train} v {test}"] = rec
                 common.log(f"{method} train {train} test {test}: AP50 {aps[0]:.3f} "
                            f"mAP {np.mean(aps):.3f}")
-    suffix = "_shape" if features == "vfh+shape" else ""
+    suffix = common.feature_suffix(features)
     text = common.header("Table 3.3: AP@0.5 and mAP@[.5:.95] (synthetic fields)"
                          + (", VFH + shape features" if suffix else ""))
     text += (f"\n{frames} frames per preset (seeds {common.SEEDS}); rows: test set, columns: "

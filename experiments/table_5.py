@@ -157,11 +157,11 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     if reid_frames:
         text += (f"\nWith re-identification: TrackerConfig(reid_frames={reid_frames}), other "
                  "settings as above.\n")
-    if features != "vfh":
+    suffix = common.feature_suffix(features)
+    if suffix:
         text += (f"\nDetector features: {features} (VFH and the segment's size and shape; "
                  "past the thesis).\n")
-    name = "table_5" + ("_reid" if reid_frames else "") + ("_shape" if features != "vfh" else "")
-    common.publish(out, name, text, results)
+    common.publish(out, "table_5" + ("_reid" if reid_frames else "") + suffix, text, results)
     return results
 
 

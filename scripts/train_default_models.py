@@ -23,7 +23,7 @@ import numpy as np
 
 from broccoli_jax._version import __version__
 from broccoli_jax.classify import fit_svm, save_model
-from broccoli_jax.detect import detector_config_for, feature_layout, training_set
+from broccoli_jax.detect import FEATURE_SETS, detector_config_for, feature_layout, training_set
 from broccoli_jax.synth import iter_sequence
 
 OUT = Path(__file__).resolve().parents[1] / "broccoli_jax" / "detect" / "models"
@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs"])
-    ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh")
+    ap.add_argument("--features", choices=FEATURE_SETS, default="vfh")
     ap.add_argument("--out", type=Path, default=OUT, help="folder for the models")
     args = ap.parse_args()
     presets = ("uk1", "uk2", "spain")
