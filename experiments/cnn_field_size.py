@@ -71,13 +71,10 @@ def run(args) -> dict:
 
 
 def parser():
-    ap = table_4.parser(several_frames=True)
-    ap.description = __doc__.splitlines()[0]
+    ap = table_4.parser(several_frames=True, doc=__doc__, name="cnn_field_size_PRESET")
     ap.add_argument("--preset", default="spain", choices=table_4.SETS)
     ap.add_argument("--holdout-seed", type=int, default=12)
     ap.add_argument("--holdout-frames", type=int, default=100)
-    ap.add_argument("--name", default=None,
-                    help="results file name (default cnn_field_size_PRESET): OUT/NAME.md, .json")
     return ap
 
 

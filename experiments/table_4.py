@@ -33,9 +33,10 @@ import thesis  # noqa: E402
 SETS = ("uk1", "uk2", "spain")
 
 
-def cnn_settings(preset, frames, tr, args, out: Path):
+def cnn_settings(preset, frames, tr, args, out: Path, *, seed: int | None = None):
     """(detector config, train config, cache path, checkpoint folder) of the CNN trained
-    on ``frames[tr]``.
+    on ``frames[tr]``; ``preset`` names it, and gives its seed unless ``seed`` does (a
+    training set pooled from several presets: ``cnn_pooled.py``).
 
     The path is named by everything that changes the model, budget included: a model
     cached by a 5-minute run is not the answer to a 20-minute one. The checkpoint folder
@@ -50,20 +51,24 @@ def cnn_settings(preset, frames, tr, args, out: Path):
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
                      instance_balance=args.instance_balance, batch_norm=args.batch_norm,
                      head_crops=args.head_crops)
-    fields = dict(frames=len(frames), train_frames=[int(i) for i in tr], seed=common.SEEDS[preset])
+    seed = common.SEEDS[preset] if seed is None else seed
+    fields = dict(frames=len(frames), train_frames=[int(i) for i in tr], seed=seed)
     digest = common.cnn_cache_digest(config, tc, frames, **fields)
     run = common.cnn_cache_digest(config, tc, frames, budget=False, **fields)
     stem = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}"
     return config, tc, Path(f"{stem}_{digest}.npz"), Path(f"{stem}_run-{run}.ckpt")
 
 
-def _cnn(preset, frames, tr, args, out: Path):
+def _cnn(preset, frames, tr, args, out: Path, *, seed: int | None = None, names=None):
+    """The CNN of ``cnn_settings`` (cached, or trained and cached); ``names`` label the
+    frames in messages (default "PRESET frame I")."""
     import jax
 
     from broccoli_jax.cnn.infer import load_cnn, save_cnn
     from broccoli_jax.cnn.train import checkpoint_budget, exceeds, prepare, split_indices, train_cnn
 
-    config, tc, path, ckpt = cnn_settings(preset, frames, tr, args, out)
+    seed = common.SEEDS[preset] if seed is None else seed
+    config, tc, path, ckpt = cnn_settings(preset, frames, tr, args, out, seed=seed)
     if path.is_file() and not args.no_cache:
         return load_cnn(path)
     if args.no_cache:
@@ -77,10 +82,10 @@ def _cnn(preset, frames, tr, args, out: Path):
                    f"at most) to {tc.minutes} min, {tc.epochs} epochs")
     fit, val, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
     data = prepare([frames[i] for i in tr], config=config,
-                   names=[f"{preset} frame {i}" for i in tr])
+                   names=[names[i] if names else f"{preset} frame {i}" for i in tr])
     common.log(f"train CNN on {preset}: {len(fit)} frames, {len(val)} validation, "
                f"{args.minutes} min")
-    model, rec = train_cnn(jax.random.key(common.SEEDS[preset]), data.take(fit),
+    model, rec = train_cnn(jax.random.key(seed), data.take(fit),
                            data.take(val), config=config, tc=tc,
                            checkpoint_dir=ckpt,
                            progress=not args.quiet, source=f"synthetic {preset}")
@@ -217,10 +222,16 @@ def run(args) -> dict:
     return res
 
 
-def parser(*, several_frames: bool = False) -> argparse.ArgumentParser:
+def parser(*, several_frames: bool = False, doc: str | None = None,
+           name: str | None = None) -> argparse.ArgumentParser:
     """The options; ``several_frames``: ``--frames`` takes one field length or more
-    (``cnn_field_size.py``)."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    (``cnn_field_size.py``). Another experiment's parser passes its ``doc`` (the
+    description is its first line) and, with ``name``, gets ``--name`` for its results
+    file (default ``name``)."""
+    ap = argparse.ArgumentParser(description=(doc or __doc__).splitlines()[0])
+    if name:
+        ap.add_argument("--name", default=None,
+                        help=f"results file name (default {name}): OUT/NAME.md, .json")
     if several_frames:
         ap.add_argument("--frames", type=int, nargs="+", default=[300, 600],
                         help="field lengths to train on, a model each")

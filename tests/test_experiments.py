@@ -128,6 +128,28 @@ def test_table_4_small(tmp_path):
     assert len(list((tmp_path / "cache").glob("cnn_*.npz"))) == 3
 
 
+def test_cnn_pooled_small(tmp_path):
+    """One CNN fitted on exactly the three presets' Table-4 training splits, tested on
+    each preset's test split."""
+    import glob
+
+    import cnn_pooled
+
+    from broccoli_jax.cnn.infer import load_cnn
+
+    assert cnn_pooled.main(["--frames", "8", "--minutes", "0.05", "--width", "2", "--crop", "64",
+                            "--out", str(tmp_path), "--quiet"]) == 0
+    cells = json.loads((tmp_path / "cnn_pooled.json").read_text())
+    assert set(cells) == {"uk1", "uk2", "spain"}  # no --tta: one row
+    assert all(0 <= v["f1"] <= 1 and v["heads"] > 0 for v in cells.values())
+    (path,) = glob.glob(str(tmp_path / "cache" / "cnn_pooled_*.npz"))
+    meta = load_cnn(path).meta
+    seen = set(meta["train_frames"]) | set(meta["val_frames"])
+    train = {f"{p} frame {i}" for p in ("uk1", "uk2", "spain") for i in common.split(8)[0]}
+    assert seen == train and not set(meta["train_frames"]) & set(meta["val_frames"])
+    assert "18 frames of 8 per preset" in (tmp_path / "cnn_pooled.md").read_text()
+
+
 def test_table_4_cache_names_every_setting(tmp_path):
     """A cached CNN is reused only by a run with the same settings, budget included."""
     import types
