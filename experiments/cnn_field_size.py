@@ -48,11 +48,7 @@ def run(args) -> dict:
     text += (f"\nThe narrow CNN (width {args.width}) trained on {preset} fields of "
              f"{', '.join(map(str, args.frames))} frames (seed {common.SEEDS[preset]}, split "
              f"75/25 as Table 4 splits its 300; 25 % of the 75 % held out for validation), "
-             f"{args.minutes} min each on this CPU, Adam {args.lr:g} x 0.7 every "
-             f"{args.decay_every} epochs, batch {args.batch}, {args.crop} px crops"
-             f"{f', heads balanced (a = {args.instance_balance:g})' if args.instance_balance else ''}"
-             f"{', batch-normalised' if args.batch_norm else ''}"
-             f"{f', {args.head_crops:.0%} of the crops on a head' if args.head_crops else ''}"
+             f"{args.minutes} min each on this CPU, {table_4.training_text(args)}"
              f"{', tested with --tta' if args.tta else ''}. Each cell: P / R / F1 at IoU 0.5 and "
              f"score 0.5, then mAP@[.5:.95] and semantic IoU (%). Ground-truth heads of >= "
              f"{common.MIN_GT_POINTS} points.\n\n")
@@ -61,9 +57,8 @@ def run(args) -> dict:
     rows = []
     for n, model in models.items():
         m = model.meta
-        rows.append([f"{n} frames ({m['epochs_run']} epochs, {m['seconds']:.0f} s)"] + [
-            "{} / {} / **{}**; {}; {}".format(*(common.pct(cells[(n, name)][k]) for k in (
-                "precision", "recall", "f1", "map", "iou"))) for name in tests])
+        rows.append([f"{n} frames ({m['epochs_run']} epochs, {m['seconds']:.0f} s)"]
+                    + [table_4.cell_text(cells[(n, name)]) for name in tests])
     text += common.md_table(head, rows)
     res = {f"{n} {name}": v for (n, name), v in cells.items()}
     common.publish(out, args.name or f"cnn_field_size_{preset}", text, res)

@@ -55,20 +55,15 @@ def run(args) -> dict:
     text += (f"\nThe narrow CNN (width {args.width}) trained on the 75 % training splits of "
              f"{', '.join(table_4.SETS)} together ({len(train)} frames of {args.frames} per "
              f"preset, seeds {common.SEEDS}; 25 % of them held out for validation), "
-             f"{args.minutes} min on this CPU, Adam {args.lr:g} x 0.7 every "
-             f"{args.decay_every} epochs, batch {args.batch}, {args.crop} px crops"
-             f"{f', heads balanced (a = {args.instance_balance:g})' if args.instance_balance else ''}"
-             f"{', batch-normalised' if args.batch_norm else ''}"
-             f"{f', {args.head_crops:.0%} of the crops on a head' if args.head_crops else ''}: "
+             f"{args.minutes} min on this CPU, {table_4.training_text(args)}: "
              f"{m['epochs_run']} epochs in {m['seconds']:.0f} s, stopped by {m['stopped']}, "
              f"best epoch {m['best_epoch']} (validation IoU {m['best_val_iou']:.3f}). Tested "
              f"on each preset's 25 % (Table 4's test frames). Each cell: P / R / F1 at IoU 0.5 "
              f"and score 0.5, then mAP@[.5:.95] and semantic IoU of the broccoli class (%). "
              f"Ground-truth heads of >= {common.MIN_GT_POINTS} points.\n\n")
     head = ["tested"] + [f"{t} ({cells[(False, t)]['heads']} heads)" for t in table_4.SETS]
-    rows = [[label] + ["{} / {} / **{}**; {}; {}".format(*(common.pct(cells[(tta, t)][k]) for k in (
-        "precision", "recall", "f1", "map", "iou"))) for t in table_4.SETS]
-        for tta, label in ((False, "pooled CNN"), (True, "pooled CNN, --tta")) if tta in runs]
+    rows = [[label] + [table_4.cell_text(cells[(tta, t)]) for t in table_4.SETS]
+            for tta, label in ((False, "pooled CNN"), (True, "pooled CNN, --tta")) if tta in runs]
     text += common.md_table(head, rows)
     f1 = [cells[(False, t)]["f1"] for t in table_4.SETS]
     text += (f"\nMean F1 {common.pct(np.mean(f1))}; {sum(f >= 0.9 for f in f1)} of {len(f1)} "

@@ -93,6 +93,22 @@ def _cnn(preset, frames, tr, args, out: Path, *, seed: int | None = None, names=
     return model
 
 
+def training_text(args, *, augmented: bool = False) -> str:
+    """How the CNNs were trained, for a results file: "Adam 0.001 x 0.7 every 8 epochs,
+    batch 4, 256 px crops" and the options that are on."""
+    return (f"Adam {args.lr:g} x 0.7 every {args.decay_every} epochs, batch {args.batch}, "
+            f"{args.crop} px crops{', augmented' if augmented else ''}"
+            f"{f', heads balanced (a = {args.instance_balance:g})' if args.instance_balance else ''}"
+            f"{', batch-normalised' if args.batch_norm else ''}"
+            f"{f', {args.head_crops:.0%} of the crops on a head' if args.head_crops else ''}")
+
+
+def cell_text(c: dict) -> str:
+    """A ``score`` cell as "P / R / **F1**; mAP; IoU" (%)."""
+    return "{} / {} / **{}**; {}; {}".format(*(common.pct(c[k]) for k in (
+        "precision", "recall", "f1", "map", "iou")))
+
+
 def probability_figure(model, cloud, path: Path, *, config=None) -> None:
     """Fig. 4.8: the CNN's broccoli probability on one frame, with its uncertain band."""
     import matplotlib
@@ -168,11 +184,7 @@ def run(args) -> dict:
     text += (f"\n{args.frames} frames per preset (seeds {common.SEEDS}), the chapter-3 75/25 "
              f"split; every model tested on the 25 % of each preset. CNN: width "
              f"{args.width} (thesis: 64), {args.minutes} min of training per preset on this "
-             f"CPU (Adam {args.lr:g} x 0.7 every {args.decay_every} epochs, batch "
-             f"{args.batch}, {args.crop} px crops, augmented"
-             f"{'' if args.instance_balance == 0 else f', heads balanced (a = {args.instance_balance:g})'}"
-             f"{', batch-normalised' if args.batch_norm else ''}"
-             f"{f', {args.head_crops:.0%} of the crops on a head' if args.head_crops else ''}), "
+             f"CPU ({training_text(args, augmented=True)}), "
              f"early stopping on a 25 % validation split. OES: the chapter-3 SVM (C = "
              f"{C:.3g}, gamma = {gamma:.3g}). Rows: test set, columns: training set; each "
              f"cell: ours (thesis, real data). Ground-truth heads of >= "
