@@ -63,7 +63,18 @@ def cnn_cache_digest(config, tc, data, *, budget: bool = True, **fields) -> str:
     s = trained_settings(config.to_dict(), dataclasses.asdict(tc), budget=budget)
     train = {k: v for k, v in s["train_config"].items()
              if not (k in LATER_TRAIN_FIELDS and v == LATER_TRAIN_FIELDS[k])}
-    return cache_digest({"config": s["detector_config"], "train": train, **fields}, data)
+    return cache_digest({"config": _without_later(s["detector_config"]), "train": train,
+                         **fields}, data)
+
+
+LATER_DETECTOR_FIELDS = {"support_plane": None}  # detector fields added since sets were cached
+
+
+def _without_later(settings: dict) -> dict:
+    """A detector config's dict without the fields added after results were cached,
+    where they are at their defaults (so those results are still found)."""
+    return {k: v for k, v in settings.items()
+            if not (k in LATER_DETECTOR_FIELDS and v == LATER_DETECTOR_FIELDS[k])}
 
 
 LATER_TRAIN_FIELDS = {"head_crops": 0.0}  # TrainConfig fields added since models were cached
@@ -90,7 +101,7 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     scheme = scheme or InstanceScheme()
     path = None
     if cache is not None:
-        settings = config.to_dict()
+        settings = _without_later(config.to_dict())
         if settings.get("features") == "vfh":  # sets cached before the option are still found
             del settings["features"]
         digest = cache_digest({"name": name, "n": len(frames), "config": settings,

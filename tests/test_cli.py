@@ -79,7 +79,7 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
                  "uk2", "--io", "--methods", "oes", "cnn", "track", "shape", "--quiet"]) == 0
     report = json.loads(out.read_text())
     stages = report["128x96"]
-    for key in ("filter", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
+    for key in ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
                 "vfh_all_clusters", "chain", "chain_vmap_fps", "detect_oes",
                 "detect_oes_vmap_fps", "cnn_w8_network", "detect_cnn_w8", "track_step_8x100",
                 "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio",

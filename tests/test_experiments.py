@@ -46,7 +46,7 @@ def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
 
     frames = common.render("uk1", 6, progress=False)
     old = detector_config_for("uk1").to_dict()
-    del old["features"]
+    del old["features"], old["support_plane"]  # neither existed when the sets were cached
     digest = common.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
                                   "min_gt": common.MIN_GT_POINTS}, frames)
     assert f"uk1_oes_6_{digest}.npz" in names
@@ -76,12 +76,19 @@ def test_fig_3_15_small(tmp_path):
     assert (tmp_path / "fig_3_15.png").is_file() and "OES" in (tmp_path / "fig_3_15.md").read_text()
 
 
-def test_mosd_small(tmp_path, shared_data):
+@pytest.mark.parametrize("support_plane", [None, 0.01])
+def test_mosd_small(tmp_path, shared_data, support_plane):
     import mosd
 
-    res = mosd.run(shared_data / "mosd", ["oes"], tmp_path, learn=8, test=3, progress=False)
-    assert 0 <= res["oes"]["f1"] <= 1 and res["oes"]["n_gt"] > 0
-    assert "mOSD" in (tmp_path / "mosd.md").read_text()
+    res = mosd.run(shared_data / "mosd", ["oes"], tmp_path, learn=8, test=3, progress=False,
+                   support_plane=support_plane)
+    oes = res["oes"]
+    assert 0 <= oes["f1"] <= 1 and oes["n_gt"] > 0
+    # A detection counted as a true positive is a candidate at IoU >= 0.5.
+    assert oes["recall"] <= oes["reachable_recall"] + 1e-9
+    name = "mosd" if support_plane is None else "mosd_plane"
+    text = (tmp_path / f"{name}.md").read_text()
+    assert "mOSD" in text and ("table plane removed" in text) == (support_plane is not None)
 
 
 def test_synthetic_main_passes_an_experiments_own_options(capsys):
@@ -345,7 +352,7 @@ def test_motion3d_small(tmp_path):
 
 
 def test_a_training_setting_added_later_names_a_model_only_when_set():
-    """Models cached before ``head_crops`` existed keep their names."""
+    """Models cached before ``head_crops`` and ``support_plane`` existed keep their names."""
     import dataclasses
     import types
 
@@ -356,6 +363,8 @@ def test_a_training_setting_added_later_names_a_model_only_when_set():
     config, tc = CNNDetectorConfig(), TrainConfig(crop=64)
     s = trained_settings(config.to_dict(), dataclasses.asdict(tc))
     before = {k: v for k, v in s["train_config"].items() if k != "head_crops"}
-    old = common.cache_digest({"config": s["detector_config"], "train": before}, frames)
+    det = {k: v for k, v in s["detector_config"].items() if k != "support_plane"}
+    old = common.cache_digest({"config": det, "train": before}, frames)
     assert common.cnn_cache_digest(config, tc, frames) == old
     assert common.cnn_cache_digest(config, dataclasses.replace(tc, head_crops=0.5), frames) != old
+    assert common.cnn_cache_digest(config.replace(support_plane=0.01), tc, frames) != old

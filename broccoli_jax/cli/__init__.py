@@ -283,7 +283,8 @@ def cmd_bench(args) -> int:
               for size, frames in by_size.items()}
     stages = [k for k in rows[0] if k != "frame"]
     print(f"chapter-3 stages, median ms of {args.repeats} warm compiled runs ({when}); "
-          f"chain = filter+normals+edges+OES+VFH, chain_vmap_fps = frames/s of "
+          f"chain = filter+normals+edges+OES+VFH, support_plane = fit and removal of the "
+          f"dominant plane (1 cm; not in the chain), chain_vmap_fps = frames/s of "
           f"vmap(chain) over {args.batch} frames; detect_* = the whole detector with the "
           f"default models (filter 0.84 m), detect_oes_vmap_fps over {args.batch} frames; "
           f"cnn_w8_* = the width-8 CNN (random weights); track_* = one tracker step with 8 "

@@ -27,6 +27,8 @@ def _overrides(config, args):
     changes = {}
     if getattr(args, "filter_radius", None) is not None:
         changes["filter_radius"] = None if args.filter_radius <= 0 else args.filter_radius
+    if getattr(args, "support_plane", None) is not None:
+        changes["support_plane"] = None if args.support_plane <= 0 else args.support_plane
     if getattr(args, "threshold", None) is not None:
         changes["score_threshold"] = args.threshold
     if getattr(args, "tta", False):
@@ -271,6 +273,10 @@ def _common(s, *, model: bool):
     s.add_argument("--filter-radius", type=float, default=None,
                    help="sphere filter radius in metres (0 = off; default: the model's, "
                    "0.84 for train)")
+    s.add_argument("--support-plane", type=float, default=None, metavar="MARGIN",
+                   help="fit the frame's dominant plane (a table) and drop the points "
+                   "within MARGIN metres above it and all beyond it (0 = off; default: "
+                   "the model's, off for train; not in the thesis)")
     if model:
         s.add_argument("--model", default=None,
                        help="model file from `train` (default: the shipped model)")

@@ -54,6 +54,7 @@ class CNNDetectorConfig:
       cnn: the network's architecture.
       filter_radius: optional sphere filter before the network (the thesis feeds the
         whole cloud: ``None``).
+      support_plane: optional support-plane removal after it (``DetectorConfig``'s).
       normals_method, max_depth_change_factor, smoothing_size: the integral-image
         normals of the input channels.
       probability_threshold: a pixel is broccoli at or above this probability (0.5).
@@ -67,6 +68,7 @@ class CNNDetectorConfig:
 
     cnn: CNNConfig = CNNConfig()
     filter_radius: float | None = None
+    support_plane: float | None = None
     normals_method: str = "covariance"
     max_depth_change_factor: float = 0.02
     smoothing_size: float = 10.0

@@ -32,6 +32,11 @@ class DetectorConfig:
       filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
         points farther than this from the sensor become NaN. Set it just short of the
         soil (the synthetic presets: soil depth - 2 cm); ``None`` keeps every point.
+      support_plane: past the thesis: a margin in metres; the frame's dominant plane
+        (a table, flat soil) is fitted (``geometry.fit_plane``, inliers within the
+        margin) and the points within the margin above it, and all beyond it, become
+        NaN. For scenes whose objects stand on the plane, which no depth edge cuts
+        from it. ``None`` (default, the thesis) fits no plane.
       normals_method, max_depth_change_factor, smoothing_size: integral-image normals.
       cluster: the clustering and its size limits; its ``capacity`` is the number of
         candidate rows K in Detections.
@@ -46,6 +51,7 @@ class DetectorConfig:
     """
 
     filter_radius: float | None = 0.84
+    support_plane: float | None = None
     normals_method: str = "covariance"
     max_depth_change_factor: float = 0.02
     smoothing_size: float = 10.0

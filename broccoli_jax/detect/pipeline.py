@@ -21,6 +21,7 @@ from broccoli_jax.describe.vfh import BLOCKS, vfh
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.size import segment_sizes
 from broccoli_jax.geometry.filter import sphere_filter
+from broccoli_jax.geometry.plane import remove_support_plane
 from broccoli_jax.geometry.surface import normals
 from broccoli_jax.segment.clusterings import cluster_labels
 from broccoli_jax.segment.edges import organized_edges
@@ -109,12 +110,15 @@ def _xyz(cloud):
 
 
 def filtered_surface(cloud, *, config):
-    """(xyz after the config's sphere filter, its Surface): the first two stages, as
-    every detector and the tracker's observation model read them. ``config`` is any
-    config with the filter and normals fields (DetectorConfig, CNNDetectorConfig)."""
+    """(xyz after the config's sphere filter and support-plane removal, its Surface):
+    the first two stages, as every detector and the tracker's observation model read
+    them. ``config`` is any config with the filter and normals fields (DetectorConfig,
+    CNNDetectorConfig)."""
     xyz = _xyz(cloud)
     if config.filter_radius is not None:
         xyz = sphere_filter(xyz, config.filter_radius)
+    if config.support_plane is not None:
+        xyz, _ = remove_support_plane(xyz, margin=config.support_plane)
     return xyz, normals(xyz, method=config.normals_method,
                         max_depth_change_factor=config.max_depth_change_factor,
                         smoothing_size=config.smoothing_size)

@@ -27,9 +27,11 @@ def kernel_stages(*, radius: float = 1.5, capacity: int = 32):
     """The chapter-3 stages as jitted functions of one frame's xyz, keyed by PCL's names.
 
     ``chain`` runs filter -> normals -> edges -> OES -> VFH as one compiled program.
+    ``support_plane`` (fit and removal of the dominant plane, 1 cm) is not in PCL's set
+    nor in the chain: it is the option tabletop scenes need (``geometry.plane``).
     """
     from broccoli_jax.describe import vfh
-    from broccoli_jax.geometry import normals, sphere_filter
+    from broccoli_jax.geometry import normals, remove_support_plane, sphere_filter
     from broccoli_jax.segment import (
         ClusterConfig,
         cluster_labels,
@@ -54,6 +56,7 @@ def kernel_stages(*, radius: float = 1.5, capacity: int = 32):
 
     return {
         "filter": jax.jit(lambda x: sphere_filter(x, radius)),
+        "support_plane": jax.jit(lambda x: remove_support_plane(x, margin=0.01)[0]),
         "normals_covariance": jax.jit(lambda x: normals(x).normals),
         "normals_average_3d_gradient": jax.jit(
             lambda x: normals(x, method="average_3d_gradient").normals),

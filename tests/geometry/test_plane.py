@@ -1,0 +1,148 @@
+"""Support-plane fit and filter: against least squares, Open3D's RANSAC on a real frame,
+and numpy's half-space test."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from broccoli_jax import read_pcd
+from broccoli_jax.geometry import Plane, fit_plane, plane_filter, remove_support_plane, sphere_filter
+
+
+def angle_deg(a, b):
+    """Angle between two unit normals, either sign."""
+    return float(np.degrees(np.arccos(np.clip(abs(np.dot(a, b)), 0.0, 1.0))))
+
+
+def tabletop(seed: int, h: int = 120, w: int = 160):
+    """A pinhole view (f = 1.1 w) of a plane ``n . p + d = 0`` with 2 mm noise along the
+    rays, two boxes standing on it and holes: (xyz f32[H, W, 3], n, d, bool[H, W] the
+    plane's pixels)."""
+    rng = np.random.default_rng(seed)
+    tilt = np.radians(rng.uniform(20, 60))
+    turn = rng.uniform(0, 2 * np.pi)
+    n = -np.array([np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn), np.cos(tilt)])
+    d = rng.uniform(0.6, 1.2)
+    f = 1.1 * w
+    v, u = np.mgrid[0:h, 0:w]
+    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1)
+    t = -d / (ray @ n)
+    xyz = ray * (t + rng.normal(0, 0.002, (h, w)))[..., None]
+    on_plane = np.ones((h, w), bool)
+    for _ in range(2):  # boxes: pulled 5-15 cm toward the sensor along their rays
+        r0, c0 = rng.integers(10, h - 40), rng.integers(10, w - 50)
+        blk = (slice(r0, r0 + 30), slice(c0, c0 + 40))
+        xyz[blk] *= (1.0 - rng.uniform(0.05, 0.15) / t[blk])[..., None]
+        on_plane[blk] = False
+    holes = rng.random((h, w)) < 0.1
+    xyz[holes] = np.nan
+    on_plane &= ~holes
+    return xyz.astype(np.float32), n, d, on_plane
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_recovers_a_tilted_plane_under_objects(seed):
+    xyz, n, d, on_plane = tabletop(seed)
+    pl = fit_plane(xyz, threshold=0.01)
+    normal = np.asarray(pl.normal)
+    assert bool(pl.valid)
+    assert float(pl.offset) >= 0 and abs(np.linalg.norm(normal) - 1) < 1e-5
+    # Against the least-squares plane of the true plane's points (float64 SVD).
+    p = xyz[on_plane].astype(np.float64)
+    c = p.mean(0)
+    ref = np.linalg.svd(p - c, full_matrices=False)[2][-1]
+    assert angle_deg(normal, ref) < 0.1
+    assert angle_deg(normal, n) < 1.0
+    assert abs(float(pl.offset) - abs(ref @ c)) < 1e-3
+    assert abs(float(pl.inliers) - on_plane.sum() / np.isfinite(xyz[..., 0]).sum()) < 0.02
+
+
+def test_same_plane_as_open3d_on_a_real_frame(test_data):
+    """The shipped mOSD frame (Kinect v1, a table under objects): Open3D's RANSAC
+    ``segment_plane`` (same 1 cm threshold, 1000 iterations, fixed seed) finds the same
+    plane and the same inliers."""
+    import open3d as o3d
+
+    xyz = np.asarray(sphere_filter(read_pcd(test_data / "mosd" / "test30.pcd").xyz, 1.2))
+    pl = fit_plane(xyz, threshold=0.01)
+    pts = xyz.reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)].astype(np.float64)
+    o3d.utility.random.seed(0)
+    model, idx = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).segment_plane(
+        0.01, 3, 1000)
+    ref_n = np.asarray(model[:3]) / np.linalg.norm(model[:3])
+    ref_d = model[3] / np.linalg.norm(model[:3])
+    assert angle_deg(np.asarray(pl.normal), ref_n) < 0.5
+    assert abs(float(pl.offset) - abs(ref_d)) < 0.003
+    ours = np.abs(pts @ np.asarray(pl.normal, np.float64) + float(pl.offset)) < 0.01
+    theirs = np.zeros(len(pts), bool)
+    theirs[idx] = True
+    assert (ours & theirs).sum() / (ours | theirs).sum() > 0.98
+    assert ours.mean() > 0.5  # the table is most of the frame within 1.2 m
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 0.05))
+def test_filter_keeps_exactly_the_sensor_side_past_the_margin(seed, margin):
+    rng = np.random.default_rng(seed)
+    xyz = rng.normal(0, 1, (9, 11, 3)).astype(np.float32)
+    xyz[rng.random((9, 11)) < 0.2] = np.nan
+    n = rng.normal(size=3)
+    n /= np.linalg.norm(n)
+    d = abs(rng.normal())
+    pl = Plane(normal=np.float32(n), offset=np.float32(d), inliers=np.float32(0.5),
+               valid=np.bool_(True))
+    out = np.asarray(plane_filter(xyz, pl, margin=margin))
+    height = xyz.astype(np.float64) @ n + d
+    keep, drop = height > margin + 1e-5, ~(height > margin - 1e-5)
+    np.testing.assert_array_equal(out[keep], xyz[keep])
+    assert np.isnan(out[drop]).all()
+
+
+def test_no_hypothesis_keeps_every_point():
+    """Too few points for any triple: no plane, and the filter changes nothing."""
+    xyz = np.full((40, 50, 3), np.nan, np.float32)
+    xyz[5, 5] = (0.0, 0.0, 1.0)
+    xyz[30, 40] = (0.1, 0.1, 1.0)
+    out, pl = remove_support_plane(xyz, margin=0.01)
+    assert not bool(pl.valid) and float(pl.inliers) == 0.0
+    np.testing.assert_array_equal(np.asarray(out), xyz)
+
+
+def test_compiles_once_and_vmaps():
+    batch = np.stack([tabletop(s, 60, 80)[0] for s in range(3)])
+    chex.clear_trace_counter()
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(x):
+        return remove_support_plane(x, margin=0.01)
+
+    one = [run(x) for x in batch]
+    both = jax.vmap(run)(batch)
+    for i, (xyz, pl) in enumerate(one):
+        np.testing.assert_array_equal(np.asarray(xyz), np.asarray(both[0][i]))
+        np.testing.assert_allclose(np.asarray(pl.normal), np.asarray(both[1].normal[i]), atol=1e-6)
+
+
+def test_detector_option_removes_the_table(test_data):
+    """``DetectorConfig(support_plane=...)``: the table's points are gone before the
+    clustering, and the setting survives the model file's JSON."""
+    from broccoli_jax.detect import DetectorConfig
+    from broccoli_jax.detect.pipeline import filtered_surface
+
+    xyz = read_pcd(test_data / "mosd" / "test30.pcd").xyz
+    config = DetectorConfig(filter_radius=1.2, support_plane=0.01)
+    assert DetectorConfig.from_dict(config.to_dict()) == config
+    out, _ = filtered_surface(xyz, config=config)
+    base, _ = filtered_surface(xyz, config=config.replace(support_plane=None))
+    pl = fit_plane(np.asarray(base), threshold=0.01)
+    kept = np.isfinite(np.asarray(out)[..., 0])
+    height = np.asarray(base) @ np.asarray(pl.normal) + float(pl.offset)
+    assert kept.sum() < 0.2 * np.isfinite(np.asarray(base)[..., 0]).sum()
+    assert (height[kept] > 0.01 - 1e-5).all()
