@@ -33,10 +33,12 @@ class DetectorConfig:
         points farther than this from the sensor become NaN. Set it just short of the
         soil (the synthetic presets: soil depth - 2 cm); ``None`` keeps every point.
       support_plane: past the thesis: a margin in metres; the frame's dominant plane
-        (a table, flat soil) is fitted (``geometry.fit_plane``, inliers within the
-        margin) and the points within the margin above it, and all beyond it, become
-        NaN. For scenes whose objects stand on the plane, which no depth edge cuts
-        from it. ``None`` (default, the thesis) fits no plane.
+        is fitted (``geometry.fit_plane``, inliers within the margin) and the points
+        within the margin above it, and all beyond it, become NaN. For scenes whose
+        objects stand on a plane that no depth edge cuts them from (a table). Not for
+        the crop rows: there the plane with the most points is the leaf canopy at the
+        heads' height, not the soil, and the heads go with it (README, "Real sensor:
+        mOSD"). ``None`` (default, the thesis) fits no plane.
       normals_method, max_depth_change_factor, smoothing_size: integral-image normals.
       cluster: the clustering and its size limits; its ``capacity`` is the number of
         candidate rows K in Detections.

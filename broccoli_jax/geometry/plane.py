@@ -1,4 +1,4 @@
-"""The dominant plane of an organised cloud (a table, flat soil) and the filter that
+"""The dominant plane of an organised cloud (a table) and the filter that
 drops it: the support-plane removal that tabletop and bench scenes need before the
 clusterings, since objects touch the plane and no depth edge cuts them from it.
 
