@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -25,10 +26,17 @@ def test_synth_then_show(tmp_path, capsys):
     assert img.shape[0] > 200 and img.shape[1] > 600 and img.std() > 10
 
 
-def test_show_real_frame(tmp_path, test_data):
+def test_show_real_frame(tmp_path, test_data, capsys):
     png = tmp_path / "mosd.png"
     assert main(["show", str(test_data / "mosd" / "test30.pcd"), "--out", str(png)]) == 0
     assert png.stat().st_size > 10_000
+    # With the table removed the frame keeps under a tenth of its points.
+    assert main(["show", str(test_data / "mosd" / "test30.pcd"), "--out", str(png),
+                 "--filter-radius", "1.2", "--support-plane", "0.01"]) == 0
+    out = capsys.readouterr().out
+    assert "removed with everything beyond it" in out
+    valid = [float(m) for m in re.findall(r"([0-9.]+)% valid", out)]
+    assert len(valid) == 2 and valid[1] < 0.1 * valid[0]
 
 
 def test_errors_are_reported_not_raised(tmp_path, capsys):

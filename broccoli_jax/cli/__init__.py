@@ -45,6 +45,18 @@ def cmd_show(args) -> int:
 
     cloud = read_pcd(args.frame, require_organized=True)
     out = Path(args.out) if args.out else Path(args.frame).with_suffix(".png")
+    if args.filter_radius or args.support_plane:
+        from broccoli_jax.geometry import remove_support_plane, sphere_filter
+
+        xyz = cloud.xyz
+        if args.filter_radius:
+            xyz = sphere_filter(xyz, args.filter_radius)
+        if args.support_plane:
+            xyz, plane = remove_support_plane(xyz, margin=args.support_plane)
+            print(f"plane {np.round(np.asarray(plane.normal, np.float64), 3).tolist()} . p + "
+                  f"{float(plane.offset):.3f} = 0 holds {100 * float(plane.inliers):.1f}% of "
+                  "the points; removed with everything beyond it")
+        cloud = cloud.replace(xyz=np.asarray(xyz))
     if args.stages:
         from broccoli_jax.plot import save_stages_png
 
@@ -411,6 +423,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--title", default=None)
     s.add_argument("--stages", action="store_true",
                    help="draw normals, curvature, edges and the four clusterings instead")
+    s.add_argument("--filter-radius", type=float, default=None,
+                   help="sphere filter first: drop the points farther than this (metres)")
+    s.add_argument("--support-plane", type=float, default=None, metavar="MARGIN",
+                   help="then drop the dominant plane (a table): the points within MARGIN "
+                   "metres above it and all beyond it (not in the thesis)")
     s.set_defaults(func=cmd_show)
 
     s = sub.add_parser("demo", help="the quick-start demo on the embedded synthetic data")

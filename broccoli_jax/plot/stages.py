@@ -17,7 +17,7 @@ _EDGE_COLOURS = {1: (0.6, 0.6, 0.6), 2: (0.9, 0.1, 0.1), 4: (0.1, 0.3, 0.9), 8: 
 def normal_map(normals) -> np.ndarray:
     """f32[H, W, 3] in [0, 1]: each normal component as a colour channel, white where NaN."""
     n = np.asarray(normals, np.float32)
-    rgb = (n + 1.0) * 0.5
+    rgb = np.clip((n + 1.0) * 0.5, 0.0, 1.0)  # unit normals round to just past +-1
     return np.where(np.isfinite(n), rgb, 1.0)
 
 
