@@ -25,7 +25,7 @@ bench: $(STAMP)
 
 # The chapter-3 and chapter-4 tables and figures at the thesis's size (300 frames per
 # preset; ~35 min on 2 cores for chapter 3, plus 3 x CNN_MINUTES + ~15 min for the CNN
-# and 10 min for the mOSD CNN, plus about 35 + 30 + 8 min for chapter 5, plus about 70 min
+# and 2 x 10 min for the mOSD CNN, plus about 35 + 30 + 8 min for chapter 5, plus about 70 min
 # past the thesis): results/table_3_2.md, table_3_3.md, fig_3_12.png, fig_3_15.md,
 # table_4.md, fig_4_5.png, fig_4_8.png, mosd.md, mosd_plane.md, table_5.md, fig_5_5.png,
 # tracker_speed.md, fit_tracker.md, soft_head.md, reid.md, harvest.md, harvest_hull.md,
@@ -38,7 +38,7 @@ experiments: $(STAMP)
 	$(BIN)/python experiments/fig_3_15.py
 	$(BIN)/python experiments/table_4.py --frames $(FRAMES) --minutes $(CNN_MINUTES)
 	$(BIN)/python experiments/mosd.py --cnn-minutes 10
-	$(BIN)/python experiments/mosd.py --support-plane 0.01
+	$(BIN)/python experiments/mosd.py --cnn-minutes 10 --support-plane 0.01
 	$(BIN)/python experiments/table_5.py --frames $(FRAMES)
 	$(BIN)/python experiments/fig_5_5.py --frames $(FRAMES)
 	$(BIN)/python experiments/tracker_speed.py
