@@ -54,30 +54,28 @@ def cnn_cache_digest(config, tc, data, *, budget: bool = True, **fields) -> str:
     on frames ``data``, with ``fields`` besides: of its ``cnn.train.trained_settings``,
     so ``tta`` (how a model is run) does not name it (models cached before it existed
     are still found), nor, with ``budget=False``, the epochs and minutes. Training
-    settings added after models were cached (``LATER_TRAIN_FIELDS``) name a model only
-    when they are not at their defaults, so those models are still found too."""
+    settings and detector fields added after models were cached (``LATER_TRAIN_FIELDS``,
+    ``LATER_DETECTOR_FIELDS``) name a model only when they are not at their defaults, so
+    those models are still found too."""
     import dataclasses
 
     from broccoli_jax.cnn.train import trained_settings
 
     s = trained_settings(config.to_dict(), dataclasses.asdict(tc), budget=budget)
-    train = {k: v for k, v in s["train_config"].items()
-             if not (k in LATER_TRAIN_FIELDS and v == LATER_TRAIN_FIELDS[k])}
-    return cache_digest({"config": _without_later(s["detector_config"]), "train": train,
+    return cache_digest({"config": _without_later(s["detector_config"], LATER_DETECTOR_FIELDS),
+                         "train": _without_later(s["train_config"], LATER_TRAIN_FIELDS),
                          **fields}, data)
 
 
-LATER_DETECTOR_FIELDS = {"support_plane": None}  # detector fields added since sets were cached
+# Fields added since results were cached, with their defaults: they name a result only
+# when they are not at their defaults, so results cached before them are still found.
+LATER_DETECTOR_FIELDS = {"features": "vfh", "support_plane": None}
+LATER_TRAIN_FIELDS = {"head_crops": 0.0}
 
 
-def _without_later(settings: dict) -> dict:
-    """A detector config's dict without the fields added after results were cached,
-    where they are at their defaults (so those results are still found)."""
-    return {k: v for k, v in settings.items()
-            if not (k in LATER_DETECTOR_FIELDS and v == LATER_DETECTOR_FIELDS[k])}
-
-
-LATER_TRAIN_FIELDS = {"head_crops": 0.0}  # TrainConfig fields added since models were cached
+def _without_later(settings: dict, later: dict) -> dict:
+    """``settings`` without the ``later`` fields that are at their defaults."""
+    return {k: v for k, v in settings.items() if not (k in later and v == later[k])}
 
 
 def _prefilter(frames, radius):
@@ -101,9 +99,7 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     scheme = scheme or InstanceScheme()
     path = None
     if cache is not None:
-        settings = _without_later(config.to_dict())
-        if settings.get("features") == "vfh":  # sets cached before the option are still found
-            del settings["features"]
+        settings = _without_later(config.to_dict(), LATER_DETECTOR_FIELDS)
         digest = cache_digest({"name": name, "n": len(frames), "config": settings,
                                "scheme": [scheme.first, scheme.divisor],
                                "min_gt": MIN_GT_POINTS}, frames)

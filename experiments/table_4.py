@@ -33,6 +33,11 @@ import thesis  # noqa: E402
 SETS = ("uk1", "uk2", "spain")
 
 
+def _seed(preset, seed: int | None) -> int:
+    """The training seed: ``seed``, or the preset's rendering seed."""
+    return common.SEEDS[preset] if seed is None else seed
+
+
 def cnn_settings(preset, frames, tr, args, out: Path, *, seed: int | None = None):
     """(detector config, train config, cache path, checkpoint folder) of the CNN trained
     on ``frames[tr]``; ``preset`` names it, and gives its seed unless ``seed`` does (a
@@ -51,8 +56,8 @@ def cnn_settings(preset, frames, tr, args, out: Path, *, seed: int | None = None
                      crop=args.crop, patience=args.patience, minutes=args.minutes,
                      instance_balance=args.instance_balance, batch_norm=args.batch_norm,
                      head_crops=args.head_crops)
-    seed = common.SEEDS[preset] if seed is None else seed
-    fields = dict(frames=len(frames), train_frames=[int(i) for i in tr], seed=seed)
+    fields = dict(frames=len(frames), train_frames=[int(i) for i in tr],
+                  seed=_seed(preset, seed))
     digest = common.cnn_cache_digest(config, tc, frames, **fields)
     run = common.cnn_cache_digest(config, tc, frames, budget=False, **fields)
     stem = out / "cache" / f"cnn_{preset}_{len(frames)}_w{args.width}"
@@ -67,7 +72,7 @@ def _cnn(preset, frames, tr, args, out: Path, *, seed: int | None = None, names=
     from broccoli_jax.cnn.infer import load_cnn, save_cnn
     from broccoli_jax.cnn.train import checkpoint_budget, exceeds, prepare, split_indices, train_cnn
 
-    seed = common.SEEDS[preset] if seed is None else seed
+    seed = _seed(preset, seed)
     config, tc, path, ckpt = cnn_settings(preset, frames, tr, args, out, seed=seed)
     if path.is_file() and not args.no_cache:
         return load_cnn(path)

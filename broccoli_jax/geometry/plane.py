@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from broccoli_jax.geometry.fastmath import dot3, norm3
 from broccoli_jax.geometry.filter import quadratic_filter
 from broccoli_jax.geometry.surface import smallest_eigenpair
 
@@ -75,11 +76,15 @@ def _triples(h: int, w: int, hypotheses: int, radius: float) -> np.ndarray:
     return np.stack([rows, cols], -1).astype(np.int32)
 
 
+def _inliers(xyz, finite, normal, offset, threshold):
+    """bool[...]: the finite points within ``threshold`` metres of (normal, offset)."""
+    return finite & (jnp.abs(dot3(xyz, normal) + offset) < threshold)
+
+
 def _refit(xyz, finite, normal, offset, threshold):
     """Least-squares plane of the points within ``threshold`` of (normal, offset)."""
     x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    res = x * normal[0] + y * normal[1] + z * normal[2] + offset
-    inl = finite & (jnp.abs(res) < threshold)
+    inl = _inliers(xyz, finite, normal, offset, threshold)
     n = jnp.maximum(jnp.sum(inl), 1).astype(jnp.float32)
     wx, wy, wz = (jnp.where(inl, c, 0.0) for c in (x, y, z))
     mean = jnp.stack([wx.sum(), wy.sum(), wz.sum()]) / n
@@ -118,24 +123,21 @@ def fit_plane(xyz, *, threshold: float = 0.01, hypotheses: int = 256, radius: fl
     p = xyz[tri[..., 0], tri[..., 1]]  # [M, 3, 3]
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     nrm = jnp.cross(e1, e2)
-    length = jnp.sqrt(jnp.sum(nrm * nrm, -1))
+    length = norm3(nrm)
     ok = jnp.isfinite(length) & (length > 1e-12)
     nrm = jnp.where(ok[:, None], nrm / jnp.where(ok, length, 1.0)[:, None], 0.0)
-    off = jnp.where(ok, -jnp.sum(nrm * p[:, 0], -1), 0.0)
+    off = jnp.where(ok, -dot3(nrm, p[:, 0]), 0.0)
 
     sub = xyz[::stride, ::stride].reshape(-1, 3)
     sub_ok = finite[::stride, ::stride].ravel()
-    res = (sub[None, :, 0] * nrm[:, 0:1] + sub[None, :, 1] * nrm[:, 1:2]
-           + sub[None, :, 2] * nrm[:, 2:3] + off[:, None])
-    score = jnp.sum(sub_ok[None] & (jnp.abs(res) < threshold), -1)
-    score = jnp.where(ok, score, -1)
+    # [M, N]: every hypothesis against every subgrid point.
+    inl = _inliers(sub[None], sub_ok[None], nrm[:, None], off[:, None], threshold)
+    score = jnp.where(ok, jnp.sum(inl, -1), -1)
     best = jnp.argmax(score)
     normal, offset = nrm[best], off[best]
     for _ in range(refinements):
         normal, offset = _refit(xyz, finite, normal, offset, threshold)
-    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    count = jnp.sum(finite & (jnp.abs(x * normal[0] + y * normal[1] + z * normal[2] + offset)
-                              < threshold))
+    count = jnp.sum(_inliers(xyz, finite, normal, offset, threshold))
     flip = offset < 0
     normal = jnp.where(flip, -normal, normal)
     offset = jnp.where(flip, -offset, offset)
