@@ -1,7 +1,7 @@
 """Where a compiled program's time goes, operation by operation (the profiles behind
 ``geometry/fastmath.py``'s reduction-free helpers and the normals' planes).
 
-    .venv/bin/python scripts/profile_ops.py [PCD] [--program detector|chain|normals]
+    .venv/bin/python scripts/profile_ops.py [PCD] [--program detector|chain|normals|fec|tracker]
         [--runs 5] [--top 25]
 
 Traces ``--runs`` warm runs of the program with ``jax.profiler`` and prints, per run,
@@ -29,7 +29,8 @@ import numpy as np
 FRAME = Path(__file__).resolve().parents[1] / "tests" / "data" / "mosd" / "test30.pcd"
 
 
-def program(name: str):
+def program(name: str, xyz):
+    """(compiled function, its arguments) for ``--program name`` on the frame ``xyz``."""
     import jax
 
     from broccoli_jax.detect.pipeline import detect
@@ -39,23 +40,37 @@ def program(name: str):
 
     if name == "detector":
         model, cfg = default_model("oes")
-        return jax.jit(lambda x: detect(x, model, cfg))
+        return jax.jit(lambda x: detect(x, model, cfg)), (xyz,)
     if name == "chain":
-        return kernel_stages()["chain"]
-    return jax.jit(lambda x: normals(x).normals)
+        return kernel_stages()["chain"], (xyz,)
+    if name == "fec":  # the bench's FEC clustering stage
+        return kernel_stages()["fec_clusters"], (xyz,)
+    if name == "tracker":  # the bench's step: 8 tracks x 100 particles on this frame
+        import functools
+
+        from broccoli_jax.evaluate.timing import populated_tracks
+        from broccoli_jax.track import TrackerConfig, detect_and_observe, tracker_step
+
+        model, cfg = default_model("oes")
+        tcfg = TrackerConfig(capacity=8, particles=100)
+        obs, meas = detect_and_observe(xyz, model, cfg)
+        tracks = populated_tracks(jax.random.key(0), obs, config=tcfg)
+        return (jax.jit(functools.partial(tracker_step, config=tcfg)),
+                (jax.random.key(1), tracks, obs, meas))
+    return jax.jit(lambda x: normals(x).normals), (xyz,)
 
 
-def profile(fn, xyz, *, runs: int) -> tuple[list[float], dict, str]:
+def profile(fn, args, *, runs: int) -> tuple[list[float], dict, str]:
     """(wall ms per run, {operation: (summed us, count)}, compiled HLO text)."""
     import jax
 
     for _ in range(2):
-        jax.block_until_ready(fn(xyz))
-    hlo = fn.lower(xyz).compile().as_text()
+        jax.block_until_ready(fn(*args))
+    hlo = fn.lower(*args).compile().as_text()
     with tempfile.TemporaryDirectory() as d:
         jax.profiler.start_trace(d)
         for _ in range(runs):
-            jax.block_until_ready(fn(xyz))
+            jax.block_until_ready(fn(*args))
         jax.profiler.stop_trace()
         files = glob.glob(f"{d}/plugins/profile/*/*.trace.json.gz")
         if not files:
@@ -73,7 +88,8 @@ def profile(fn, xyz, *, runs: int) -> tuple[list[float], dict, str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("frame", nargs="?", default=str(FRAME), help="an organised PCD")
-    ap.add_argument("--program", choices=("detector", "chain", "normals"), default="detector")
+    ap.add_argument("--program", default="detector",
+                    choices=("detector", "chain", "normals", "fec", "tracker"))
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--top", type=int, default=25)
     args = ap.parse_args(argv)
@@ -83,13 +99,13 @@ def main(argv=None) -> int:
     from broccoli_jax.io import read_pcd
 
     xyz = jnp.asarray(read_pcd(args.frame).xyz, jnp.float32)
-    wall, ops, hlo = profile(program(args.program), xyz, runs=args.runs)
+    wall, ops, hlo = profile(*program(args.program, xyz), runs=args.runs)
     stages: dict = collections.defaultdict(float)
     rows = []
     for name, (us, count) in ops.items():
         m = re.search(r"%" + re.escape(name) + r" = (\S+) .*?op_name=\"([^\"]*)\"", hlo)
         shape, op = (m.group(1), m.group(2)) if m else ("?", "?")
-        jits = [j for j in re.findall(r"jit\((\w+)\)", op) if j not in ("detect", "chain")]
+        jits = [j for j in re.findall(r"jit\((\w+)\)", op) if j not in ("detect", "chain", "tracker_step")]
         stages["/".join(jits[:2]) or "(top level)"] += us
         rows.append((us, count, name, shape, op))
     n = args.runs

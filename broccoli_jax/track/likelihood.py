@@ -41,7 +41,9 @@ def _read(grids, box, samples):
     for samples off the frame.
 
     Off-frame samples read a NaN pixel appended to the flattened grid, so whether a
-    sample counts is decided by the gather alone. A mask computed from the boxes
+    sample counts is decided by the gather alone. (The gather's own NaN fill,
+    ``mode="fill"``, is the same bounds test inside the gather, and XLA copied it into
+    the consumers just the same: a step took 16-17 ms against 10, 2026-12-18.) A mask computed from the boxes
     instead is cheap arithmetic that XLA's fusion copies into every consumer of the
     window; on the tracker's 115,200 samples a step that doubled the cost of their VFH.
     """
@@ -88,12 +90,16 @@ def particle_weights(xyz, normals, boxes, reference, *, samples: int, min_points
     Particles whose window holds fewer than ``min_points`` valid points weigh 0;
     ``power`` raises every weight to that power (1 = eq. 5.10).
     """
-    def one(args):
+    def one(args):  # boxes f32[..., P, 4], references f32[..., 1, 263]
         b, ref = args
         feat, count = window_features(xyz, normals, b, samples=samples, viewpoint=viewpoint)
-        w = (1.0 + chi_square(feat, ref[None])) ** -power
+        w = (1.0 + chi_square(feat, ref)) ** -power
         return jnp.where(count >= min_points, w, 0.0)
 
     if chunk is None:
-        return jax.vmap(one)((boxes, reference))
-    return jax.lax.map(one, (boxes, reference), batch_size=chunk)
+        # All T x P windows as one batch of rows, not a vmap over tracks: under vmap each
+        # histogram scatter gains a batch index, and XLA's CPU backend builds the
+        # [N, 2] index pairs in a concatenation fusion evaluated element by element,
+        # with the pair features fused into it (about 2 ms of a 12 ms step).
+        return one((boxes, reference[:, None]))
+    return jax.lax.map(one, (boxes, reference[:, None]), batch_size=chunk)
