@@ -170,3 +170,31 @@ def test_compiles_once_and_vmaps(test30):
     both = np.asarray(jax.vmap(run)(batch))
     for a, b in zip(one, both, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_same_normals_inside_a_loop_body(test30):
+    """Frames mapped in one compiled loop (``lax.map``, as the batch evaluation runs them
+    on a CPU) and under ``vmap`` get the normals a frame gets alone. Before the fixed
+    point coordinates were materialised once, XLA's copies of their rounding inside the
+    loop body disagreed on ties, the integer window sums stopped being exact, and a few
+    hundred pixels a frame got normals 10-110 degrees off."""
+    from broccoli_jax.detect import detector_config_for
+    from broccoli_jax.detect.pipeline import candidates
+    from broccoli_jax.synth import iter_sequence
+
+    config = detector_config_for("uk2")
+    synth = [np.asarray(candidates(f.xyz, config=config).xyz)
+             for f in iter_sequence(jax.random.key(3), "uk2", frames=7)][5:]
+    for frames in (jnp.stack([test30, test30[::-1], test30[:, ::-1]]), jnp.stack(synth * 2)):
+        run = jax.jit(lambda x: normals(x).normals)
+        alone = np.stack([np.asarray(run(x)) for x in frames])
+        for batched in (jax.jit(lambda xs: jax.lax.map(run, xs))(frames),
+                        jax.jit(jax.vmap(run))(frames)):
+            batched = np.asarray(batched)
+            assert (np.isfinite(batched) == np.isfinite(alone)).all()
+            both = np.isfinite(alone).all(-1)
+            # Rounding alone moves a few normals of the smallest (2 x 2, 3 x 3) windows by
+            # up to 5 degrees under vmap (measured: 12 of 242,510 pixels above 1 degree,
+            # each as far from the float64 normal as the frame's own); the bug's were
+            # 10-110 degrees off, on 0.02-0.1% of the pixels.
+            assert angles_deg(batched[both], alone[both]).max() < 10.0
