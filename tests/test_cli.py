@@ -89,7 +89,8 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
     stages = report["128x96"]
     for key in ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
                 "vfh_all_clusters", "chain", "chain_vmap_fps", "detect_oes",
-                "detect_oes_vmap_fps", "cnn_w8_network", "detect_cnn_w8", "track_step_8x100",
+                "detect_oes_vmap_fps", "detect_oes_map_fps", "cnn_w8_network", "detect_cnn_w8",
+                "detect_cnn_w8_vmap_fps", "detect_cnn_w8_map_fps", "track_step_8x100",
                 "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio",
                 "oes_features_vfh", "oes_features_vfh+shape"):
         assert stages[key] > 0, key

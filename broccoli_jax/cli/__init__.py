@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import sys
@@ -298,10 +299,11 @@ def cmd_bench(args) -> int:
           f"chain = filter+normals+edges+OES+VFH, support_plane = fit and removal of the "
           f"dominant plane (1 cm; not in the chain), chain_vmap_fps = frames/s of "
           f"vmap(chain) over {args.batch} frames; detect_* = the whole detector with the "
-          f"default models (filter 0.84 m), detect_oes_vmap_fps over {args.batch} frames; "
-          f"cnn_w8_* = the width-8 CNN (random weights); track_* = one tracker step with 8 "
-          f"tracks x 100 particles alive, its filter part, that part as a loop over tracks, "
-          f"and their ratio")
+          f"default models (filter 0.84 m), detect_oes_vmap_fps and detect_oes_map_fps = "
+          f"frames/s of vmap(detect) and of lax.map(detect) over {args.batch} frames; "
+          f"cnn_w8_* = the width-8 CNN (random weights), its _fps likewise; track_* = one "
+          f"tracker step with 8 tracks x 100 particles alive, its filter part, that part as "
+          f"a loop over tracks, and their ratio")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -325,7 +327,7 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
 
     out = {}
     if "cnn" in methods:
-        out.update(_bench_cnn(xyz, repeats=repeats))
+        out.update(_bench_cnn(xyz, batch, repeats=repeats))
     if "track" in methods:
         out.update(_bench_track(xyz, repeats=repeats))
     if "shape" in methods:
@@ -335,9 +337,14 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
         out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
                                             repeats=repeats)
         if method == "oes":
-            fn = jax.jit(jax.vmap(lambda x, m=model, c=config: detect(x, m, c)))
-            ms = median_ms(fn, batch, repeats=max(3, repeats // 2))
+            one = functools.partial(detect, model=model, config=config)
+            ms = median_ms(jax.jit(jax.vmap(one)), batch, repeats=max(3, repeats // 2))
             out["detect_oes_vmap_fps"] = 1e3 * batch.shape[0] / ms
+            # The batch evaluation's CPU form (``evaluate.detection.frames_program``):
+            # the frames in turn in one compiled loop.
+            ms = median_ms(jax.jit(lambda b, f=one: jax.lax.map(f, b)), batch,
+                           repeats=max(3, repeats // 2))
+            out["detect_oes_map_fps"] = 1e3 * batch.shape[0] / ms
     return out
 
 
@@ -363,9 +370,10 @@ def _bench_shape(xyz, *, repeats: int) -> dict:
     return {f"oes_features_{f}": min(t) for f, t in times.items()}
 
 
-def _bench_cnn(xyz, *, repeats: int) -> dict:
+def _bench_cnn(xyz, batch, *, repeats: int) -> dict:
     """The CNN detector at the CPU width (8): network alone and whole detector (normals,
-    network, instances). Random weights: the time does not depend on them, except
+    network, instances), and the detector's frames/s over ``batch`` under ``vmap`` and
+    in turn (``lax.map``). Random weights: the time does not depend on them, except
     through the number of instances (here: whatever a random network finds)."""
     import json as _json
 
@@ -381,9 +389,14 @@ def _bench_cnn(xyz, *, repeats: int) -> dict:
     model = CNNModel(params=params, info=_json.dumps({"detector_config": config.to_dict()}))
     x = jnp.zeros(np.shape(xyz)[:2] + (6,), jnp.float32)
     net = jax.jit(lambda p, x: logits(p, x, cnn=config.cnn))
+    one = functools.partial(cnn_detect, model=model, config=config)
+    few = max(3, repeats // 2)
     return {"cnn_w8_network": median_ms(net, params, x, repeats=repeats),
-            "detect_cnn_w8": median_ms(lambda c: cnn_detect(c, model, config), xyz,
-                                       repeats=repeats)}
+            "detect_cnn_w8": median_ms(one, xyz, repeats=repeats),
+            "detect_cnn_w8_vmap_fps": 1e3 * batch.shape[0] / median_ms(
+                jax.jit(jax.vmap(one)), batch, repeats=few),
+            "detect_cnn_w8_map_fps": 1e3 * batch.shape[0] / median_ms(
+                jax.jit(lambda b: jax.lax.map(one, b)), batch, repeats=few)}
 
 
 def _bench_track(xyz, *, repeats: int) -> dict:

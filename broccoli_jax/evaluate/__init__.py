@@ -6,6 +6,7 @@ from broccoli_jax.evaluate.detection import (
     candidate_set,
     evaluate_frame,
     evaluate_frames,
+    frames_program,
     score_candidates_set,
 )
 from broccoli_jax.evaluate.metrics import (
@@ -24,6 +25,6 @@ from broccoli_jax.evaluate.metrics import (
 __all__ = [
     "IOU_THRESHOLDS", "CandidateSet", "DetectionRecord", "average_precision",
     "average_precisions", "candidate_set",
-    "evaluate_frame", "evaluate_frames", "match_greedy", "mean_iou", "pr_curve",
+    "evaluate_frame", "evaluate_frames", "frames_program", "match_greedy", "mean_iou", "pr_curve",
     "precision_recall_f1", "score_candidates_set", "semantic_counts", "summary",
 ]

@@ -1,8 +1,12 @@
 """Compiled, batched evaluation of the detector over labelled frames.
 
-Frames go through ``jax.vmap`` in batches, and each batch is split over every device
-JAX sees (a 1-D ``jax.sharding.Mesh`` over the batch axis), so several GPUs or hosts
-each take a share; on one CPU it is one device and the same program.
+Frames come in batches, and each batch is split over every device JAX sees (a 1-D
+``jax.sharding.Mesh`` over the batch axis, ``jax.shard_map``), so several GPUs or
+hosts each take a share; on one CPU it is one device and the same program. On each
+device its frames go through ``jax.vmap`` ``parallel`` at a time, in a ``lax.map``
+over the rest: all at once on an accelerator, one at a time on a CPU, where the
+batched forms of the detector's gathers, scatters and while loops cost more than the
+frames they batch (``frames_program`` says by how much).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
 __all__ = ["run_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
-           "CandidateSet", "candidate_set", "score_candidates_set"]
+           "frames_program", "CandidateSet", "candidate_set", "score_candidates_set"]
 
 
 def run_detector(cloud, model, config):
@@ -62,15 +66,48 @@ def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = Inst
             "ignored": ignored}
 
 
-@functools.lru_cache(maxsize=8)
-def _batched(config, scheme: InstanceScheme, min_gt_points: int):
-    fn = functools.partial(evaluate_frame, config=config, scheme=scheme,
-                           min_gt_points=min_gt_points)
-    return jax.jit(jax.vmap(fn, in_axes=(0, None)))
-
-
 def _mesh():
     return Mesh(np.array(jax.devices()), ("frames",))
+
+
+def frames_program(fn, *, shared: int = 0, parallel: int | None = None):
+    """``fn`` (one frame's arrays, then ``shared`` arguments common to every frame ->
+    a pytree) compiled over a batch of frames stacked on a leading axis and placed by
+    ``sharded_batches``: each device runs its share of the frames, ``parallel`` of them
+    at a time under ``jax.vmap`` and the groups in turn (``lax.map``).
+
+    ``parallel=None`` vmaps all of a device's frames at once on an accelerator and takes
+    them one at a time on a CPU. There, on this project's 2-core machine (2026-12-18,
+    ``broccoli-jax bench FRAME --methods oes --batch 4``), the OES detector ran 5.4
+    frames/s under ``vmap`` and 8.3 in turn on a 512 x 424 synthetic frame (alone: 124
+    ms, 8.1 frames/s), 3.6 and 5.5 on the 640 x 480 mOSD frame. Batched, its gathers
+    carry a batch index per element, its scatters build index pairs in a concatenation
+    XLA's CPU backend evaluates element by element, and its while loops run every frame
+    until the slowest is done. The results are the frames' own, up to float rounding:
+    the same segments, detections and boxes (``tests/evaluate``).
+    """
+    mesh = _mesh()
+
+    def local(frames, *rest):
+        def one(cloud):
+            return fn(cloud, *rest)
+
+        n = jax.tree.leaves(frames)[0].shape[0]
+        group = parallel or (1 if jax.default_backend() == "cpu" else n)
+        if group == 1:
+            return jax.lax.map(one, frames)
+        return jax.lax.map(one, frames, batch_size=min(group, n))
+
+    specs = (PartitionSpec("frames"),) + (PartitionSpec(),) * shared
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("frames"),
+                                 check_vma=False))
+
+
+@functools.lru_cache(maxsize=8)
+def _batched(config, scheme: InstanceScheme, min_gt_points: int, parallel: int | None):
+    fn = functools.partial(evaluate_frame, config=config, scheme=scheme,
+                           min_gt_points=min_gt_points)
+    return frames_program(fn, shared=1, parallel=parallel)
 
 
 def sharded_batches(frames: Iterable[Cloud], *, batch: int, progress: bool = False,
@@ -113,7 +150,7 @@ def evaluate_frames(frames: Iterable[Cloud], model, *,
                     config=DetectorConfig(),
                     scheme: InstanceScheme = InstanceScheme(), batch: int = 8,
                     min_gt_points: int = 1, progress: bool = False,
-                    total: int | None = None) -> DetectionRecord:
+                    total: int | None = None, parallel: int | None = None) -> DetectionRecord:
     """Runs the detector over labelled frames and collects every candidate's score and
     true-positive flags at IoU 0.50:0.05:0.95.
 
@@ -123,8 +160,10 @@ def evaluate_frames(frames: Iterable[Cloud], model, *,
         CNNDetectorConfig (see ``run_detector``).
       batch: frames per compiled call, rounded up to a multiple of the device count.
       min_gt_points: instances with fewer visible points are not counted.
+      parallel: frames vmapped together on each device (``frames_program``; None: all
+        of them on an accelerator, one at a time on a CPU).
     """
-    fn = _batched(config, scheme, min_gt_points)
+    fn = _batched(config, scheme, min_gt_points, parallel)
     scores, tps, n_gt, sem = [], [], 0, np.zeros((2, 2), np.int64)
     for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
                                          desc=f"evaluate ({config.method})"):
@@ -215,18 +254,19 @@ def _frame_candidates(cloud, *, config, scheme, min_gt_points):
 
 
 @functools.lru_cache(maxsize=8)
-def _batched_candidates(config, scheme, min_gt_points):
+def _batched_candidates(config, scheme, min_gt_points, parallel):
     fn = functools.partial(_frame_candidates, config=config, scheme=scheme,
                            min_gt_points=min_gt_points)
-    return jax.jit(jax.vmap(fn))
+    return frames_program(fn, parallel=parallel)
 
 
 def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorConfig(),
                   scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1,
                   batch: int = 4, progress: bool = False, total: int | None = None,
-                  desc: str | None = None) -> CandidateSet:
-    """Segments labelled frames (compiled, vmapped in batches, sharded over devices)."""
-    fn = _batched_candidates(config, scheme, min_gt_points)
+                  desc: str | None = None, parallel: int | None = None) -> CandidateSet:
+    """Segments labelled frames (compiled, in batches sharded over devices; ``parallel``
+    as for ``evaluate_frames``)."""
+    fn = _batched_candidates(config, scheme, min_gt_points, parallel)
     parts = []
     for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
                                          desc=desc or f"segment ({config.method})"):

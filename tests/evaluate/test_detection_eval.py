@@ -57,6 +57,21 @@ def test_batches_agree_with_a_direct_count(setup):
     assert p == pytest.approx(n_tp / max(n_det, 1)) and r == pytest.approx(n_tp / n_gt)
 
 
+def test_frames_in_turn_and_vmapped_agree(setup):
+    """``parallel=1`` (a CPU's default: frames in turn in one compiled loop) and
+    ``parallel=4`` (all four under vmap, an accelerator's) give the same record."""
+    frames, config, model = setup
+    a = evaluate_frames(frames, model, config=config, batch=4, parallel=1)
+    b = evaluate_frames(frames, model, config=config, batch=4, parallel=4)
+    assert a.n_gt == b.n_gt and a.score.shape == b.score.shape
+    np.testing.assert_array_equal(a.tp, b.tp)
+    # Rounding differs between the two programs: measured up to 1e-4 on the scores.
+    # Before the normals' fixed-point coordinates were rounded once, frames in turn
+    # scored up to 0.25 away from the same frames alone.
+    np.testing.assert_allclose(a.score, b.score, atol=2e-3)
+    np.testing.assert_array_equal(a.semantic, b.semantic)
+
+
 _CHILD = """
 import json, sys, jax
 from broccoli_jax.classify import load_model

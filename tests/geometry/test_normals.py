@@ -185,8 +185,8 @@ def test_same_normals_inside_a_loop_body(test30):
     config = detector_config_for("uk2")
     synth = [np.asarray(candidates(f.xyz, config=config).xyz)
              for f in iter_sequence(jax.random.key(3), "uk2", frames=7)][5:]
+    run = jax.jit(lambda x: normals(x).normals)
     for frames in (jnp.stack([test30, test30[::-1], test30[:, ::-1]]), jnp.stack(synth * 2)):
-        run = jax.jit(lambda x: normals(x).normals)
         alone = np.stack([np.asarray(run(x)) for x in frames])
         for batched in (jax.jit(lambda xs: jax.lax.map(run, xs))(frames),
                         jax.jit(jax.vmap(run))(frames)):
