@@ -225,8 +225,8 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     # Rounded once: every channel must see the same integers. Left to XLA, the rounding
     # was copied into each product, and inside a loop body (``lax.map`` over frames)
     # some copies rounded a tie the other way: 1332 * -70 in one channel, 1332 * -69 in
-    # another, so the window covariance lost its exactness and ~0.2% of the normals
-    # were wrong by 10-110 degrees (``tests/geometry/test_normals_compiled.py``).
+    # another, so the window covariance lost its exactness and 0.02-0.1% of the normals
+    # were 10-110 degrees off (``test_normals.py::test_same_normals_inside_a_loop_body``).
     q = computed_once(jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0)
                       ).astype(jnp.int32)
     pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))

@@ -41,11 +41,11 @@ def _read(grids, box, samples):
     for samples off the frame.
 
     Off-frame samples read a NaN pixel appended to the flattened grid, so whether a
-    sample counts is decided by the gather alone. (The gather's own NaN fill,
-    ``mode="fill"``, is the same bounds test inside the gather, and XLA copied it into
-    the consumers just the same: a step took 16-17 ms against 10, 2026-12-18.) A mask computed from the boxes
+    sample counts is decided by the gather alone. A mask computed from the boxes
     instead is cheap arithmetic that XLA's fusion copies into every consumer of the
     window; on the tracker's 115,200 samples a step that doubled the cost of their VFH.
+    The gather's own NaN fill (``mode="fill"``) is such a mask too: a step took 15.6-17.1
+    ms with it against 10.4 (2026-12-18).
     """
     h, w = grids[0].shape[:2]
     rr, cc, inside = window_pixels(box, (h, w), samples)
@@ -100,6 +100,7 @@ def particle_weights(xyz, normals, boxes, reference, *, samples: int, min_points
         # All T x P windows as one batch of rows, not a vmap over tracks: under vmap each
         # histogram scatter gains a batch index, and XLA's CPU backend builds the
         # [N, 2] index pairs in a concatenation fusion evaluated element by element,
-        # with the pair features fused into it (about 2 ms of a 12 ms step).
+        # with the pair features fused into it: 2 ms of operations in a 12 ms step, 6-8%
+        # of its wall time (same outputs bit for bit).
         return one((boxes, reference[:, None]))
     return jax.lax.map(one, (boxes, reference[:, None]), batch_size=chunk)
