@@ -148,3 +148,16 @@ def test_profile_script_reports_the_operations(capsys):
     assert "wall median" in out and "gather" in out  # the summed-area table's corner reads
     rows = [line for line in out.splitlines()[-3:] if "jit(normals)" in line]
     assert len(rows) == 3
+
+
+def test_profile_script_profiles_the_tracker_step(capsys):
+    """``--program tracker`` (README, "Particles and running times"): the bench's step,
+    whose windows' VFH shows as its own stage."""
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "profile_ops.py"
+    main = runpy.run_path(str(script))["main"]
+    assert main(["--program", "tracker", "--runs", "1", "--top", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "tracker on" in out and "vfh_points" in out
