@@ -23,3 +23,17 @@ def test_notebook_executes(path):
 
 def test_there_are_notebooks():
     assert NOTEBOOKS
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_is_valid_and_every_cell_has_an_id(path):
+    """nbformat 4.5 wants an id on every cell (a missing one is a warning now and an
+    error in later nbformat versions); a cell added by hand can lack one."""
+    import json
+
+    raw = json.loads(path.read_text())
+    assert (raw["nbformat"], raw["nbformat_minor"]) >= (4, 5)
+    assert all("id" in cell for cell in raw["cells"]), path.name
+    ids = [cell["id"] for cell in raw["cells"]]
+    assert len(set(ids)) == len(ids), path.name
+    nbformat.validate(nbformat.reads(path.read_text(), as_version=4))
