@@ -46,17 +46,12 @@ def program(name: str, xyz):
     if name == "fec":  # the bench's FEC clustering stage
         return kernel_stages()["fec_clusters"], (xyz,)
     if name == "tracker":  # the bench's step: 8 tracks x 100 particles on this frame
-        import functools
-
-        from broccoli_jax.evaluate.timing import populated_tracks
-        from broccoli_jax.track import TrackerConfig, detect_and_observe, tracker_step
+        from broccoli_jax.evaluate.timing import step_program
+        from broccoli_jax.track import TrackerConfig, detect_and_observe
 
         model, cfg = default_model("oes")
-        tcfg = TrackerConfig(capacity=8, particles=100)
-        obs, meas = detect_and_observe(xyz, model, cfg)
-        tracks = populated_tracks(jax.random.key(0), obs, config=tcfg)
-        return (jax.jit(functools.partial(tracker_step, config=tcfg)),
-                (jax.random.key(1), tracks, obs, meas))
+        return step_program(*detect_and_observe(xyz, model, cfg),
+                            config=TrackerConfig(capacity=8, particles=100))
     return jax.jit(lambda x: normals(x).normals), (xyz,)
 
 

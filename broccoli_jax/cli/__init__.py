@@ -300,7 +300,8 @@ def cmd_bench(args) -> int:
           f"dominant plane (1 cm; not in the chain), chain_vmap_fps = frames/s of "
           f"vmap(chain) over {args.batch} frames; detect_* = the whole detector with the "
           f"default models (filter 0.84 m), detect_oes_vmap_fps and detect_oes_map_fps = "
-          f"frames/s of vmap(detect) and of lax.map(detect) over {args.batch} frames; "
+          f"frames/s of vmap(detect) and of the frames in turn (the batch evaluation's "
+          f"CPU form) over {args.batch} frames; "
           f"cnn_w8_* = the width-8 CNN (random weights), its _fps likewise; track_* = one "
           f"tracker step with 8 tracks x 100 particles alive, its filter part, that part as "
           f"a loop over tracks, and their ratio")
@@ -320,10 +321,8 @@ def cmd_bench(args) -> int:
 
 def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
     """The whole detector per frame for each clustering, and OES batched throughput."""
-    import jax
-
     from broccoli_jax.detect import default_model, detect
-    from broccoli_jax.evaluate.timing import median_ms
+    from broccoli_jax.evaluate.timing import batch_fps, median_ms
 
     out = {}
     if "cnn" in methods:
@@ -334,17 +333,11 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
         out.update(_bench_shape(xyz, repeats=repeats))
     for method in (m for m in methods if m not in ("cnn", "track", "shape")):
         model, config = default_model(method)
-        out[f"detect_{method}"] = median_ms(lambda x, m=model, c=config: detect(x, m, c), xyz,
-                                            repeats=repeats)
+        one = functools.partial(detect, model=model, config=config)
+        out[f"detect_{method}"] = median_ms(one, xyz, repeats=repeats)
         if method == "oes":
-            one = functools.partial(detect, model=model, config=config)
-            ms = median_ms(jax.jit(jax.vmap(one)), batch, repeats=max(3, repeats // 2))
-            out["detect_oes_vmap_fps"] = 1e3 * batch.shape[0] / ms
-            # The batch evaluation's CPU form (``evaluate.detection.frames_program``):
-            # the frames in turn in one compiled loop.
-            ms = median_ms(jax.jit(lambda b, f=one: jax.lax.map(f, b)), batch,
-                           repeats=max(3, repeats // 2))
-            out["detect_oes_map_fps"] = 1e3 * batch.shape[0] / ms
+            fps = batch_fps(one, batch, repeats=max(3, repeats // 2))
+            out["detect_oes_vmap_fps"], out["detect_oes_map_fps"] = fps["vmap"], fps["map"]
     return out
 
 
@@ -382,7 +375,7 @@ def _bench_cnn(xyz, batch, *, repeats: int) -> dict:
 
     from broccoli_jax.cnn import CNNConfig, CNNDetectorConfig, CNNModel, SegNet, cnn_detect
     from broccoli_jax.cnn.infer import logits
-    from broccoli_jax.evaluate.timing import median_ms
+    from broccoli_jax.evaluate.timing import batch_fps, median_ms
 
     config = CNNDetectorConfig(cnn=CNNConfig(width=8))
     params = SegNet(config.cnn).init(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
@@ -390,13 +383,10 @@ def _bench_cnn(xyz, batch, *, repeats: int) -> dict:
     x = jnp.zeros(np.shape(xyz)[:2] + (6,), jnp.float32)
     net = jax.jit(lambda p, x: logits(p, x, cnn=config.cnn))
     one = functools.partial(cnn_detect, model=model, config=config)
-    few = max(3, repeats // 2)
+    fps = batch_fps(one, batch, repeats=max(3, repeats // 2))
     return {"cnn_w8_network": median_ms(net, params, x, repeats=repeats),
             "detect_cnn_w8": median_ms(one, xyz, repeats=repeats),
-            "detect_cnn_w8_vmap_fps": 1e3 * batch.shape[0] / median_ms(
-                jax.jit(jax.vmap(one)), batch, repeats=few),
-            "detect_cnn_w8_map_fps": 1e3 * batch.shape[0] / median_ms(
-                jax.jit(lambda b: jax.lax.map(one, b)), batch, repeats=few)}
+            "detect_cnn_w8_vmap_fps": fps["vmap"], "detect_cnn_w8_map_fps": fps["map"]}
 
 
 def _bench_track(xyz, *, repeats: int) -> dict:

@@ -8,7 +8,8 @@ import time
 import jax
 import jax.numpy as jnp
 
-__all__ = ["median_ms", "kernel_stages", "stage_times", "populated_tracks", "tracker_times"]
+__all__ = ["median_ms", "batch_fps", "kernel_stages", "stage_times", "populated_tracks",
+           "step_program", "tracker_times"]
 
 
 def median_ms(fn, *args, repeats: int = 7, warmup: int = 2) -> float:
@@ -21,6 +22,18 @@ def median_ms(fn, *args, repeats: int = 7, warmup: int = 2) -> float:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def batch_fps(one, batch, *, repeats: int = 3) -> dict:
+    """Frames per second of ``one`` (a frame -> pytree) over the frames stacked in
+    ``batch``: {"vmap": under ``jax.vmap``, "map": in turn in one compiled loop, the
+    batch evaluation's CPU form (``frames_program(one, parallel=1)``)}."""
+    from broccoli_jax.evaluate.detection import frames_program
+
+    n = jax.tree.leaves(batch)[0].shape[0]
+    return {name: 1e3 * n / median_ms(fn, batch, repeats=repeats)
+            for name, fn in (("vmap", jax.jit(jax.vmap(one))),
+                             ("map", frames_program(one, parallel=1)))}
 
 
 def kernel_stages(*, radius: float = 1.5, capacity: int = 32):
@@ -114,6 +127,19 @@ def populated_tracks(key, obs, *, config, box: float = 60.0):
                       id=jnp.arange(t, dtype=jnp.int32), next_id=jnp.asarray(t, jnp.int32))
 
 
+def step_program(obs, meas, *, config):
+    """(compiled ``tracker_step``, its arguments): one step of a table with every slot of
+    ``config`` alive (``populated_tracks``) on this frame's observation and detections,
+    as ``tracker_times`` and ``scripts/profile_ops.py --program tracker`` run it."""
+    import functools
+
+    from broccoli_jax.track import tracker_step
+
+    tracks = populated_tracks(jax.random.key(0), obs, config=config)
+    return (jax.jit(functools.partial(tracker_step, config=config)),
+            (jax.random.key(1), tracks, obs, meas))
+
+
 def tracker_times(obs, meas, *, config, repeats: int = 5, warmup: int = 2,
                   loop: bool = True) -> dict:
     """Median ms of one compiled ``tracker_step`` with every slot of ``config`` alive
@@ -121,15 +147,11 @@ def tracker_times(obs, meas, *, config, repeats: int = 5, warmup: int = 2,
     the same filter part (motion, weights, best particle, resampling) written as a
     Python loop over tracks, each track one compiled call: {"step", "filter",
     "filter_loop", "loop_ratio"}."""
-    import functools
-
-    from broccoli_jax.track import tracker_step
     from broccoli_jax.track.tracker import _predict
 
-    tracks = populated_tracks(jax.random.key(0), obs, config=config)
-    step = jax.jit(functools.partial(tracker_step, config=config))
-    out = {"step": median_ms(step, jax.random.key(1), tracks, obs, meas, repeats=repeats,
-                             warmup=warmup)}
+    step, args = step_program(obs, meas, config=config)
+    tracks = args[1]
+    out = {"step": median_ms(step, *args, repeats=repeats, warmup=warmup)}
     one = config.replace(capacity=1)
     pred_all = jax.jit(lambda k, tr, o: _predict(k, tr, o, config))
     out["filter"] = median_ms(pred_all, jax.random.key(1), tracks, obs, repeats=repeats,
