@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from broccoli_jax.geometry.fastmath import atan2
+from broccoli_jax.geometry.fastmath import atan2, computed_once, stack_last
 
 __all__ = ["vfh", "vfh_points", "soft_bins", "chi_square", "VFH_SIZE", "BLOCKS"]
 
@@ -38,15 +38,16 @@ def _safe_norm(x, y, z):
 
 
 def _pair_features(c, nc, p, n):
-    """PCL's computePairFeatures between (c, nc) and (p, n); all f32[..., 3].
+    """PCL's computePairFeatures between (c, nc) and (p, n), each given as its (x, y, z)
+    component planes of one shape (or broadcasting to it).
 
     Returns (f1, f2, f3, f4, ok) where ok is False where PCL skips the pair. Written on
-    the x, y, z components separately: a trailing axis of 3 does not vectorise.
+    the components separately: a trailing axis of 3 does not vectorise.
     """
-    cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
-    mx, my, mz = nc[..., 0], nc[..., 1], nc[..., 2]
-    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
-    dx, dy, dz = p[..., 0] - cx, p[..., 1] - cy, p[..., 2] - cz
+    cx, cy, cz = c
+    mx, my, mz = nc
+    nx, ny, nz = n
+    dx, dy, dz = p[0] - cx, p[1] - cy, p[2] - cz
     f4 = _safe_norm(dx, dy, dz)
     safe4 = jnp.where(f4 > 0, f4, 1.0)
     angle1 = (mx * dx + my * dy + mz * dz) / safe4
@@ -130,17 +131,27 @@ def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
 
     incr_f = jnp.where(n > 1, 100.0 / jnp.maximum(n - 1, 1), 0.0)
     incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)
-    return _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, k1,
-                      viewpoint=viewpoint, pcl_regression=pcl_regression,
-                      pcl_viewpoint=pcl_viewpoint, temperature=temperature)[:capacity]
+    return _histogram(_planes(centroid), _planes(mean_normal), incr_f, incr_v, _planes(p0),
+                      _planes(n0), use, seg, k1, lambda row: row[seg], viewpoint=viewpoint,
+                      pcl_regression=pcl_regression, pcl_viewpoint=pcl_viewpoint,
+                      temperature=temperature)[:capacity]
 
 
-def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, *, viewpoint,
-               pcl_regression, pcl_viewpoint, temperature=None):
-    """f32[rows, 308]: point i (p0[i], n0[i], counted where use[i]) adds to row seg[i],
-    paired with that row's centroid and mean normal, by that row's increments; into
-    one bin per block, or spread by ``soft_bins`` when a temperature is given."""
-    c, nc = centroid[seg], mean_normal[seg]
+def _planes(v):
+    """The (x, y, z) component planes of f32[..., 3]."""
+    return v[..., 0], v[..., 1], v[..., 2]
+
+
+def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, at_point, *,
+               viewpoint, pcl_regression, pcl_viewpoint, temperature=None):
+    """f32[rows, 308]: point i (component planes p0, n0 of some shape S, counted where
+    use[i]) adds to row seg[i] (i32 broadcasting to S), paired with that row's centroid
+    and mean normal (component planes f32[rows] each), by that row's increments
+    (f32[rows]); into one bin per block, or spread by ``soft_bins`` when a temperature
+    is given. ``at_point`` maps a per-row f32[rows] to its value at every point: a
+    gather by ``seg`` for segments of a grid, a broadcast for equal-sized sets."""
+    c = tuple(at_point(x) for x in centroid)
+    nc = tuple(at_point(x) for x in mean_normal)
     f1, f2, f3, _, ok = _pair_features(c, nc, p0, n0)
     ok = ok & use
     u1 = (f1 + jnp.pi) / (2 * jnp.pi)
@@ -148,26 +159,27 @@ def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, *,
         u2, u3 = (f2 + jnp.pi) / (2 * jnp.pi), (f3 + jnp.pi) / (2 * jnp.pi)
     else:
         u2, u3 = (f2 + 1.0) * 0.5, (f3 + 1.0) * 0.5
-    vp = jnp.asarray(viewpoint, jnp.float32) - centroid
+    vp = jnp.asarray(viewpoint, jnp.float32) - stack_last(centroid)
     norm2 = jnp.sum(vp * vp, -1, keepdims=True) + (1.0 if pcl_viewpoint else 0.0)
-    vp = vp / jnp.sqrt(jnp.maximum(norm2, 1e-24))
-    vs = vp[seg]
-    alpha = (n0[:, 0] * vs[:, 0] + n0[:, 1] * vs[:, 1] + n0[:, 2] * vs[:, 2] + 1.0) * 0.5
-    inc_f = jnp.where(ok, incr_f[seg], 0.0)
-    inc_v = jnp.where(use, incr_v[seg], 0.0)
+    vp = computed_once(vp / jnp.sqrt(jnp.maximum(norm2, 1e-24)))
+    vs = tuple(at_point(x) for x in _planes(vp))
+    alpha = (n0[0] * vs[0] + n0[1] * vs[1] + n0[2] * vs[2] + 1.0) * 0.5
+    inc_f = jnp.where(ok, at_point(incr_f), 0.0)
+    inc_v = jnp.where(use, at_point(incr_v), 0.0)
+    seg = jnp.broadcast_to(seg, use.shape).ravel()
     if temperature is not None:
-        f = [soft_bins(u, 45, temperature) * inc_f[:, None] for u in (u1, u2, u3)]
+        f = [soft_bins(u, 45, temperature) * inc_f[..., None] for u in (u1, u2, u3)]
         dense = jnp.concatenate(f + [jnp.zeros_like(f[0]),
-                                     soft_bins(alpha, 128, temperature) * inc_v[:, None]], -1)
-        return jax.ops.segment_sum(dense, seg, num_segments=rows)
+                                     soft_bins(alpha, 128, temperature) * inc_v[..., None]], -1)
+        return jax.ops.segment_sum(dense.reshape(-1, VFH_SIZE), seg, num_segments=rows)
     # One scatter per block into its own table, not one into the flattened 308 with
     # the four bin indices stacked: XLA's CPU backend evaluates a stack of four chains
     # element by element (a select among them), which cost as much as the pair
     # features themselves on the tracker's windows. Each bin still receives its points
     # in the same order (the outputs were equal bit for bit on a tracker step's 800
     # windows, and the PCL and float64-loop tests pass unchanged).
-    blocks = [jnp.zeros(rows * bins, jnp.float32).at[seg * bins + _bin(u, bins)].add(inc)
-              .reshape(rows, bins)
+    blocks = [jnp.zeros(rows * bins, jnp.float32).at[seg * bins + _bin(u, bins).ravel()]
+              .add(inc.ravel()).reshape(rows, bins)
               for u, bins, inc in ((u1, 45, inc_f), (u2, 45, inc_f), (u3, 45, inc_f),
                                    (alpha, 128, inc_v))]
     return jnp.concatenate(blocks[:3] + [jnp.zeros((rows, 45), jnp.float32), blocks[3]], -1)
@@ -192,21 +204,30 @@ def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression:
     nrm = jnp.asarray(normals, jnp.float32)
     batch, n_pts = xyz.shape[:-2], xyz.shape[-2]
     rows = max(int(np.prod(batch)), 1)
-    xyz, nrm = xyz.reshape(rows, n_pts, 3), nrm.reshape(rows, n_pts, 3)
-    use = (jnp.asarray(mask, bool).reshape(rows, n_pts) & jnp.isfinite(nrm).all(-1)
-           & jnp.isfinite(xyz).all(-1))
-    p0 = jnp.where(use[..., None], xyz, 0.0)
-    n0 = jnp.where(use[..., None], nrm, 0.0)
+    # Component planes f32[rows, N] from here on, so that the sums over a set's points
+    # run along a row. Summed over the middle axis of f32[rows, N, 3], they went to
+    # XLA's CPU library reduction (``ynn_fusion``), and a tracker step (8 tracks x 100
+    # particles) took STEP_BEFORE ms against STEP_AFTER (2026-12-18). The sums are the
+    # same up to their order of addition, so a window's histogram can differ by a point
+    # moved to the next bin: 0-4 of 300 random 12 x 12 windows did (three draws each
+    # on mOSD test30 and a uk1 frame), and old and new each differ so from ``vfh``'s
+    # sequential segment sums in 2-15.
+    p, nr = _planes(xyz.reshape(rows, n_pts, 3)), _planes(nrm.reshape(rows, n_pts, 3))
+    use = jnp.asarray(mask, bool).reshape(rows, n_pts)
+    for plane in p + nr:
+        use = use & jnp.isfinite(plane)
+    p0 = tuple(jnp.where(use, x, 0.0) for x in p)
+    n0 = tuple(jnp.where(use, x, 0.0) for x in nr)
     n = use.sum(-1).astype(jnp.float32)
-    centroid = p0.sum(-2) / jnp.maximum(n, 1)[:, None]
-    mean_normal = n0.sum(-2) / jnp.maximum(n, 1)[:, None]
-    seg = jnp.repeat(jnp.arange(rows), n_pts)
+    den = jnp.maximum(n, 1)
+    centroid = tuple(x.sum(-1) / den for x in p0)
+    mean_normal = tuple(x.sum(-1) / den for x in n0)
     incr_f = jnp.where(n > 1, 100.0 / jnp.maximum(n - 1, 1), 0.0)
     incr_v = jnp.where(n > 1, 100.0 / jnp.maximum(n, 1), 0.0)
-    hist = _histogram(centroid, mean_normal, incr_f, incr_v, p0.reshape(-1, 3),
-                      n0.reshape(-1, 3), use.ravel(), seg, rows, viewpoint=viewpoint,
-                      pcl_regression=pcl_regression, pcl_viewpoint=pcl_viewpoint,
-                      temperature=temperature)
+    hist = _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use,
+                      jnp.arange(rows, dtype=jnp.int32)[:, None], rows, lambda row: row[:, None],
+                      viewpoint=viewpoint, pcl_regression=pcl_regression,
+                      pcl_viewpoint=pcl_viewpoint, temperature=temperature)
     return hist.reshape(batch + (VFH_SIZE,))
 
 

@@ -40,19 +40,23 @@ def _read(grids, box, samples):
     """The samples of boxes read from f32[H, W, 3] grids: f32[..., S*S, 3] each, NaN
     for samples off the frame.
 
-    Off-frame samples read a NaN pixel appended to the flattened grid, so whether a
-    sample counts is decided by the gather alone. A mask computed from the boxes
-    instead is cheap arithmetic that XLA's fusion copies into every consumer of the
-    window; on the tracker's 115,200 samples a step that doubled the cost of their VFH.
-    The gather's own NaN fill (``mode="fill"``) is such a mask too: a step took 15.6-17.1
-    ms with it against 10.4 (2026-12-18).
+    The grids are read side by side, as rows of 3 x len(grids) values, by one gather:
+    a gather each for xyz and normals took 0.7-1.0 ms more of a tracker step's 6.8-8.1
+    (2026-12-18, the bench's step on a uk1 frame and on mOSD test30). Off-frame samples
+    read a NaN row appended to the flattened grids, so whether a sample counts is
+    decided by the gather alone. A mask computed from the boxes instead is cheap
+    arithmetic that XLA's fusion copies into every consumer of the window; on the
+    tracker's 115,200 samples a step that doubled the cost of their VFH. The gather's
+    own NaN fill (``mode="fill"``) is such a mask too: a step took 15.6-17.1 ms with it
+    against 10.4 (2026-12-18).
     """
     h, w = grids[0].shape[:2]
     rr, cc, inside = window_pixels(box, (h, w), samples)
     idx = jnp.where(inside, rr * w + cc, h * w)
-    nan = jnp.full((1, 3), jnp.nan, jnp.float32)
-    return [jnp.concatenate([jnp.asarray(g, jnp.float32).reshape(-1, 3), nan])
-            .at[idx].get(mode="promise_in_bounds") for g in grids]
+    side = jnp.concatenate([jnp.asarray(g, jnp.float32).reshape(-1, 3) for g in grids], -1)
+    side = jnp.concatenate([side, jnp.full((1, side.shape[1]), jnp.nan, jnp.float32)])
+    rows = side.at[idx].get(mode="promise_in_bounds")
+    return [rows[..., 3 * i:3 * i + 3] for i in range(len(grids))]
 
 
 def _window(xyz, normals, box, samples):
