@@ -159,6 +159,10 @@ def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, at
         u2, u3 = (f2 + jnp.pi) / (2 * jnp.pi), (f3 + jnp.pi) / (2 * jnp.pi)
     else:
         u2, u3 = (f2 + 1.0) * 0.5, (f3 + 1.0) * 0.5
+    # The viewpoint direction is per row (few values): computed on f32[rows, 3] with
+    # ``jnp.sum`` as before the planes, so ``vfh``'s segment histograms stay the same
+    # bit for bit (written out on planes, its 3-term sum rounded differently), and
+    # materialised once so that the stack is not fused into every point's use of it.
     vp = jnp.asarray(viewpoint, jnp.float32) - stack_last(centroid)
     norm2 = jnp.sum(vp * vp, -1, keepdims=True) + (1.0 if pcl_viewpoint else 0.0)
     vp = computed_once(vp / jnp.sqrt(jnp.maximum(norm2, 1e-24)))
@@ -210,11 +214,10 @@ def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression:
     # particles) took 8.6-13.4 ms against 6.3-9.5 after (the two compiled in one process,
     # alternating, 100 runs each, on a uk1 frame and mOSD test30, two sittings;
     # 2026-12-18; with the tracker's single gather, README "Particles ... and running
-    # times"). The sums are the
-    # same up to their order of addition, so a window's histogram can differ by a point
-    # moved to the next bin: 0-4 of 300 random 12 x 12 windows did (three draws each
-    # on mOSD test30 and a uk1 frame), and old and new each differ so from ``vfh``'s
-    # sequential segment sums in 2-15.
+    # times"). The sums are the same up to their order of addition, so a window's
+    # histogram can differ by a point moved to the next bin: 0-4 of 300 random 12 x 12
+    # windows did (three draws each on mOSD test30 and a uk1 frame), and old and new
+    # each differ so from ``vfh``'s sequential segment sums in 2-15.
     p, nr = _planes(xyz.reshape(rows, n_pts, 3)), _planes(nrm.reshape(rows, n_pts, 3))
     use = jnp.asarray(mask, bool).reshape(rows, n_pts)
     for plane in p + nr:
