@@ -61,7 +61,27 @@ def measurements(cset, idx, model):
     valid = cset.valid[idx] & (score >= 0.5)
     return Measurements(box=jnp.asarray(cset.bbox[idx], jnp.float32),
                         centroid=jnp.asarray(cset.centroid[idx], jnp.float32),
-                        valid=jnp.asarray(valid), detected=jnp.ones(len(idx), bool))
+                        valid=jnp.asarray(valid), detected=jnp.ones(len(idx), bool),
+                        score=jnp.asarray(score, jnp.float32))
+
+
+def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,
+                 progress: bool):
+    """The nine train x test combinations of the tables' protocol, for scripts that
+    study them: yields (train, test, Observation [F], Measurements [F, K], F truths),
+    with the SVM of ``sets[train]`` (CandidateSets) fitted with C and gamma."""
+    import jax
+
+    truth = {p: common.frame_truths(data[p]) for p in SETS}
+    cut = int(round(0.75 * frames))
+    for test in SETS:
+        obs_all = observations(data[test], test, progress=progress)
+        for train in SETS:
+            tr = np.arange(frames)[:cut] if train == test else np.arange(frames)
+            te = np.arange(frames)[cut:] if train == test else np.arange(frames)
+            model = common.fit(sets[train].take(tr), C=C, gamma=gamma)
+            yield (train, test, jax.tree.map(lambda x, i=te: x[i], obs_all),
+                   measurements(sets[test], te, model), [truth[test][i] for i in te])
 
 
 def evaluate(key, obs, meas, truths, config):
@@ -80,9 +100,15 @@ def evaluate(key, obs, meas, truths, config):
 
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
-        reid_frames: int = 0, features: str = "vfh") -> dict:
+        reid_frames: int = 0, features: str = "vfh", report_score: float | None = None) -> dict:
+    """Tables 5.1-5.4; ``report_score`` None keeps TrackerConfig's default (0: the
+    thesis's rule, every track reported; the output's name says a value given)."""
     import jax
 
+    from broccoli_jax.track import TrackerConfig
+
+    score_change = {} if report_score is None else {"report_score": report_score}
+    used_score = TrackerConfig(**score_change).report_score
     data = {p: common.render(p, frames, progress=progress) for p in SETS}
     cut = int(round(0.75 * frames))
     index = {p: np.arange(frames) for p in SETS}
@@ -104,7 +130,8 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                 meas = measurements(sets[test], te_idx, model)
                 truths = [truth_all[test][i] for i in te_idx]
                 det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
-                                       tracker_config(test, reid_frames=reid_frames))
+                                       tracker_config(test, reid_frames=reid_frames,
+                                                      **score_change))
                 cells[(method, test, train)] = (det, pf)
                 results[f"{method} {train} v {test}"] = {"det": det.to_dict(), "pf": pf,
                                                          "ms_per_frame": ms}
@@ -116,8 +143,8 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
              f"rows: test set; same set = train on the first {cut} frames, track the last "
              f"{frames - cut}. Boxes at IoU >= 0.5 per frame, heads of >= "
              f"{common.MIN_GT_POINTS} points. TrackerConfig defaults except capacity "
-             f"{CAPACITY} and the preset's field velocity. Each cell: Pr / Rc / F1 ours "
-             f"(thesis, real data).\n")
+             f"{CAPACITY} and the preset's field velocity; report_score {used_score}. "
+             f"Each cell: Pr / Rc / F1 ours (thesis, real data).\n")
     for method in methods:
         text += f"\n## Table {thesis.TABLE_5_NUMBER[method]}: {method.upper()}\n\n"
         rows = []
@@ -161,7 +188,10 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     if suffix:
         text += (f"\nDetector features: {features} (VFH and the segment's size and shape; "
                  "past the thesis).\n")
-    common.publish(out, "table_5" + ("_reid" if reid_frames else "") + suffix, text, results)
+    name = "table_5" + ("_reid" if reid_frames else "") + suffix
+    if report_score is not None:
+        name += f"_score{report_score:g}"
+    common.publish(out, name, text, results)
     return results
 
 
@@ -171,6 +201,9 @@ def main(argv=None) -> int:
     own = argparse.ArgumentParser(add_help=False)
     own.add_argument("--reid-frames", type=int, default=0,
                      help="re-identification window (0: off, the thesis); writes table_5_reid")
+    own.add_argument("--report-score", type=float, default=None,
+                     help="TrackerConfig.report_score (default: its default; 0 is the "
+                          "thesis's rule); writes table_5..._score<X>")
     return common.synthetic_main(__doc__, run, argv, features=True, options=own)
 
 

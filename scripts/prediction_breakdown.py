@@ -100,35 +100,28 @@ def main() -> None:
     args = ap.parse_args()
     sets_ = table_5.SETS
     data = {p: common.render(p, args.frames, progress=False) for p in sets_}
-    truth = {p: common.frame_truths(data[p]) for p in sets_}
     C, gamma = common.hyperparameters("oes", features=args.features)
     cands = common.synthetic_sets(data, "oes", common.RESULTS, cache=True, progress=True,
                                   features=args.features)
-    cut = int(round(0.75 * args.frames))
     gains = {r: [] for r in RULES}
-    for test in sets_:
-        obs_all = table_5.observations(data[test], test, progress=True)
-        for train in sets_:
-            tr = np.arange(args.frames)[:cut] if train == test else np.arange(args.frames)
-            te = np.arange(args.frames)[cut:] if train == test else np.arange(args.frames)
-            model = common.fit(cands[train].take(tr), C=C, gamma=gamma)
-            obs = jax.tree.map(lambda x, i=te: x[i], obs_all)
-            meas = table_5.measurements(cands[test], te, model)
-            truths = [truth[test][i] for i in te]
-            config = table_5.tracker_config(test)
-            _, frames = run_sequence(jax.random.key(0), tracker_init(config), obs, meas,
-                                     config=config)
-            det_f1 = detector_counts(meas, truths).f1
-            b = breakdown(jax.device_get(frames), truths,
-                          np.asarray(field_velocity_px(get_preset(test))))
-            n_pred = b["predicted_tp"] + b["predicted_fp"]
-            print(f"{train:5s} v {test:5s}: confirmed {b['confirmed_tp']} TP / "
-                  f"{b['confirmed_fp']} FP; predicted {b['predicted_tp']} TP / "
-                  f"{b['predicted_fp']} FP ({b['predicted_tp'] / max(n_pred, 1):.0%}); "
-                  f"after a TP detection {b['after_tp']}; moved last box {b['moved_tp']} TP",
-                  flush=True)
-            for r in RULES:
-                gains[r].append(b[f"rule {r[0]} {r[1]} {r[2]}"] - det_f1)
+    for train, test, obs, meas, truths in table_5.combinations(data, cands, args.frames, C=C,
+                                                               gamma=gamma, progress=True):
+        # Every track reported (the thesis's rule, TrackerConfig's before report_score):
+        # RULES are variations of it.
+        config = table_5.tracker_config(test, report_score=0.0)
+        _, frames = run_sequence(jax.random.key(0), tracker_init(config), obs, meas,
+                                 config=config)
+        det_f1 = detector_counts(meas, truths).f1
+        b = breakdown(jax.device_get(frames), truths,
+                      np.asarray(field_velocity_px(get_preset(test))))
+        n_pred = b["predicted_tp"] + b["predicted_fp"]
+        print(f"{train:5s} v {test:5s}: confirmed {b['confirmed_tp']} TP / "
+              f"{b['confirmed_fp']} FP; predicted {b['predicted_tp']} TP / "
+              f"{b['predicted_fp']} FP ({b['predicted_tp'] / max(n_pred, 1):.0%}); "
+              f"after a TP detection {b['after_tp']}; moved last box {b['moved_tp']} TP",
+              flush=True)
+        for r in RULES:
+            gains[r].append(b[f"rule {r[0]} {r[1]} {r[2]}"] - det_f1)
     print("F1 gain over the detector alone, per combination (as above), by reporting rule "
           "(confirmations to report a detection, to report a prediction; most frames since "
           "the last confirmation):")

@@ -22,6 +22,7 @@ def _rows(stem: str, frame) -> list[dict]:
         c = [None if not np.isfinite(v) else round(float(v), 4) for v in frame.centroid[k]]
         rows.append({"frame": stem, "track_id": int(frame.id[k]), "bbox": b, "centroid": c,
                      "confirmed": bool(frame.confirmed[k]),
+                     "score": round(float(frame.score[k]), 4),
                      "velocity": [round(float(v), 2) for v in frame.velocity[k]],
                      "diameter_m": (round(float(frame.diameter[k]), 4)
                                     if np.isfinite(frame.diameter[k]) else None)})
@@ -39,7 +40,8 @@ def cmd_track(args) -> int:
 
     model, det_config, source = _model_and_config(args)
     config = TrackerConfig(capacity=args.capacity, particles=args.particles,
-                           velocity=tuple(args.velocity))
+                           velocity=tuple(args.velocity),
+                           **({} if args.report_score is None else {"report_score": args.report_score}))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{out}: exists and is not a folder")
@@ -158,6 +160,10 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--detect-every", type=int, default=1,
                    help="run the detector every K-th frame; the filter predicts between")
     s.add_argument("--capacity", type=int, default=32, help="most tracks at once")
+    s.add_argument("--report-score", type=float, default=None, metavar="S",
+                   help="a track is reported once a detection scoring at least S has "
+                   "confirmed it (default: TrackerConfig's; 0 reports every track, the "
+                   "thesis's rule)")
     s.add_argument("--velocity", type=float, nargs=2, default=(0.0, 0.0),
                    metavar=("ROWS", "COLS"),
                    help="px/frame the field moves before it is learned (default 0 0)")

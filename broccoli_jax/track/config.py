@@ -34,6 +34,15 @@ class TrackerConfig:
       min_hits: a track is reported between detections once it has been confirmed this
         many times; a newer (tentative) track is deleted at its first miss. 1 reports
         every track (the thesis's plain rule).
+      report_score: a track is reported (confirmed or predicted) only once a detection
+        scoring at least this much has confirmed it (``Tracks.score``, the detector's
+        calibrated score; past the thesis). Its later detections need only the
+        detector's own threshold: a head found once with confidence is followed through
+        the frames where its score dips, while a run of doubtful detections (a leaf
+        piece scoring just above 0.5) is tracked but not reported. 0 reports every
+        track, the thesis's rule; measurements without scores count as 1. The default,
+        0.65, had the largest mean F1 gain over the detector alone of 0.5-0.8 on the
+        development fields (seed 1000; ``scripts/report_score_sweep.py``).
       birth_iou: a detection no track took starts a new track only if its box overlaps
         every alive track's estimate by less than this IoU (no double tracks of a head).
       likelihood_power: beta in w = (1 / (1 + chi^2))^beta; 1 is the thesis's eq. 5.10.
@@ -85,6 +94,7 @@ class TrackerConfig:
     gate: float = 1.0
     max_misses: int = 2
     min_hits: int = 2
+    report_score: float = 0.65
     birth_iou: float = 0.3
     likelihood_power: float = 5.0
     estimate: str = "mean"
@@ -107,6 +117,8 @@ class TrackerConfig:
             raise ValueError(f"samples must be >= 2, got {self.samples}")
         if self.max_misses < 0 or self.min_hits < 1:
             raise ValueError("max_misses must be >= 0 and min_hits >= 1")
+        if not 0.0 <= self.report_score <= 1.0:
+            raise ValueError(f"report_score is a score in [0, 1], got {self.report_score}")
         if self.motion not in ("2d", "3d"):
             raise ValueError(f"motion must be '2d' or '3d', got {self.motion!r}")
         if self.reid_frames < 0:

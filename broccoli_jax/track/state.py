@@ -27,6 +27,7 @@ class LostTracks:
         field; a lone track's velocity drifts while nothing corrects it).
       reference: f32[L, 263] the appearance model.
       id: i32[L]; hits: i32[L] confirmations before it was lost.
+      score: f32[L] the track's ``Tracks.score`` when it was lost.
       age: i32[L] frames since it was lost. valid: bool[L] the slot holds one.
     """
 
@@ -34,6 +35,7 @@ class LostTracks:
     reference: jnp.ndarray
     id: jnp.ndarray
     hits: jnp.ndarray
+    score: jnp.ndarray
     age: jnp.ndarray
     valid: jnp.ndarray
 
@@ -53,6 +55,9 @@ class Tracks:
         the last confirming detection's box.
       misses: i32[T] O_j, detection frames since the last confirmation.
       hits: i32[T] confirmations so far (the birth counts as one).
+      score: f32[T] the highest score of the detections that confirmed the track (its
+        birth included; 1 for detections that carry none): what
+        ``TrackerConfig.report_score`` compares.
       age: i32[T] frames since birth.
       id: i32[T] stable identity, -1 in free slots.
       alive: bool[T] the slot holds a track.
@@ -69,6 +74,7 @@ class Tracks:
     reference: jnp.ndarray
     misses: jnp.ndarray
     hits: jnp.ndarray
+    score: jnp.ndarray
     age: jnp.ndarray
     id: jnp.ndarray
     alive: jnp.ndarray
@@ -112,6 +118,8 @@ class Measurements:
         (``Detections.diameter_bbox``) unless told ``size="hull"``; on the synthetic
         fields it is biased less than the hull diameter (``experiments/harvest.py
         --diameter hull`` measures the pair).
+      score: f32[K] the detector's calibrated score in [0, 1] (``Detections.score``),
+        or None: every detection counts as certain (score 1).
     """
 
     box: jnp.ndarray
@@ -119,6 +127,7 @@ class Measurements:
     valid: jnp.ndarray
     detected: jnp.ndarray
     diameter: jnp.ndarray | None = None
+    score: jnp.ndarray | None = None
 
     @classmethod
     def from_detections(cls, det, *, detected=True, size: str = "bbox") -> Measurements:
@@ -131,7 +140,8 @@ class Measurements:
                    valid=jnp.asarray(det.positive, bool) & jnp.asarray(detected, bool),
                    detected=jnp.asarray(detected, bool),
                    diameter=jnp.asarray(det.diameter_bbox if size == "bbox"
-                                        else det.diameter_hull, jnp.float32))
+                                        else det.diameter_hull, jnp.float32),
+                   score=jnp.asarray(det.score, jnp.float32))
 
     @classmethod
     def empty(cls, capacity: int) -> Measurements:
@@ -139,7 +149,8 @@ class Measurements:
         return cls(box=jnp.zeros((capacity, 4), jnp.float32),
                    centroid=jnp.zeros((capacity, 3), jnp.float32),
                    valid=jnp.zeros(capacity, bool), detected=jnp.asarray(False),
-                   diameter=jnp.full(capacity, jnp.nan, jnp.float32))
+                   diameter=jnp.full(capacity, jnp.nan, jnp.float32),
+                   score=jnp.zeros(capacity, jnp.float32))
 
 
 @struct.dataclass
@@ -153,13 +164,15 @@ class TrackFrame:
       id: i32[T]; alive: bool[T].
       confirmed: bool[T] a detection confirmed the track this frame (or started it).
       reported: bool[T] the track is an output of the filter this frame: confirmed, or
-        alive with at least ``min_hits`` confirmations.
+        alive with at least ``min_hits`` confirmations; and its ``score`` has reached
+        ``TrackerConfig.report_score``.
       predicted: f32[T, 4] the filter's box before this frame's detections (motion and
         observation model only): what a tracking loss scores.
       predicted_valid: bool[T] the slot held a track before this frame, so
         ``predicted`` is a prediction.
       diameter: f32[T] metres: the confirming detection's diameter (NaN when no
         detection confirmed the track, or the detector gives none).
+      score: f32[T] the track's ``Tracks.score`` after this frame (0 in free slots).
     """
 
     box: jnp.ndarray
@@ -172,6 +185,7 @@ class TrackFrame:
     predicted: jnp.ndarray
     predicted_valid: jnp.ndarray
     diameter: jnp.ndarray
+    score: jnp.ndarray
 
 
 @struct.dataclass

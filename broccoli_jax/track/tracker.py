@@ -36,7 +36,8 @@ def tracker_init(config: TrackerConfig = TrackerConfig()) -> Tracks:
         estimate=jnp.zeros((t, 4), jnp.float32),
         reference=jnp.zeros((t, FEATURES), jnp.float32),
         misses=jnp.zeros(t, jnp.int32), hits=jnp.zeros(t, jnp.int32),
-        age=jnp.zeros(t, jnp.int32), id=jnp.full(t, -1, jnp.int32),
+        score=jnp.zeros(t, jnp.float32), age=jnp.zeros(t, jnp.int32),
+        id=jnp.full(t, -1, jnp.int32),
         alive=jnp.zeros(t, bool), next_id=jnp.asarray(0, jnp.int32),
         field_velocity=jnp.asarray(config.velocity, jnp.float32), lost=_no_lost(config),
         depth=jnp.full(t, jnp.nan, jnp.float32), depth_rate=jnp.zeros(t, jnp.float32))
@@ -46,7 +47,8 @@ def _no_lost(config: TrackerConfig) -> LostTracks:
     n = config.capacity if config.reid_frames > 0 else 1  # a stub slot when it is off
     return LostTracks(box=jnp.zeros((n, 4), jnp.float32), reference=jnp.zeros((n, FEATURES), jnp.float32),
                       id=jnp.full(n, -1, jnp.int32), hits=jnp.zeros(n, jnp.int32),
-                      age=jnp.zeros(n, jnp.int32), valid=jnp.zeros(n, bool))
+                      score=jnp.zeros(n, jnp.float32), age=jnp.zeros(n, jnp.int32),
+                      valid=jnp.zeros(n, bool))
 
 
 def _slots(want, free):
@@ -165,6 +167,8 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
 
     # 6b-ii: confirm each track by the detection nearest to its best particle (gated).
     det_ok = meas.valid & meas.detected
+    det_score = (jnp.ones(meas.box.shape[0], jnp.float32) if meas.score is None
+                 else jnp.where(det_ok, meas.score, 0.0))
     det_c = box_centre(meas.box)
     dist = jnp.linalg.norm(box_centre(estimate)[:, None] - det_c[None], axis=-1)
     scale = jnp.sqrt(jnp.clip(meas.box[:, 2] - meas.box[:, 0] + 1, 1)
@@ -184,6 +188,7 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     reference = jnp.where(assoc[:, None], det_feat[j], tracks.reference)
     misses = jnp.where(assoc, 0, tracks.misses + (alive & meas.detected).astype(jnp.int32))
     hits = tracks.hits + assoc.astype(jnp.int32)
+    score = jnp.where(assoc, jnp.maximum(tracks.score, det_score[j]), tracks.score)
 
     # The field's motion, learned from the tracks just confirmed, for new tracks.
     vel = parts[..., 4:].mean(1)
@@ -247,10 +252,13 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     reference = jnp.where(born[:, None], det_feat[s], reference)
     misses = jnp.where(born, 0, misses)
     hits = jnp.where(born, jnp.where(revived, lost.hits[r] + 1, 1), hits)
+    score = jnp.where(born, jnp.where(revived, jnp.maximum(lost.score[r], det_score[s]),
+                                      det_score[s]), score)
     alive_new = keep | born
     age = jnp.where(born, 0, jnp.where(keep, tracks.age + 1, 0))
     ids = jnp.where(born, new_id, jnp.where(keep, tracks.id, -1))
     hits = jnp.where(alive_new, hits, 0)
+    score = jnp.where(alive_new, score, 0.0)
 
     if config.reid_frames > 0:
         # Confirmed tracks deleted for their misses (not at the border) become lost.
@@ -263,6 +271,7 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
                           reference=pick(reference_old[g], lost.reference),
                           id=jnp.where(into, tracks.id[g], lost.id),
                           hits=jnp.where(into, tracks.hits[g], lost.hits),
+                          score=jnp.where(into, tracks.score[g], lost.score),
                           age=jnp.where(into, 0, l_age), valid=l_ok | into)
     confirmed = alive_new & (born | (assoc & keep))
     centroid = jnp.where(assoc[:, None] & keep[:, None], meas.centroid[j],
@@ -280,7 +289,7 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     depth_rate = jnp.where(alive_new, depth_rate, 0.0)
     depth = jnp.where(alive_new, depth, jnp.nan)
     new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
-                 misses=misses, hits=hits, age=age, id=ids, alive=alive_new,
+                 misses=misses, hits=hits, score=score, age=age, id=ids, alive=alive_new,
                  next_id=tracks.next_id + fresh.sum().astype(jnp.int32), field_velocity=field,
                  lost=lost, depth=depth, depth_rate=depth_rate)
     det_d = (jnp.full(meas.box.shape[0], jnp.nan, jnp.float32) if meas.diameter is None
@@ -288,9 +297,10 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     diameter = jnp.where(born, det_d[s], jnp.where(assoc & keep, det_d[j], jnp.nan))
     frame = TrackFrame(box=_clip(estimate, region), centroid=centroid, velocity=new.velocity,
                        id=ids, alive=alive_new, confirmed=confirmed,
-                       reported=alive_new & (confirmed | (hits >= config.min_hits)),
+                       reported=(alive_new & (confirmed | (hits >= config.min_hits))
+                                 & (score >= config.report_score)),
                        predicted=jnp.where(alive[:, None], predicted, 0.0), predicted_valid=alive,
-                       diameter=diameter)
+                       diameter=diameter, score=score)
     return new, frame
 
 

@@ -126,7 +126,7 @@ def test_field_position_undoes_the_sensor_tilt():
     assert abs(flat.field_y_m - 0.1) > 0.05  # ignoring the tilt misplaces it
 
 
-def test_measurements_carry_the_size_asked_for():
+def test_measurements_carry_the_size_asked_for_and_the_score():
     from types import SimpleNamespace
 
     from broccoli_jax.track import Measurements
@@ -134,8 +134,9 @@ def test_measurements_carry_the_size_asked_for():
     det = SimpleNamespace(bbox_px=np.zeros((2, 4), np.int32), centroid=np.zeros((2, 3)),
                           positive=np.array([True, False]),
                           diameter_bbox=np.array([0.11, 0.07]),
-                          diameter_hull=np.array([0.09, 0.05]))
+                          diameter_hull=np.array([0.09, 0.05]), score=np.array([0.8, 0.3]))
     np.testing.assert_allclose(Measurements.from_detections(det).diameter, [0.11, 0.07])
+    np.testing.assert_allclose(Measurements.from_detections(det).score, [0.8, 0.3])
     np.testing.assert_allclose(Measurements.from_detections(det, size="hull").diameter,
                                [0.09, 0.05])
     with pytest.raises(ValueError, match="size must be one of"):

@@ -133,3 +133,41 @@ def test_capacity_bounds_births():
     tracks, out = tracker_step(jax.random.key(0), tracker_init(cfg), obs, meas, config=cfg)
     assert np.asarray(tracks.alive).all() and sorted(np.asarray(tracks.id)) == [0, 1]
     assert int(tracks.next_id) == 2
+
+
+def test_report_score_reports_a_track_once_a_confident_detection_confirms_it(moving_domes):
+    """``report_score``: dome 2 is detected at 0.55 until frame 10 and at 0.8 after, the
+    false positive of frame 9 scores 0.6. At 0.7 dome 2's track is reported from frame 10
+    on (frames 12 and 13 included, whose detections score 0.55 again), the false
+    positive never; the tracks themselves (ids, alive, boxes) are those of the thesis's
+    rule, and without scores every track counts as certain."""
+    obs, meas, _, _ = moving_domes
+    n = obs.xyz.shape[0]
+    score = np.full((n, 4), 0.9, np.float32)
+    score[:, 1] = np.where((np.arange(n) >= 10) & (np.arange(n) < 12), 0.8, 0.55)
+    score[:, 3] = 0.6
+    scored = meas.replace(score=score)
+    run = {}
+    for name, m, s in (("plain", meas, 0.0), ("scored 0", scored, 0.0), ("scored 0.7", scored, 0.7),
+                       ("unscored 0.7", meas, 0.7)):
+        cfg = CFG.replace(report_score=s)
+        run[name] = jax.device_get(run_sequence(jax.random.key(0), tracker_init(cfg), obs, m,
+                                                config=cfg)[1])
+    for name in run:
+        for leaf in ("id", "alive", "box", "confirmed"):
+            np.testing.assert_array_equal(getattr(run[name], leaf), getattr(run["plain"], leaf))
+    np.testing.assert_array_equal(run["scored 0"].reported, run["plain"].reported)
+    np.testing.assert_array_equal(run["unscored 0.7"].reported, run["plain"].reported)
+    fr, plain = run["scored 0.7"], run["plain"]
+
+    def reported_ids(f, r=fr):
+        return set(r.id[f][r.reported[f]].tolist())
+
+    assert all(0 in reported_ids(f) for f in range(12))  # dome 1, always confident
+    assert all(1 not in reported_ids(f) for f in range(10))  # dome 2 before 0.8
+    assert all(1 in reported_ids(f) for f in range(10, 14))  # and after, at 0.55 too
+    fp = plain.id[9][plain.confirmed[9] & ~np.isin(plain.id[9], [0, 1])]
+    assert fp.size == 1 and plain.reported[9][plain.id[9] == fp[0]].all()
+    assert not (fr.reported & (fr.id == fp[0])).any()
+    with pytest.raises(ValueError, match="report_score"):
+        TrackerConfig(report_score=1.5)
