@@ -6,6 +6,7 @@ the true positives of the last confirmed box moved at the field's velocity inste
 and the F1 gain under stricter rules for reporting predictions.
 
     .venv/bin/python scripts/prediction_breakdown.py [--frames 300] [--features vfh]
+        [--report-score 0]
 
 Uses the experiments' cache (results/cache) when ``experiments/table_5.py`` has run.
 """
@@ -97,6 +98,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh")
+    ap.add_argument("--report-score", type=float, default=0.0,
+                    help="TrackerConfig.report_score of the boxes split into confirmed and "
+                    "predicted (default 0: every track reported, the thesis's rule; the "
+                    "rules below ignore it)")
     args = ap.parse_args()
     sets_ = table_5.SETS
     data = {p: common.render(p, args.frames, progress=False) for p in sets_}
@@ -106,9 +111,9 @@ def main() -> None:
     gains = {r: [] for r in RULES}
     for train, test, obs, meas, truths in table_5.combinations(data, cands, args.frames, C=C,
                                                                gamma=gamma, progress=True):
-        # Every track reported (the thesis's rule, TrackerConfig's before report_score):
-        # RULES are variations of it.
-        config = table_5.tracker_config(test, report_score=0.0)
+        # RULES vary the thesis's rule (every track reported, TrackerConfig's before
+        # report_score); the confirmed / predicted split is of what report_score reports.
+        config = table_5.tracker_config(test, report_score=args.report_score)
         _, frames = run_sequence(jax.random.key(0), tracker_init(config), obs, meas,
                                  config=config)
         det_f1 = detector_counts(meas, truths).f1
