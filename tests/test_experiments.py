@@ -264,6 +264,12 @@ def test_table_5_small(tmp_path):
     md = (tmp_path / "table_5.md").read_text()
     assert "Table 5.1: OES" in md and "(98.1 / 98.5 / 98.3)" in md  # thesis PF uk1 v uk1
     assert "PF improves F1 in" in md and "count error" in md
+    assert "report_score 0.65" in md  # TrackerConfig's default
+    every = table_5.run(12, ["oes"], tmp_path, cache=True, progress=False, report_score=0.0)
+    assert "report_score 0.0" in (tmp_path / "table_5_score0.md").read_text()
+    for k, v in every.items():  # the same detections; only what the filter reports moves
+        assert v["det"] == res[k]["det"]
+        assert v["pf"]["count"]["tracks"] >= res[k]["pf"]["count"]["tracks"]
 
 
 def test_fig_5_5_small(tmp_path):
