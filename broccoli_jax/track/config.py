@@ -41,8 +41,9 @@ class TrackerConfig:
         the frames where its score dips, while a run of doubtful detections (a leaf
         piece scoring just above 0.5) is tracked but not reported. 0 reports every
         track, the thesis's rule; measurements without scores count as 1. The default,
-        0.65, had the largest mean F1 gain over the detector alone of 0.5-0.8 on the
-        development fields (seed 1000; ``scripts/report_score_sweep.py``).
+        0.65, gave the largest mean F1 gain over the detector alone of the values
+        0.5-0.8 tried on the development fields (seed 1000;
+        ``scripts/report_score_sweep.py``).
       birth_iou: a detection no track took starts a new track only if its box overlaps
         every alive track's estimate by less than this IoU (no double tracks of a head).
       likelihood_power: beta in w = (1 / (1 + chi^2))^beta; 1 is the thesis's eq. 5.10.
