@@ -66,16 +66,23 @@ def measurements(cset, idx, model):
 
 
 def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,
-                 progress: bool):
-    """The nine train x test combinations of the tables' protocol, for scripts that
-    study them: yields (train, test, Observation [F], Measurements [F, K], F truths),
-    with the SVM of ``sets[train]`` (CandidateSets) fitted with C and gamma."""
+                 progress: bool, cache: dict | None = None):
+    """The nine train x test combinations of the tables' protocol (``run`` and the
+    scripts that study them): yields (train, test, Observation [F], Measurements [F, K],
+    F truths), with the SVM of ``sets[train]`` (CandidateSets) fitted with C and gamma.
+    ``cache``: a dict kept between calls on the same ``data`` (several methods), so that
+    the truths and each test set's observations are computed once."""
     import jax
 
-    truth = {p: common.frame_truths(data[p]) for p in SETS}
+    cache = {} if cache is None else cache
+    if "truth" not in cache:
+        cache["truth"] = {p: common.frame_truths(data[p]) for p in SETS}
+    truth = cache["truth"]
     cut = int(round(0.75 * frames))
     for test in SETS:
-        obs_all = observations(data[test], test, progress=progress)
+        if ("obs", test) not in cache:
+            cache[("obs", test)] = observations(data[test], test, progress=progress)
+        obs_all = cache[("obs", test)]
         for train in SETS:
             tr = np.arange(frames)[:cut] if train == test else np.arange(frames)
             te = np.arange(frames)[cut:] if train == test else np.arange(frames)
@@ -101,7 +108,7 @@ def evaluate(key, obs, meas, truths, config):
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
         reid_frames: int = 0, features: str = "vfh", report_score: float | None = None) -> dict:
-    """Tables 5.1-5.4; ``report_score`` None keeps TrackerConfig's default (0: the
+    """Tables 5.1-5.4; ``report_score`` None keeps TrackerConfig's default (0 is the
     thesis's rule, every track reported; the output's name says a value given)."""
     import jax
 
@@ -111,32 +118,23 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     used_score = TrackerConfig(**score_change).report_score
     data = {p: common.render(p, frames, progress=progress) for p in SETS}
     cut = int(round(0.75 * frames))
-    index = {p: np.arange(frames) for p in SETS}
-    results, cells = {}, {}
-    obs_all = {}
-    truth_all = {p: common.frame_truths(data[p]) for p in SETS}
+    results, cells, shared = {}, {}, {}
     for method in methods:
         C, gamma = common.hyperparameters(method, features=features)
         sets = common.synthetic_sets(data, method, out, cache=cache, progress=progress,
                                      features=features)
-        for train in SETS:
+        for train, test, obs, meas, truths in combinations(data, sets, frames, C=C, gamma=gamma,
+                                                           progress=progress, cache=shared):
+            det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
+                                   tracker_config(test, reid_frames=reid_frames, **score_change))
+            cells[(method, test, train)] = (det, pf, ms)
+            common.log(f"{method} train {train} test {test}: Det F1 {det.f1:.3f} PF F1 "
+                       f"{pf['f1']:.3f} IDF1 {pf['idf1']:.3f} count {pf['count']}")
+        for train in SETS:  # the results file's order: training set first
             for test in SETS:
-                tr_idx = index[train][:cut] if train == test else index[train]
-                te_idx = index[test][cut:] if train == test else index[test]
-                model = common.fit(sets[train].take(tr_idx), C=C, gamma=gamma)
-                if test not in obs_all:
-                    obs_all[test] = observations(data[test], test, progress=progress)
-                obs = jax.tree.map(lambda x, i=te_idx: x[i], obs_all[test])
-                meas = measurements(sets[test], te_idx, model)
-                truths = [truth_all[test][i] for i in te_idx]
-                det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
-                                       tracker_config(test, reid_frames=reid_frames,
-                                                      **score_change))
-                cells[(method, test, train)] = (det, pf)
+                det, pf, ms = cells[(method, test, train)]
                 results[f"{method} {train} v {test}"] = {"det": det.to_dict(), "pf": pf,
                                                          "ms_per_frame": ms}
-                common.log(f"{method} train {train} test {test}: Det F1 {det.f1:.3f} PF F1 "
-                           f"{pf['f1']:.3f} IDF1 {pf['idf1']:.3f} count {pf['count']}")
     text = common.header("Tables 5.1-5.4: detector alone (Det) and with the particle filter "
                          "(PF), synthetic fields")
     text += (f"\n{frames} frames per preset (seeds {common.SEEDS}); columns: training set, "
@@ -152,7 +150,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
             for kind in ("Det", "PF"):
                 row = [test, kind]
                 for train in SETS:
-                    det, pf = cells[(method, test, train)]
+                    det, pf, _ = cells[(method, test, train)]
                     ref = thesis.TABLE_5[(method, test, train)][0 if kind == "Det" else 1]
                     p, r, f = ((det.precision, det.recall, det.f1) if kind == "Det"
                                else (pf["precision"], pf["recall"], pf["f1"]))

@@ -56,16 +56,15 @@ def main() -> None:
         fr = jax.device_get(fr)
         det_f1 = detector_counts(meas, truths).f1
         line = f"{train:5s} v {test:5s}: Det F1 {100 * det_f1:.1f}; PF gain"
+        reported, score, box, ids = (np.asarray(a) for a in (fr.reported, fr.score, fr.box, fr.id))
         for s in gains:
-            rep = np.asarray(fr.reported) & (np.asarray(fr.score) >= s)
-            boxes = [np.asarray(fr.box)[f][rep[f]] for f in range(len(truths))]
-            gains[s].append(box_counts(boxes, truths).f1 - det_f1)
-            ids, n = np.unique(np.asarray(fr.id)[rep], return_counts=True)
-            counts[s].append(count_heads([ids[n >= config.min_hits]], truths)["error"])
-            keep = np.asarray(meas.valid) & (np.asarray(meas.score) >= s)
-            det_s = box_counts([np.asarray(meas.box)[f][keep[f]] for f in range(len(truths))],
-                               truths).f1
-            det_gains[s].append(det_s - det_f1)
+            rep = reported & (score >= s)
+            gains[s].append(box_counts([box[f][rep[f]] for f in range(len(truths))], truths).f1
+                            - det_f1)
+            seen, n = np.unique(ids[rep], return_counts=True)
+            counts[s].append(count_heads([seen[n >= config.min_hits]], truths)["error"])
+            raised = meas.replace(valid=meas.valid & (meas.score >= s))
+            det_gains[s].append(detector_counts(raised, truths).f1 - det_f1)
             line += f" {s:g}: {100 * gains[s][-1]:+.1f} (Det {100 * det_gains[s][-1]:+.1f})"
         print(line, flush=True)
     print(f"fields: {'seeds ' + str(common.SEEDS) if seed is None else f'seed {seed}'}, "
