@@ -211,13 +211,11 @@ def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression:
     # Component planes f32[rows, N] from here on, so that the sums over a set's points
     # run along a row. Summed over the middle axis of f32[rows, N, 3], they went to
     # XLA's CPU library reduction (``ynn_fusion``), and a tracker step (8 tracks x 100
-    # particles) took 8.6-13.4 ms against 6.3-9.5 after (the two compiled in one process,
-    # alternating, 100 runs each, on a uk1 frame and mOSD test30, two sittings;
-    # 2026-12-18; with the tracker's single gather, README "Particles ... and running
-    # times"). The sums are the same up to their order of addition, so a window's
-    # histogram can differ by a point moved to the next bin: 0-4 of 300 random 12 x 12
-    # windows did (three draws each on mOSD test30 and a uk1 frame), and old and new
-    # each differ so from ``vfh``'s sequential segment sums in 2-15.
+    # particles) took 7.4-14.4 ms against 4.9-9.2 after, with the tracker's single
+    # gather (``broccoli-jax bench``, README "Particles ... and running times"). The sums
+    # are the same up to their order of addition, so a window's histogram can differ by
+    # a point moved to the next bin, from the old sums and from ``vfh``'s sequential
+    # segment sums.
     p, nr = _planes(xyz.reshape(rows, n_pts, 3)), _planes(nrm.reshape(rows, n_pts, 3))
     use = jnp.asarray(mask, bool).reshape(rows, n_pts)
     for plane in p + nr:
