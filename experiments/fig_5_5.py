@@ -33,9 +33,7 @@ def sweep(obs, meas, truths, particles, *, seeds: int, preset: str, progress: bo
 
     out = {}
     for p in tqdm(particles, desc="particles", disable=not progress):
-        # Bound memory at large counts: a few tracks' windows at a time.
-        chunk = None if p <= 1000 else max(1, 20000 // p)
-        cfg = table_5.tracker_config(preset, particles=p, chunk=chunk)
+        cfg = table_5.tracker_config(preset, particles=p)
         init = tracker_init(cfg)
         run = jax.jit(jax.vmap(lambda k, c=cfg, i=init: run_sequence(k, i, obs, meas,
                                                                       config=c)[1]))

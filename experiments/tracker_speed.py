@@ -66,6 +66,9 @@ def main(argv=None) -> int:
     ap.add_argument("--loop-tracks", type=int, nargs="+", default=[8, 32, 100])
     ap.add_argument("--sequence-frames", type=int, default=20,
                     help="frames of the detector-every-k running-time comparison")
+    ap.add_argument("--window-batch", type=int, default=None,
+                    help="particle windows read at a time (default: TrackerConfig's; "
+                         "0 = all at once, up to 100,000 windows)")
     ap.add_argument("--out", type=Path, default=common.RESULTS)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -82,25 +85,29 @@ def main(argv=None) -> int:
     from broccoli_jax.synth import iter_sequence
     from broccoli_jax.track import TrackerConfig, detect_and_observe
 
+    batch = TrackerConfig.window_batch if args.window_batch is None else args.window_batch
     model, cfg = default_model("oes")
     cloud = next(iter_sequence(jax.random.key(0), "uk1", frames=1))
     obs, meas = jax.device_get(detect_and_observe(cloud.xyz, model, cfg))
     grid = {}
     cells = [(t, p) for p in args.particles for t in args.tracks]
     for t, p in tqdm(cells, desc="tracks x particles", disable=args.quiet):
-        chunk = None if t * p <= 100_000 else max(1, 100_000 // p)
-        tc = TrackerConfig(capacity=t, particles=p, chunk=chunk)
+        # All at once (--window-batch 0) only up to 100,000 windows: memory.
+        wb = batch or (None if t * p <= 100_000 else 100_000)
+        tc = TrackerConfig(capacity=t, particles=p, window_batch=wb)
         big = t * p >= 100_000
         grid[(t, p)] = tracker_times(obs, meas, config=tc, repeats=1 if big else args.repeats,
                                      warmup=1 if big else 2, loop=False)["step"]
         common.log(f"{t} tracks x {p} particles: {grid[(t, p)]:.1f} ms")
-    loops = {t: tracker_times(obs, meas, config=TrackerConfig(capacity=t, particles=100),
+    loops = {t: tracker_times(obs, meas, config=TrackerConfig(capacity=t, particles=100,
+                                                            window_batch=batch or None),
                               repeats=args.repeats) for t in args.loop_tracks}
     from broccoli_jax.synth import get_preset
     from broccoli_jax.track import field_velocity_px
 
     clouds = list(iter_sequence(jax.random.key(0), "uk1", frames=args.sequence_frames))
-    tracker = TrackerConfig(capacity=16, velocity=field_velocity_px(get_preset("uk1")))
+    tracker = TrackerConfig(capacity=16, velocity=field_velocity_px(get_preset("uk1")),
+                            window_batch=batch or None)
     seq = running_times(clouds, model, cfg, tracker, repeats=args.repeats)
 
     fig, ax = plt.subplots(figsize=(6, 4))

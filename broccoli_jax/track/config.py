@@ -60,8 +60,11 @@ class TrackerConfig:
         deleted, and so is a track the detector did not confirm this frame once its box
         crosses that border. Reported boxes are clipped to that region.
       min_box: smallest box side a particle may shrink to, px.
-      chunk: None computes every particle's likelihood at once; an int computes that
-        many tracks at a time (``lax.map``), bounding memory for large T x P.
+      window_batch: how many particle windows the observation model reads at a time
+        (``lax.map`` over batches of about this many; None reads every track's
+        particles at once). Batches whose intermediates stay in the CPU's cache make
+        large steps about 3x faster (``experiments/tracker_speed.py``), and bound
+        memory for large T x P. Outputs are the same either way.
       viewpoint: sensor position for the VFH viewpoint component, metres.
       motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
         adds each track's depth (past the thesis, which dropped z): a track keeps its
@@ -103,7 +106,7 @@ class TrackerConfig:
     min_window_points: int = 20
     min_visible: float = 0.5
     min_box: float = 8.0
-    chunk: int | None = None
+    window_batch: int | None = 1024
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
     motion: str = "2d"
     reid_frames: int = 0
@@ -114,6 +117,8 @@ class TrackerConfig:
         if self.capacity < 1 or self.particles < 1:
             raise ValueError(f"capacity and particles must be >= 1, got {self.capacity}, "
                              f"{self.particles}")
+        if self.window_batch is not None and self.window_batch < 1:
+            raise ValueError(f"window_batch must be >= 1 or None, got {self.window_batch}")
         if self.samples < 2:
             raise ValueError(f"samples must be >= 2, got {self.samples}")
         if self.max_misses < 0 or self.min_hits < 1:
@@ -143,6 +148,10 @@ class TrackerConfig:
         for k in ("velocity", "viewpoint"):
             if k in d:
                 d[k] = tuple(d[k])
+        if "chunk" in d:  # configs written before 2026-12-18 counted a batch in tracks
+            chunk = d.pop("chunk")
+            d.setdefault("window_batch", None if chunk is None
+                         else chunk * d.get("particles", cls.particles))
         return cls(**d)
 
 

@@ -50,27 +50,45 @@ def _read(grids, box, samples):
     own NaN fill (``mode="fill"``) is such a mask too: a step took 15.6-17.1 ms with it
     against 10.4 (2026-12-18).
     """
-    h, w = grids[0].shape[:2]
+    return _read_side(_side(grids), grids[0].shape[:2], box, samples)
+
+
+def _side(grids):
+    """f32[H * W + 1, 3 * len(grids)]: the grids side by side, one row per pixel, and a
+    NaN row that off-frame samples read (``_read``)."""
+    side = jnp.concatenate([jnp.asarray(g, jnp.float32).reshape(-1, 3) for g in grids], -1)
+    return jnp.concatenate([side, jnp.full((1, side.shape[1]), jnp.nan, jnp.float32)])
+
+
+def _read_side(side, shape, box, samples):
+    """``_read`` from the ``_side`` rows of grids of ``shape`` (H, W)."""
+    h, w = shape
     rr, cc, inside = window_pixels(box, (h, w), samples)
     idx = jnp.where(inside, rr * w + cc, h * w)
-    side = jnp.concatenate([jnp.asarray(g, jnp.float32).reshape(-1, 3) for g in grids], -1)
-    side = jnp.concatenate([side, jnp.full((1, side.shape[1]), jnp.nan, jnp.float32)])
     rows = side.at[idx].get(mode="promise_in_bounds")
-    return [rows[..., 3 * i:3 * i + 3] for i in range(len(grids))]
+    return [rows[..., 3 * i:3 * i + 3] for i in range(side.shape[1] // 3)]
 
 
 def _window(xyz, normals, box, samples):
-    p, n = _read((xyz, normals), box, samples)
+    return _window_side(_side((xyz, normals)), xyz.shape[:2], box, samples)
+
+
+def _window_side(side, shape, box, samples):
+    p, n = _read_side(side, shape, box, samples)
     return p, n, jnp.isfinite(p).all(-1) & jnp.isfinite(n).all(-1)
+
+
+def _features_side(side, shape, box, samples, viewpoint):
+    p, n, ok = _window_side(side, shape, box, samples)
+    sig = vfh_points(p, n, ok, viewpoint=viewpoint)
+    return vfh_features(sig), ok.sum(-1)
 
 
 def window_features(xyz, normals, box, *, samples: int, viewpoint=(0.0, 0.0, 0.0)):
     """VFH features (the detector's 263) of the points sampled in boxes f32[..., 4].
 
     Returns (f32[..., 263], i32[...] number of valid points read)."""
-    p, n, ok = _window(xyz, normals, box, samples)
-    sig = vfh_points(p, n, ok, viewpoint=viewpoint)
-    return vfh_features(sig), ok.sum(-1)
+    return _features_side(_side((xyz, normals)), xyz.shape[:2], box, samples, viewpoint)
 
 
 def window_centroid(xyz, box, *, samples: int):
@@ -83,28 +101,48 @@ def window_centroid(xyz, box, *, samples: int):
 
 
 def particle_weights(xyz, normals, boxes, reference, *, samples: int, min_points: int,
-                     power: float = 1.0, viewpoint=(0.0, 0.0, 0.0), chunk: int | None = None):
+                     power: float = 1.0, viewpoint=(0.0, 0.0, 0.0),
+                     window_batch: int | None = None):
     """Eq. 5.10 for every particle: f32[T, P] = 1 / (1 + chi^2(H_particle, H_ref)).
 
     Args:
       xyz, normals: f32[H, W, 3] the frame (metres; unit normals).
       boxes: f32[T, P, 4] particle boxes. reference: f32[T, 263] each track's H_r.
-      chunk: None for all tracks at once, else tracks per ``lax.map`` batch.
+      window_batch: None reads all T x P windows at once; an int reads about that many
+        at a time in a ``lax.map`` (whole tracks when P is smaller, else pieces of one
+        track's particles), which keeps each batch's intermediates in the CPU's cache.
 
     Particles whose window holds fewer than ``min_points`` valid points weigh 0;
     ``power`` raises every weight to that power (1 = eq. 5.10).
     """
-    def one(args):  # boxes f32[..., P, 4], references f32[..., 1, 263]
+    side = _side((xyz, normals))  # built once, outside the batches' loop
+
+    def one(args):  # boxes f32[G, Q, 4], references f32[G, 1, 263]
         b, ref = args
-        feat, count = window_features(xyz, normals, b, samples=samples, viewpoint=viewpoint)
+        feat, count = _features_side(side, xyz.shape[:2], b, samples, viewpoint)
         w = (1.0 + chi_square(feat, ref)) ** -power
         return jnp.where(count >= min_points, w, 0.0)
 
-    if chunk is None:
+    t, p = boxes.shape[:2]
+    if window_batch is None or t * p <= window_batch:
         # All T x P windows as one batch of rows, not a vmap over tracks: under vmap each
         # histogram scatter gains a batch index, and XLA's CPU backend builds the
         # [N, 2] index pairs in a concatenation fusion evaluated element by element,
         # with the pair features fused into it: 2 ms of operations in a 12 ms step, 6-8%
-        # of its wall time (same outputs bit for bit).
+        # of its wall time (same outputs bit for bit). For the same reason the batches
+        # below are cut by reshaping, not by ``lax.map``'s ``batch_size`` (a vmap).
         return one((boxes, reference[:, None]))
-    return jax.lax.map(one, (boxes, reference[:, None]), batch_size=chunk)
+    if p >= window_batch:  # pieces of `size` particles of one track
+        pieces = -(-p // window_batch)
+        size = -(-p // pieces)
+        b = jnp.pad(boxes, ((0, 0), (0, pieces * size - p), (0, 0)), mode="edge")
+        b = b.reshape(t * pieces, 1, size, 4)
+        r = jnp.repeat(reference, pieces, 0)[:, None, None]
+        return jax.lax.map(one, (b, r)).reshape(t, pieces * size)[:, :p]
+    # Whole tracks, in as few batches as window_batch allows, balanced (16 tracks of 100
+    # particles go as 2 x 8, not 10 + 6 padded to 10); the last padded with copies.
+    n = -(-t // (window_batch // p))
+    per = -(-t // n)
+    b = jnp.pad(boxes, ((0, n * per - t), (0, 0), (0, 0)), mode="edge").reshape(n, per, p, 4)
+    r = jnp.pad(reference, ((0, n * per - t), (0, 0)), mode="edge").reshape(n, per, 1, -1)
+    return jax.lax.map(one, (b, r)).reshape(n * per, p)[:t]

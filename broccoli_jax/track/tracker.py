@@ -124,7 +124,7 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
     lik = particle_weights(obs.xyz, obs.normals, parts[..., :4], tracks.reference,
                            samples=config.samples, min_points=config.min_window_points,
                            power=params.likelihood_power, viewpoint=config.viewpoint,
-                           chunk=config.chunk)
+                           window_batch=config.window_batch)
     # The carried weights are 1 / P in value: they only pass gradients on.
     w = jnp.where(tracks.alive[:, None], lik * (p * tracks.weights), 0.0)
     wn = normalise(w)

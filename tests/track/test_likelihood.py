@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from broccoli_jax.describe import vfh_points
 from broccoli_jax.geometry import normals
@@ -57,14 +58,19 @@ def test_weights_peak_where_the_reference_was_taken():
     assert float(particle_weights(xyz, nrm, off, ref[None], samples=12, min_points=10)[0, 0]) == 0
 
 
-def test_chunked_weights_equal_all_at_once():
-    xyz, _, boxes = dome_scene([(40, 30), (80, 60)])
+@pytest.mark.parametrize("window_batch", [1, 2, 7, 10, 11, 14])
+def test_batched_weights_equal_all_at_once(window_batch):
+    # 3 tracks x 5 particles: batches of whole tracks (7, 10, 11: the last one padded),
+    # pieces of a track's particles (1, 2: padded), and one batch (14 < 15 windows).
+    xyz, _, boxes = dome_scene([(40, 30), (80, 60), (60, 90)])
     nrm = np.asarray(normals(xyz).normals)
     rng = np.random.default_rng(0)
-    cand = (boxes[:, None] + rng.normal(0, 4, (2, 5, 4))).astype(np.float32)
+    cand = (boxes[:, None] + rng.normal(0, 4, (3, 5, 4))).astype(np.float32)
     ref, _ = window_features(xyz, nrm, jnp.asarray(boxes), samples=8)
     a = particle_weights(xyz, nrm, jnp.asarray(cand), ref, samples=8, min_points=5)
-    b = particle_weights(xyz, nrm, jnp.asarray(cand), ref, samples=8, min_points=5, chunk=1)
+    b = particle_weights(xyz, nrm, jnp.asarray(cand), ref, samples=8, min_points=5,
+                         window_batch=window_batch)
+    assert b.shape == (3, 5) and np.all(np.asarray(a) > 0)
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
 
 
