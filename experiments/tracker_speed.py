@@ -125,7 +125,8 @@ def main(argv=None) -> int:
     text = common.header("Tracker cost against tracks x particles")
     text += ("\nms per tracker step, every slot alive (VFH likelihood of every particle on "
              "a 12 x 12 window grid, resampling, association, births, deletions), synthetic "
-             "uk1 frame 0 with its default-OES detections; median of warm compiled runs "
+             "uk1 frame 0 with its default-OES detections, the windows read "
+             f"{batch or 'all'} at a time (`TrackerConfig.window_batch`); median of warm compiled runs "
              f"({args.repeats}; one, after one warm-up, from 100,000 particles). Thesis: the filter added "
              f"{thesis.PF_EXTRA_MS['every frame']:.0f} ms a frame (100 particles per track, "
              "PCL, 3.7 GHz i7).\n\n")

@@ -288,7 +288,7 @@ def test_tracker_speed_small(tmp_path):
 
     assert tracker_speed.main(["--repeats", "1", "--tracks", "1", "2", "--particles", "10", "20",
                                "--loop-tracks", "2", "--sequence-frames", "3", "--out", str(tmp_path),
-                               "--quiet"]) == 0
+                               "--window-batch", "15", "--quiet"]) == 0  # both ways of batching
     res = json.loads((tmp_path / "tracker_speed.json").read_text())
     assert set(res["grid"]) == {"1x10", "2x10", "1x20", "2x20"}
     assert all(v > 0 for v in res["grid"].values()) and res["loop"]["2"]["loop_ratio"] > 0
