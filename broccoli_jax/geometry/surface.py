@@ -319,9 +319,13 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     x0 = jnp.clip(cols - kk // 2, 0, w)
     y0 = jnp.clip(rows - kk // 2, 0, h)
     x1, y1 = jnp.clip(x0 + kk, 0, w), jnp.clip(y0 + kk, 0, h)
-    # Evaluated once: each of the four corner gathers would otherwise
-    # recompute the windows from the depth-change distances.
-    y0, x0, y1, x1 = computed_once(jnp.stack([y0, x0, y1, x1]))
+    # Evaluated once: each of the four corner gathers would otherwise recompute the
+    # windows from the depth-change distances. One plane at a time, not stacked (XLA's
+    # CPU backend evaluates the stack's concatenation element by element, the bounds'
+    # arithmetic fused into it), and as int16, which ``computed_once`` passes with one
+    # division where an int32 takes two (bounds are at most H, W < 2^15).
+    small = jnp.int16 if max(h, w) < 2 ** 15 else jnp.int32
+    y0, x0, y1, x1 = (computed_once(b.astype(small)).astype(jnp.int32) for b in (y0, x0, y1, x1))
     finite = jnp.isfinite(xyz).all(-1)
 
     if method == COVARIANCE:
