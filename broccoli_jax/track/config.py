@@ -62,9 +62,12 @@ class TrackerConfig:
       min_box: smallest box side a particle may shrink to, px.
       window_batch: how many particle windows the observation model reads at a time
         (``lax.map`` over batches of about this many; None reads every track's
-        particles at once). Batches whose intermediates stay in the CPU's cache make
-        large steps about 3x faster (``experiments/tracker_speed.py``), and bound
-        memory for large T x P. Outputs are the same either way.
+        particles at once). Batches whose intermediates stay in the CPU's cache made
+        steps of 3,200 windows and more 1.8-2.9x faster here
+        (``experiments/tracker_speed.py``), and they bound memory for large T x P. The
+        weights are the same bit for bit when whole tracks are batched; a track with
+        more particles than this is cut into pieces, whose weights can differ by float
+        rounding (at most 1e-7 for 3 tracks x 2,500 particles).
       viewpoint: sensor position for the VFH viewpoint component, metres.
       motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
         adds each track's depth (past the thesis, which dropped z): a track keeps its
