@@ -63,7 +63,7 @@ class TrackerConfig:
       window_batch: how many particle windows the observation model reads at a time
         (``lax.map`` over batches of about this many; None reads every track's
         particles at once). Batches whose intermediates stay in the CPU's cache made
-        steps of 3,200 windows and more 1.8-2.9x faster here
+        steps of 3,200 windows and more 1.8-2.8x faster here
         (``experiments/tracker_speed.py``), and they bound memory for large T x P. The
         weights are the same bit for bit when whole tracks are batched; a track with
         more particles than this is cut into pieces, whose weights can differ by float
