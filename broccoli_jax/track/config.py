@@ -64,10 +64,10 @@ class TrackerConfig:
         (``lax.map`` over batches of about this many; None reads every track's
         particles at once). Batches whose intermediates stay in the CPU's cache made
         steps of 3,200 windows and more 1.8-2.8x faster here
-        (``experiments/tracker_speed.py``), and they bound memory for large T x P. The
-        weights are the same bit for bit when whole tracks are batched; a track with
-        more particles than this is cut into pieces, whose weights can differ by float
-        rounding (at most 1e-7 for 3 tracks x 2,500 particles).
+        (``experiments/tracker_speed.py``), and they bound memory for large T x P. XLA
+        can compile the batched windows' VFH a little differently (a point moved to the
+        next bin, most likely), and over long sequences tracks can part from those of
+        None (Table 5.1 for OES: F1 moved by at most 0.65 points).
       viewpoint: sensor position for the VFH viewpoint component, metres.
       motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
         adds each track's depth (past the thesis, which dropped z): a track keeps its
