@@ -110,7 +110,7 @@ def particle_weights(xyz, normals, boxes, reference, *, samples: int, min_points
       boxes: f32[T, P, 4] particle boxes. reference: f32[T, 263] each track's H_r.
       window_batch: None reads all T x P windows at once; an int reads about that many
         at a time in a ``lax.map`` (whole tracks when P is smaller, else pieces of one
-        track's particles), which keeps each batch's intermediates in the CPU's cache.
+        track's particles), meant to keep each batch's intermediates in the CPU's cache.
 
     Particles whose window holds fewer than ``min_points`` valid points weigh 0;
     ``power`` raises every weight to that power (1 = eq. 5.10).
