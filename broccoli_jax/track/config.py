@@ -62,12 +62,16 @@ class TrackerConfig:
       min_box: smallest box side a particle may shrink to, px.
       window_batch: how many particle windows the observation model reads at a time
         (``lax.map`` over batches of about this many; None reads every track's
-        particles at once). Batches whose intermediates stay in the CPU's cache made
-        steps of 3,200 windows and more 1.8-2.8x faster here
-        (``experiments/tracker_speed.py``), and they bound memory for large T x P. XLA
-        can compile the batched windows' VFH a little differently (a point moved to the
-        next bin, most likely), and over long sequences tracks can part from those of
-        None (Table 5.1 for OES: F1 moved by at most 0.65 points).
+        particles at once, and so does a step of at most this many windows). Batches
+        whose intermediates stay in the CPU's cache made steps of 3,200 windows and
+        more 1.8-2.8x faster here (``experiments/tracker_speed.py``), and they bound
+        memory for large T x P. 1,600 and 1,024 timed the same on every larger step
+        (``scripts/window_batch_sweep.py``, 2026-12-18); 1,600 leaves 16 x 100 (Table
+        5's and the demo's slots) in one batch, the program its published results
+        were made with. XLA can compile the batched windows' VFH a little differently
+        (a point moved to the next bin, most likely), and over long sequences tracks
+        can part from those of None (Table 5.1 for OES at 1,024: F1 moved by at most
+        0.65 points).
       viewpoint: sensor position for the VFH viewpoint component, metres.
       motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
         adds each track's depth (past the thesis, which dropped z): a track keeps its
@@ -109,7 +113,7 @@ class TrackerConfig:
     min_window_points: int = 20
     min_visible: float = 0.5
     min_box: float = 8.0
-    window_batch: int | None = 1024
+    window_batch: int | None = 1600
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
     motion: str = "2d"
     reid_frames: int = 0
