@@ -65,8 +65,8 @@ class TrackerConfig:
         particles at once, and so does a step of at most this many windows). Batches
         whose intermediates stay in the CPU's cache made steps of 3,200 windows and
         more 1.8-2.8x faster here (``experiments/tracker_speed.py``), and they bound
-        memory for large T x P. 1,600 and 1,024 timed the same on every larger step
-        (``scripts/window_batch_sweep.py``, 2026-12-18); 1,600 leaves 16 x 100 (Table
+        memory for large T x P. 1,600 and 1,024 timed within about 1 ms on every
+        larger step (``scripts/window_batch_sweep.py``, 2026-12-18); 1,600 leaves 16 x 100 (Table
         5's and the demo's slots) in one batch, the program its published results
         were made with. XLA can compile the batched windows' VFH a little differently
         (a point moved to the next bin, most likely), and over long sequences tracks
