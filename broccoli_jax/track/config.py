@@ -68,10 +68,10 @@ class TrackerConfig:
         memory for large T x P. 1,600 and 1,024 timed within about 1 ms on every
         larger step (``scripts/window_batch_sweep.py``, 2026-12-18); 1,600 leaves
         16 x 100 (Table 5's and the demo's slots) in one batch, the program its
-        published results were made with. XLA can compile the batched windows' VFH a little differently
-        (a point moved to the next bin, most likely), and over long sequences tracks
-        can part from those of None (Table 5.1 for OES at 1,024: F1 moved by at most
-        0.65 points).
+        published results were made with. XLA can compile the batched windows' VFH a
+        little differently (a point moved to the next bin, most likely), and over long
+        sequences tracks can part from those of None (Table 5.1 for OES at 1,024: F1
+        moved by at most 0.65 points).
       viewpoint: sensor position for the VFH viewpoint component, metres.
       motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
         adds each track's depth (past the thesis, which dropped z): a track keeps its
