@@ -43,8 +43,6 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     fin = jnp.isfinite(z)
     absz = jnp.abs(z)
     nbs = [shift(z, dy, dx, jnp.nan) for dx, dy in _DIRS]
-    nb = jnp.stack(nbs)
-    nb_fin = jnp.isfinite(nb)
     rows = jnp.arange(h)[:, None]
     cols = jnp.arange(w)[None, :]
     inner = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1) & fin
@@ -55,12 +53,16 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     dominant = jnp.where(jnp.abs(dmin) > jnp.abs(dmax), dmin, dmax)
 
     # Some neighbours NaN: walk away from them for a corresponding point.
-    invalid = ~nb_fin
-    count = jnp.sum(invalid, 0)
-    ddx = jnp.array([d[0] for d in _DIRS], jnp.int32)[:, None, None]
-    ddy = jnp.array([d[1] for d in _DIRS], jnp.int32)[:, None, None]
-    fdx = jnp.sum(jnp.where(invalid, ddx, 0), 0) / jnp.maximum(count, 1).astype(jnp.float32)
-    fdy = jnp.sum(jnp.where(invalid, ddy, 0), 0) / jnp.maximum(count, 1).astype(jnp.float32)
+    # Sums over the eight neighbour planes written out, not over a stack of them: XLA's
+    # CPU backend evaluates the stack's concatenation element by element, the eight
+    # shifted reads fused in (3 ms of the detector on a 512 x 424 frame).
+    invalid = [~jnp.isfinite(n) for n in nbs]
+    count = functools.reduce(jnp.add, [v.astype(jnp.int32) for v in invalid])
+    steps = list(zip(invalid, _DIRS, strict=True))
+    sum_dx = functools.reduce(jnp.add, [jnp.where(v, d[0], 0) for v, d in steps])
+    sum_dy = functools.reduce(jnp.add, [jnp.where(v, d[1], 0) for v, d in steps])
+    fdx = sum_dx / jnp.maximum(count, 1).astype(jnp.float32)
+    fdy = sum_dy / jnp.maximum(count, 1).astype(jnp.float32)
     need = inner & (count > 0)
 
     # The walk only concerns points next to a NaN (a few percent of a frame): walk

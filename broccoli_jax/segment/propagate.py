@@ -50,6 +50,17 @@ def _hook_and_jump(parent, ea, eb, max_sweeps):
     return par, k
 
 
+def _compact(mask, size):
+    """The first ``size`` raster positions of True in bool[R, C] ``mask``, in order,
+    0 after them: ``jnp.nonzero(mask.ravel(), size=size, fill_value=0)[0]``, but with
+    ``_flat_cumsum``'s running count (``jnp.nonzero`` counts with XLA's cumsum, a
+    reduce-window on CPU and several times slower at this size)."""
+    count = _flat_cumsum(mask)
+    slot = jnp.where(mask.ravel(), count - 1, size)
+    return jnp.zeros(size, jnp.int32).at[slot].set(
+        jnp.arange(mask.size, dtype=jnp.int32), mode="drop")
+
+
 def _flat_cumsum(mask):
     """Raster-order running count of a bool[H, W] mask, flattened: i32[H * W]."""
     rows = jax.lax.associative_scan(jnp.add, mask.astype(jnp.int32), axis=1)
@@ -85,7 +96,6 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     right = right.at[:, -1].set(False)
     down = jnp.asarray(down, bool) & valid & jnp.pad(valid[1:], ((0, 1), (0, 0)))
     down = down.at[-1].set(False)
-    grid = jnp.arange(n, dtype=jnp.int32).reshape(h, w)
 
     # 1. Runs: each pixel points at the first pixel of its run.
     joined_left = jnp.pad(right[:, :-1], ((0, 0), (1, 0)))
@@ -94,20 +104,34 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     head = (jnp.arange(h, dtype=jnp.int32)[:, None] * w
             + jax.lax.associative_scan(jnp.maximum, start, axis=1)).ravel()
 
-    # 2. The pairs between rows; a vertical pair is dropped when the pair to its left
-    # also connects and both of its pixels continue those runs.
+    # 2. The pairs between rows, as bool masks over the h - 1 upper rows, one per kind
+    # (vertical, down-right, down-left), whose pixel pairs are (p, p + w + delta); a
+    # vertical pair is dropped when the pair to its left also connects and both of its
+    # pixels continue those runs. Only the masks are concatenated: the index arrays are
+    # rebuilt from the positions of the kept pairs (concatenating index arrays is
+    # evaluated element by element on XLA's CPU backend: ~8 ms of the edges'
+    # hysteresis on a 512 x 424 frame).
     v_on = down[:-1]
     again = jnp.pad(v_on[:, :-1] & right[:-1, :-1] & right[1:, :-1], ((0, 0), (1, 0)))
-    pairs = [(grid[:-1], grid[1:], v_on & ~again)]
+    masks, deltas = [v_on & ~again], [0]
     if down_right is not None:
         dr = jnp.asarray(down_right, bool)[:-1, :-1] & valid[:-1, :-1] & valid[1:, 1:]
-        pairs.append((grid[:-1, :-1], grid[1:, 1:], dr))
+        masks.append(jnp.pad(dr, pad_r))
+        deltas.append(1)
     if down_left is not None:
         dl = jnp.asarray(down_left, bool)[:-1, 1:] & valid[:-1, 1:] & valid[1:, :-1]
-        pairs.append((grid[:-1, 1:], grid[1:, :-1], dl))
-    a = jnp.concatenate([p[0].ravel() for p in pairs])
-    b = jnp.concatenate([p[1].ravel() for p in pairs])
-    on = jnp.concatenate([p[2].ravel() for p in pairs])
+        masks.append(jnp.pad(dl, ((0, 0), (1, 0))))
+        deltas.append(-1)
+    m = (h - 1) * w
+    on2 = jnp.concatenate(masks)  # [kinds * (h - 1), w]
+    on = on2.ravel()
+    delta = jnp.asarray(deltas, jnp.int32)
+
+    def ends(k):
+        """Pixel pairs (a, b) of positions ``k`` in ``on``."""
+        a = k % m if len(masks) > 1 else k
+        b = a + w + (delta[k // m] if len(masks) > 1 else 0)
+        return a, b
 
     flat_valid = valid.ravel()
     is_start = flat_valid & (head == jnp.arange(n, dtype=jnp.int32))
@@ -117,10 +141,14 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     cap_runs, cap_pairs = max(n // 4, 1), max(n // 16, 1)
 
     def on_runs(_):
-        keep = jnp.nonzero(on, size=cap_pairs, fill_value=0)[0] if on.shape[0] else keep0
-        live = jnp.arange(cap_pairs) < n_pairs
-        ra = jnp.where(live, run_id[head[a[keep]]], cap_runs) if on.shape[0] else keep0
-        rb = jnp.where(live, run_id[head[b[keep]]], cap_runs) if on.shape[0] else keep0
+        if not on.shape[0]:  # a single row: no pairs
+            ra = rb = keep0
+        else:
+            keep = _compact(on2, cap_pairs)
+            live = jnp.arange(cap_pairs) < n_pairs
+            a, b = ends(keep)
+            ra = jnp.where(live, run_id[head[a]], cap_runs)
+            rb = jnp.where(live, run_id[head[b]], cap_runs)
         par, k = _hook_and_jump(jnp.arange(cap_runs, dtype=jnp.int32), ra, rb, max_sweeps)
         # Roots are the smallest run of each component: number them in raster order.
         root = (par == jnp.arange(cap_runs)) & (jnp.arange(cap_runs) < n_runs)
@@ -128,6 +156,7 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
         return rank[par[jnp.clip(run_id[head], 0, cap_runs - 1)]], k
 
     def on_pixels(_):
+        a, b = ends(jnp.arange(on.shape[0], dtype=jnp.int32))
         par, k = _hook_and_jump(head, jnp.where(on, a, n), jnp.where(on, b, n), max_sweeps)
         root = flat_valid & (par == jnp.arange(n, dtype=jnp.int32))
         rank = jnp.cumsum(root.astype(jnp.int32))

@@ -16,14 +16,24 @@ from broccoli_jax import read_pcd
 from broccoli_jax.segment import euclidean_connectivity, label_components, segment_table
 
 
-def scipy_labels(valid, right, down):
-    """Reference: components of the same grid graph, numbered in raster order (0 = invalid)."""
+def scipy_labels(valid, right, down, down_right=None, down_left=None):
+    """Reference: components of the same grid graph (4-neighbour pairs, and the diagonal
+    pairs when given), numbered in raster order (0 = invalid)."""
     h, w = valid.shape
     idx = np.arange(h * w).reshape(h, w)
     r = right[:, :-1] & valid[:, :-1] & valid[:, 1:]
     d = down[:-1] & valid[:-1] & valid[1:]
-    a = np.concatenate([idx[:, :-1][r], idx[:-1][d]])
-    b = np.concatenate([idx[:, 1:][r], idx[1:][d]])
+    a = [idx[:, :-1][r], idx[:-1][d]]
+    b = [idx[:, 1:][r], idx[1:][d]]
+    if down_right is not None:
+        e = down_right[:-1, :-1] & valid[:-1, :-1] & valid[1:, 1:]
+        a.append(idx[:-1, :-1][e])
+        b.append(idx[1:, 1:][e])
+    if down_left is not None:
+        e = down_left[:-1, 1:] & valid[:-1, 1:] & valid[1:, :-1]
+        a.append(idx[:-1, 1:][e])
+        b.append(idx[1:, :-1][e])
+    a, b = np.concatenate(a), np.concatenate(b)
     g = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(h * w, h * w))
     _, comp = connected_components(g, directed=False)
     out = np.zeros(h * w, np.int32)
@@ -48,6 +58,21 @@ def test_same_partition_as_scipy(g):
     valid, right, down = g
     label, sweeps = label_components(valid, right, down)
     np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down))
+    assert int(sweeps) < 64
+
+
+@settings(max_examples=100, deadline=None)
+@given(grids(), st.integers(0, 2**32 - 1), st.booleans(), st.booleans())
+def test_same_partition_as_scipy_with_diagonals(g, seed, with_dr, with_dl):
+    """8-connectivity (either diagonal or both, as the edges' hysteresis uses), single
+    rows and columns included: the diagonal pairs' positions are rebuilt from one
+    concatenated mask, so each kind must land on its own pixel pairs."""
+    valid, right, down = g
+    rng = np.random.default_rng(seed)
+    dr = rng.random(valid.shape) < 0.5 if with_dr else None
+    dl = rng.random(valid.shape) < 0.5 if with_dl else None
+    label, sweeps = label_components(valid, right, down, down_right=dr, down_left=dl)
+    np.testing.assert_array_equal(np.asarray(label), scipy_labels(valid, right, down, dr, dl))
     assert int(sweeps) < 64
 
 
