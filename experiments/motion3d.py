@@ -29,13 +29,12 @@ from fit_tracker import truth_arrays  # noqa: E402
 def detections(preset, frames: int, *, progress: bool):
     """(Observation [F], Measurements [F], FrameTruths) of the shipped detector."""
     import jax
-    import jax.numpy as jnp
     from tqdm.auto import tqdm
 
     from broccoli_jax.detect import default_model, detector_config_for
     from broccoli_jax.evaluate.tracking import frame_truth
     from broccoli_jax.synth import iter_sequence
-    from broccoli_jax.track import detect_and_observe
+    from broccoli_jax.track import detect_and_observe, stack_frames
 
     model, _ = default_model("oes")
     cfg = detector_config_for(preset)
@@ -47,8 +46,7 @@ def detections(preset, frames: int, *, progress: bool):
         obs.append(o)
         meas.append(m)
         truths.append(frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS))
-    stack = lambda xs: jax.tree.map(lambda *x: jnp.asarray(np.stack(x)), *xs)  # noqa: E731
-    return stack(obs), stack(meas), truths
+    return stack_frames(obs), stack_frames(meas), truths
 
 
 def score(obs, meas, truths, cfg, *, every: int, seeds: int) -> dict:

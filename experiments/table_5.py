@@ -38,16 +38,15 @@ def tracker_config(preset: str, **changes):
 def observations(frames, preset: str, *, progress: bool):
     """Observation stacked over frames (the detector config's filter and normals)."""
     import jax
-    import jax.numpy as jnp
     from tqdm.auto import tqdm
 
     from broccoli_jax.detect import detector_config_for
-    from broccoli_jax.track import observation
+    from broccoli_jax.track import observation, stack_frames
 
     cfg = detector_config_for(preset)
     obs = [jax.device_get(observation(c.xyz, cfg))
            for c in tqdm(frames, desc=f"normals {preset}", disable=not progress)]
-    return jax.tree.map(lambda *x: jnp.asarray(np.stack(x)), *obs)
+    return stack_frames(obs)
 
 
 def measurements(cset, idx, model):

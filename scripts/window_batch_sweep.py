@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     from broccoli_jax.detect import default_model
     from broccoli_jax.evaluate.timing import tracker_times
     from broccoli_jax.synth import iter_sequence
-    from broccoli_jax.track import TrackerConfig, detect_and_observe, run_sequence, tracker_init
+    from broccoli_jax.track import TrackerConfig, detect_and_observe, run_sequence, stack_frames, tracker_init
 
     model, cfg = default_model("oes")
     cloud = next(iter_sequence(jax.random.key(0), "uk1", frames=1))
@@ -59,8 +59,8 @@ def main(argv=None) -> int:
 
         frames = list(iter_sequence(jax.random.key(5), "uk1", frames=args.sequence_frames))
         pairs = [jax.device_get(detect_and_observe(f.xyz, model, cfg)) for f in frames]
-        o = jax.tree.map(lambda *a: np.stack(a), *[q[0] for q in pairs])
-        m = jax.tree.map(lambda *a: np.stack(a), *[q[1] for q in pairs])
+        o = stack_frames([q[0] for q in pairs], device=False)
+        m = stack_frames([q[1] for q in pairs], device=False)
         out = {}
         for b in [0] + [b for b in args.batches if b]:
             c = table_5.tracker_config("uk1", window_batch=b or None)

@@ -133,7 +133,6 @@ def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
     """Tracks the demo's frames with the particle filter (one compiled scan) and prints
     detector-alone against tracked figures, MOTA/IDF1 and the head count."""
     import jax
-    import jax.numpy as jnp
 
     from broccoli_jax.detect import default_model, detector_config_for
     from broccoli_jax.evaluate.tracking import detector_counts, frame_truth, tracking_summary
@@ -143,14 +142,15 @@ def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
         detect_and_observe,
         field_velocity_px,
         run_sequence,
+        stack_frames,
         tracker_init,
     )
 
     model, _ = default_model("oes")
     config = detector_config_for(preset, method="oes")
     pairs = [jax.device_get(detect_and_observe(c.xyz, model, config)) for c in clouds]
-    obs = jax.tree.map(lambda *x: jnp.stack(x), *[o for o, _ in pairs])
-    meas = jax.tree.map(lambda *x: jnp.stack(x), *[m for _, m in pairs])
+    obs = stack_frames([o for o, _ in pairs])
+    meas = stack_frames([m for _, m in pairs])
     tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
     t0 = time.perf_counter()
     _, frames = jax.block_until_ready(run_sequence(jax.random.key(seed), tracker_init(tc), obs,

@@ -36,7 +36,7 @@ def cmd_track(args) -> int:
     from broccoli_jax.cli.detector import _Frames, _model_and_config
     from broccoli_jax.evaluate.tracking import box_counts, frame_truth, tracking_summary
     from broccoli_jax.plot.tracks import save_track_map_png
-    from broccoli_jax.track import TrackerConfig, track_frames
+    from broccoli_jax.track import TrackerConfig, stack_frames, track_frames
 
     model, det_config, source = _model_and_config(args)
     config = TrackerConfig(capacity=args.capacity, particles=args.particles,
@@ -112,7 +112,7 @@ def cmd_track(args) -> int:
         print("yield per grade: " + ", ".join(f"{k} {v}" for k, v in y.items()))
         print(f"wrote {csv_path} and {map_png}")
     if any(clouds_meta):
-        stacked = jax.tree.map(lambda *x: np.stack(x), *outs)
+        stacked = stack_frames(outs, device=False)
         s = tracking_summary(stacked, truths, min_hits=config.min_hits)
         d = box_counts(det_boxes, truths)
         every = f" (on the {len(range(0, len(stems), args.detect_every))} frames it ran)" \

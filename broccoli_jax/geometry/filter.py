@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from broccoli_jax.geometry.fastmath import computed_once
+
 __all__ = ["quadratic_filter", "sphere_filter"]
 
 
@@ -31,7 +33,11 @@ def quadratic_filter(xyz, a, v, c):
     q = sum(a[i, j] * p[i] * p[j] for i in range(3) for j in range(3))
     q = q + 2.0 * (v[0] * p[0] + v[1] * p[1] + v[2] * p[2]) + jnp.float32(c)
     keep = q < 0  # NaN compares False, so no-return points stay out
-    return jnp.where(keep[..., None], xyz, jnp.nan)
+    # Evaluated once: every later stage reads the filtered points, most at several
+    # offsets, and XLA copied the quadratic form into each of those reads (the edges'
+    # padded neighbour reads took 3.5 ms of the OES detector on a 512 x 424 frame,
+    # recomputing it for each of the three coordinates).
+    return computed_once(jnp.where(keep[..., None], xyz, jnp.nan))
 
 
 def sphere_filter(xyz, radius: float):

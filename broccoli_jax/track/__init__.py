@@ -22,7 +22,15 @@ from broccoli_jax.track.particles import (
                                         systematic_resample,
 )
 from broccoli_jax.track.pipeline import detect_and_observe, observation, track_frames
-from broccoli_jax.track.state import LostTracks, Measurements, Observation, TrackerParams, TrackFrame, Tracks
+from broccoli_jax.track.state import (
+                                     LostTracks,
+                                     Measurements,
+                                     Observation,
+                                     TrackerParams,
+                                     TrackFrame,
+                                     Tracks,
+                                     stack_frames,
+)
 from broccoli_jax.track.tracker import run_sequence, tracker_init, tracker_step
 
 __all__ = ["LostTracks", "TrackerParams", "fit_size_calibration", "fit_tracker", "grade",
@@ -30,5 +38,5 @@ __all__ = ["LostTracks", "TrackerParams", "fit_size_calibration", "fit_tracker",
            "truth_table", "write_field_map_csv", "yield_counts",
            "Measurements", "Observation", "TrackFrame", "TrackerConfig", "Tracks", "box_iou",
            "detect_and_observe", "effective_sample_size", "field_velocity_px", "greedy_assign",
-           "observation", "particle_weights", "propagate", "run_sequence", "systematic_resample",
-           "track_frames", "tracker_init", "tracker_step", "window_features"]
+           "observation", "particle_weights", "propagate", "run_sequence", "stack_frames",
+           "systematic_resample", "track_frames", "tracker_init", "tracker_step", "window_features"]

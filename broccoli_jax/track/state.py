@@ -6,11 +6,13 @@ thesis's pair of point indices, eq. 5.6-5.9, written as rows and columns).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 __all__ = ["Tracks", "LostTracks", "Observation", "Measurements", "TrackFrame", "TrackerParams",
-           "STATE"]
+           "STATE", "stack_frames"]
 
 # A particle: its box (4) and its velocity (rows, cols) in px/frame (2).
 STATE = 6
@@ -213,3 +215,19 @@ class TrackerParams:
     def to_dict(self) -> dict:
         return {k: float(getattr(self, k)) for k in
                 ("position_noise", "velocity_noise", "likelihood_power")}
+
+
+def stack_frames(frames, *, device: bool = True):
+    """Per-frame pytrees (``Observation``, ``Measurements``, ``TrackFrame``, ...) stacked
+    on a new leading frame axis: every leaf [T, ...], as ``run_sequence`` takes them and
+    returns them. Stacked on the host (numpy), one copy per leaf; ``device=False``
+    leaves them as numpy arrays.
+
+    Raises:
+      ValueError: for an empty sequence.
+    """
+    frames = list(frames)
+    if not frames:
+        raise ValueError("stack_frames needs at least one frame")
+    stack = (lambda *x: jnp.asarray(np.stack(x))) if device else (lambda *x: np.stack(x))
+    return jax.tree.map(stack, *frames)

@@ -12,6 +12,7 @@ from broccoli_jax.track import (
     Measurements,
     TrackerConfig,
     run_sequence,
+    stack_frames,
     tracker_init,
     tracker_step,
 )
@@ -86,11 +87,20 @@ def test_scan_equals_stepping_and_compiles_once(moving_domes, tracked):
 
     tracks = tracker_init(CFG)
     keys = jax.random.split(jax.random.key(0), obs.xyz.shape[0])
+    outs = []
     for f in range(obs.xyz.shape[0]):
         tracks, out = step(keys[f], tracks, jax.tree.map(lambda x, f=f: x[f], obs),
                            jax.tree.map(lambda x, f=f: x[f], meas))
         np.testing.assert_array_equal(np.asarray(out.id), fr_scan.id[f])
         np.testing.assert_allclose(np.asarray(out.box), fr_scan.box[f], atol=1e-3)
+        outs.append(jax.device_get(out))
+    # The stepped frames, stacked, are the scan's frames, field by field.
+    stacked = stack_frames(outs, device=False)
+    for name in ("id", "reported", "confirmed", "score"):
+        np.testing.assert_array_equal(getattr(stacked, name), getattr(fr_scan, name), err_msg=name)
+    assert isinstance(stacked.box, np.ndarray) and stacked.box.shape == fr_scan.box.shape
+    with pytest.raises(ValueError, match="at least one frame"):
+        stack_frames([])
 
 
 def test_randomness_only_from_the_key(moving_domes):
