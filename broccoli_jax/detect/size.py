@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from broccoli_jax.geometry.fastmath import norm3
+from broccoli_jax.segment.propagate import compact_positions
 
 __all__ = ["fibonacci_directions", "segment_sizes"]
 
@@ -46,17 +47,47 @@ def segment_sizes(xyz, label, centroid, *, capacity: int, directions: int = 64):
       empty rows.
     """
     k1 = capacity + 1
+    h, w = label.shape
     pts = jnp.asarray(xyz, jnp.float32).reshape(-1, 3)
     lab = jnp.asarray(label, jnp.int32).ravel()
     use = (lab > 0) & (lab <= capacity) & jnp.isfinite(pts).all(-1)
     seg = jnp.where(use, lab - 1, capacity)
     ref = jnp.concatenate([jnp.nan_to_num(jnp.asarray(centroid, jnp.float32)),
                            jnp.zeros((1, 3), jnp.float32)])
+
+    # Every reduction below is over the segments' points only, so when they are at
+    # most half the grid (a sphere-filtered field frame: a quarter to a half) they are
+    # first gathered into a list of half its length, in raster order, which halves
+    # the work of the projections and the scatters (about 16 ms of the OES detector
+    # on a 512 x 424 frame, ``scripts/profile_ops.py``). The maxima are the same, and
+    # the sums add the same points in the same order, so the sizes are the same.
+    cap = max(h * w // 2, 1)
+
+    def on_list(_):
+        idx = compact_positions(use.reshape(h, w), cap)
+        live = jnp.arange(cap) < jnp.sum(use)
+        return _sizes(pts[idx], jnp.where(live, seg[idx], capacity), live, ref, k1,
+                      directions)
+
+    def on_grid(_):
+        return _sizes(pts, seg, use, ref, k1, directions)
+
+    width, radius, hull_c, n = jax.lax.cond(jnp.sum(use) <= cap, on_list, on_grid, None)
+    ok = n[:capacity] > 0
+    nan = jnp.float32(jnp.nan)
+    return (jnp.where(ok, width[:capacity], nan), jnp.where(ok, 2.0 * radius[:capacity], nan),
+            jnp.where(ok[:, None], hull_c[:capacity] + ref[:capacity], nan))
+
+
+def _sizes(pts, seg, use, ref, k1, directions):
+    """(x extent, mean distance to the hull's centroid, the hull's centroid relative to
+    ``ref``, point count), each per segment [k1, ...], of points ``pts`` f32[N, 3] in
+    segments ``seg`` i32[N] (k1 - 1 = none) where ``use`` bool[N]."""
     local = jnp.where(use[:, None], pts - ref[seg], 0.0)
 
     x = local[:, 0]
-    hi = jax.ops.segment_max(jnp.where(use, x, -jnp.inf), seg, num_segments=k1)[:capacity]
-    lo = jax.ops.segment_min(jnp.where(use, x, jnp.inf), seg, num_segments=k1)[:capacity]
+    hi = jax.ops.segment_max(jnp.where(use, x, -jnp.inf), seg, num_segments=k1)
+    lo = jax.ops.segment_min(jnp.where(use, x, jnp.inf), seg, num_segments=k1)
     width = hi - lo
 
     chunk = min(directions, 32)  # [N, 32] projections at a time bound the memory
@@ -81,7 +112,4 @@ def segment_sizes(xyz, label, centroid, *, capacity: int, directions: int = 64):
     dist = jnp.where(use, norm3(local - hull_c[seg]), 0.0)
     n = jax.ops.segment_sum(use.astype(jnp.float32), seg, num_segments=k1)
     radius = jax.ops.segment_sum(dist, seg, num_segments=k1) / jnp.maximum(n, 1.0)
-    ok = n[:capacity] > 0
-    nan = jnp.float32(jnp.nan)
-    return (jnp.where(ok, width, nan), jnp.where(ok, 2.0 * radius[:capacity], nan),
-            jnp.where(ok[:, None], hull_c[:capacity] + ref[:capacity], nan))
+    return width, radius, hull_c, n

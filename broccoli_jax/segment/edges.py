@@ -29,7 +29,7 @@ import numpy as np
 
 from broccoli_jax.geometry.fastmath import computed_once, max_of, min_of
 from broccoli_jax.geometry.surface import shift
-from broccoli_jax.segment.propagate import label_components
+from broccoli_jax.segment.propagate import compact_positions, label_components
 
 __all__ = ["organized_edges", "NAN_BOUNDARY", "OCCLUDING", "OCCLUDED", "HIGH_CURVATURE"]
 
@@ -88,7 +88,7 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
         return jax.lax.while_loop(cond, step, init)[1]
 
     def compact(_):
-        flat = jnp.nonzero(need.ravel(), size=cap, fill_value=0)[0]
+        flat = compact_positions(need, cap)
         ok = jnp.arange(cap) < jnp.sum(need)
         r0, c0 = flat // w, flat % w
         got = walk(r0, c0, fdx.ravel()[flat], fdy.ravel()[flat], ok)

@@ -24,7 +24,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["label_components"]
+__all__ = ["label_components", "compact_positions"]
 
 
 def _hook_and_jump(parent, ea, eb, max_sweeps):
@@ -50,7 +50,7 @@ def _hook_and_jump(parent, ea, eb, max_sweeps):
     return par, k
 
 
-def _compact(mask, size):
+def compact_positions(mask, size: int):
     """The first ``size`` raster positions of True in bool[R, C] ``mask``, in order,
     0 after them: ``jnp.nonzero(mask.ravel(), size=size, fill_value=0)[0]``, but with
     ``_flat_cumsum``'s running count (``jnp.nonzero`` counts with XLA's cumsum, a
@@ -144,7 +144,7 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
         if not on.shape[0]:  # a single row: no pairs
             ra = rb = keep0
         else:
-            keep = _compact(on2, cap_pairs)
+            keep = compact_positions(on2, cap_pairs)
             live = jnp.arange(cap_pairs) < n_pairs
             a, b = ends(keep)
             ra = jnp.where(live, run_id[head[a]], cap_runs)

@@ -53,3 +53,22 @@ def test_exact_on_a_polytope():
     np.testing.assert_allclose(hull_c[0], [0.05, 0.05, 0.65], atol=1e-6)
     want = 2 * np.linalg.norm(pts - [0.05, 0.05, 0.65], axis=1).mean()
     assert diam[0] == pytest.approx(want, rel=1e-5) and width[0] == pytest.approx(0.1, rel=1e-6)
+
+
+def test_list_path_equals_grid_path():
+    """Segments covering at most half the grid are sized from a compacted list of their
+    points, the others on the whole grid: the two give the same sizes, bit for bit."""
+    rng = np.random.default_rng(2)
+    segs = [_dome(rng, r, n) for r, n in ((0.06, 700), (0.05, 600))]
+    pts = np.concatenate(segs).astype(np.float32)
+    label = np.concatenate([np.full(len(s), i + 1) for i, s in enumerate(segs)])
+    centroid = np.stack([s.mean(0) for s in segs] + [np.full(3, np.nan)])
+    dense = segment_sizes(pts.reshape(1, -1, 3), label.reshape(1, -1), centroid, capacity=3)
+    # The same points in the same order, each followed by two grid cells outside every
+    # segment (one without a return, one unlabelled): a third of the grid is labelled.
+    grid = np.stack([pts, np.full_like(pts, np.nan), pts + 1.0], 1).reshape(1, -1, 3)
+    lab = np.stack([label, label, np.zeros_like(label)], 1).reshape(1, -1)
+    sparse = segment_sizes(grid, lab, centroid, capacity=3)
+    for a, b in zip(dense, sparse, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.isfinite(np.asarray(dense[1])[:2]).all() and np.isnan(np.asarray(dense[1])[2])
