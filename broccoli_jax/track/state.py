@@ -219,7 +219,7 @@ class TrackerParams:
 
 def stack_frames(frames, *, device: bool = True):
     """Per-frame pytrees (``Observation``, ``Measurements``, ``TrackFrame``, ...) stacked
-    on a new leading frame axis: every leaf [T, ...], as ``run_sequence`` takes them and
+    on a new leading frame axis: every leaf [F, ...], as ``run_sequence`` takes them and
     returns them. Stacked on the host (numpy), one copy per leaf; ``device=False``
     leaves them as numpy arrays.
 
