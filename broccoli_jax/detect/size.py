@@ -62,17 +62,18 @@ def segment_sizes(xyz, label, centroid, *, capacity: int, directions: int = 64):
     # on a 512 x 424 frame, ``scripts/profile_ops.py``). The maxima are the same, and
     # the sums add the same points in the same order, so the sizes are the same.
     cap = max(h * w // 2, 1)
+    count = jnp.sum(use)
 
     def on_list(_):
         idx = compact_positions(use.reshape(h, w), cap)
-        live = jnp.arange(cap) < jnp.sum(use)
+        live = jnp.arange(cap) < count
         return _sizes(pts[idx], jnp.where(live, seg[idx], capacity), live, ref, k1,
                       directions)
 
     def on_grid(_):
         return _sizes(pts, seg, use, ref, k1, directions)
 
-    width, radius, hull_c, n = jax.lax.cond(jnp.sum(use) <= cap, on_list, on_grid, None)
+    width, radius, hull_c, n = jax.lax.cond(count <= cap, on_list, on_grid, None)
     ok = n[:capacity] > 0
     nan = jnp.float32(jnp.nan)
     return (jnp.where(ok, width[:capacity], nan), jnp.where(ok, 2.0 * radius[:capacity], nan),

@@ -129,9 +129,8 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
 
     def ends(k):
         """Pixel pairs (a, b) of positions ``k`` in ``on``."""
-        a = k % m if len(masks) > 1 else k
-        b = a + w + (delta[k // m] if len(masks) > 1 else 0)
-        return a, b
+        a = k % m
+        return a, a + w + delta[k // m]
 
     flat_valid = valid.ravel()
     is_start = flat_valid & (head == jnp.arange(n, dtype=jnp.int32))
