@@ -9,12 +9,14 @@ alternating medians of warm compiled runs (ms).
 from __future__ import annotations
 
 import argparse
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-PAD = 5  # half the widest window (smoothing size 10)
+SMOOTHING = 10.0  # the normals' default smoothing size: windows 2 to 10 px wide
+PAD = int(SMOOTHING) // 2  # half the widest window
 
 
 def main(argv=None) -> int:
@@ -31,25 +33,9 @@ def main(argv=None) -> int:
     xyz = jnp.asarray(read_pcd(args.frame).xyz)
     h, w, _ = xyz.shape
 
-    @jax.jit
-    def windows(xyz):
-        # As ``surface.normals`` with its defaults (factor 0.02, smoothing size 10).
-        z = xyz[..., 2]
-        smooth = jnp.minimum(S.depth_change_distance(z, max_depth_change_factor=0.02), 10.0)
-        rows, cols = jnp.arange(h)[:, None], jnp.arange(w)[None, :]
-        inside = (rows >= 10) & (rows < h - 10) & (cols >= 10) & (cols < w - 10)
-        ok = inside & jnp.isfinite(z) & (smooth > 2.0)
-        kk = jnp.where(ok, smooth.astype(jnp.int32), 3)
-        x0, y0 = jnp.clip(cols - kk // 2, 0, w), jnp.clip(rows - kk // 2, 0, h)
-        return ok, kk, y0, x0, jnp.clip(y0 + kk, 0, h), jnp.clip(x0 + kk, 0, w)
-
-    ok, kk, y0, x0, y1, x1 = windows(xyz)
-    finite = jnp.isfinite(xyz).all(-1)
-    mean = jnp.nanmean(xyz.reshape(-1, 3), 0)
-    q = jnp.where(finite[..., None], jnp.round((xyz - mean) / S.QUANTUM), 0.0).astype(jnp.int32)
-    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    chans = jnp.stack([finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]]
-                      + [q[..., i] * q[..., j] for i, j in pairs], 1)  # [H, C, W]
+    ok, kk, y0, x0, y1, x1 = jax.jit(functools.partial(
+        S._windows, max_depth_change_factor=0.02, smoothing_size=SMOOTHING))(xyz[..., 2])
+    chans = S._covariance_channels(xyz, jnp.isfinite(xyz).all(-1))  # [H, C, W]
 
     @jax.jit
     def gathers(chans, y0, x0, y1, x1):
@@ -64,7 +50,7 @@ def main(argv=None) -> int:
             return jax.lax.slice(s, (r, 0, c), (r + h, s.shape[1], c + w))
 
         out = None
-        for width in range(2, 11):
+        for width in range(2, int(SMOOTHING) + 1):
             r0 = PAD - width // 2
             r1 = r0 + width
             box = at(r1, r1) - at(r0, r1) - at(r1, r0) + at(r0, r0)

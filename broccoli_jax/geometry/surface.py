@@ -164,6 +164,7 @@ def _eigenpair(c00, c01, c02, c11, c12, c22):
 
 
 QUANTUM = 2.0 ** -13  # metres per fixed-point unit (0.12 mm) in the covariance sums
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the covariance's six entries
 
 
 def _direct_covariance(xyz, finite, y0, x0, y1, x1, *, max_width: int):
@@ -186,8 +187,7 @@ def _direct_covariance(xyz, finite, y0, x0, y1, x1, *, max_width: int):
     n = m.sum((2, 3, 4)).astype(jnp.float32)
     mean = jnp.where(m, pts, 0.0).sum((2, 3)) / jnp.maximum(n, 1.0)[..., None]
     d = jnp.where(m, pts - mean[..., None, None, :], 0.0)
-    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    return jnp.stack([n * jnp.sum(d[..., i] * d[..., j], (2, 3)) for i, j in pairs], -1)
+    return jnp.stack([n * jnp.sum(d[..., i] * d[..., j], (2, 3)) for i, j in _PAIRS], -1)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(6,))
@@ -208,6 +208,23 @@ def _covariance_jvp(max_width, primals, tangents):
     return out, (tuple(dm[..., k] for k in range(6)), jnp.zeros_like(out[1]))
 
 
+def _covariance_channels(xyz, finite):
+    """The integer channels the window covariance sums: i32[H, 10, W], channels on axis 1
+    for ``_sat``: the point count, q = the points in QUANTUM units about the frame's
+    mean (3), and q_i q_j for ``_PAIRS`` (6); zero where a point is not finite."""
+    mean = jnp.sum(jnp.where(finite[..., None], xyz, 0.0), (0, 1)) / jnp.maximum(
+        jnp.sum(finite), 1)
+    # Rounded once: every channel must see the same integers. Left to XLA, the rounding
+    # was copied into each product, and inside a loop body (``lax.map`` over frames)
+    # some copies rounded a tie the other way: 1332 * -70 in one channel, 1332 * -69 in
+    # another, so the window covariance lost its exactness and 0.02-0.1% of the normals
+    # were 10-110 degrees off (``test_normals.py::test_same_normals_inside_a_loop_body``).
+    q = computed_once(jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0)
+                      ).astype(jnp.int32)
+    return jnp.stack([finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]]
+                     + [q[..., i] * q[..., j] for i, j in _PAIRS], 1)
+
+
 def _window_covariance(xyz, finite, y0, x0, y1, x1):
     """``n * sum (q - mean)(q - mean)^T`` over each pixel's window, and the point count.
 
@@ -220,18 +237,7 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     units, f32[H, W] counts); planes, not one [H, W, 6] array, for the reason
     ``_eigenpair`` gives.
     """
-    mean = jnp.sum(jnp.where(finite[..., None], xyz, 0.0), (0, 1)) / jnp.maximum(
-        jnp.sum(finite), 1)
-    # Rounded once: every channel must see the same integers. Left to XLA, the rounding
-    # was copied into each product, and inside a loop body (``lax.map`` over frames)
-    # some copies rounded a tie the other way: 1332 * -70 in one channel, 1332 * -69 in
-    # another, so the window covariance lost its exactness and 0.02-0.1% of the normals
-    # were 10-110 degrees off (``test_normals.py::test_same_normals_inside_a_loop_body``).
-    q = computed_once(jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0)
-                      ).astype(jnp.int32)
-    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    chans = jnp.stack([finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]]
-                      + [q[..., i] * q[..., j] for i, j in pairs], 1)
+    chans = _covariance_channels(xyz, finite)
     # These barriers were meant to keep XLA from fusing the gathers into every consumer.
     # On CPU they do not: XLA drops them before fusion (the compiled program holds none),
     # and what materialises values there is ``fastmath.computed_once``. Left in place
@@ -241,7 +247,7 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     # Each plane evaluated once, from the corner gathers: XLA would otherwise redo the
     # corner sums in every consumer (the scale, and the six scaled entries).
     m = tuple(computed_once((n * sums[4 + k] - sums[1 + i] * sums[1 + j]).astype(jnp.float32))
-              for k, (i, j) in enumerate(pairs))
+              for k, (i, j) in enumerate(_PAIRS))
     return jax.lax.optimization_barrier((m, n.astype(jnp.float32)))
 
 
@@ -283,6 +289,35 @@ def _box(sat, y0, x0, y1, x1):
     return jnp.moveaxis(at(y1, x1) - at(y0, x1) - at(y1, x0) + at(y0, x0), -1, 0)
 
 
+def _windows(z, *, max_depth_change_factor: float, smoothing_size: float):
+    """PCL's depth-edge-aware smoothing windows of ``normals``, from the depth f32[H, W].
+
+    Returns ``(ok, width, y0, x0, y1, x1)``: ok bool[H, W], where a normal can be
+    defined (finite, at least ``smoothing_size`` pixels from the rim, window wider than
+    2); width i32[H, W], the window's side in pixels (3 where not ok); and the bounds
+    i32[H, W] of the window [y0, y1) x [x0, x1) in summed-area-table coordinates."""
+    h, w = z.shape
+    dist = depth_change_distance(z, max_depth_change_factor=max_depth_change_factor)
+    smooth = jnp.minimum(dist, jnp.float32(smoothing_size))
+    border = int(smoothing_size)
+    rows = jnp.arange(h)[:, None]
+    cols = jnp.arange(w)[None, :]
+    inside = (rows >= border) & (rows < h - border) & (cols >= border) & (cols < w - border)
+    ok = inside & jnp.isfinite(z) & (smooth > 2.0)
+    kk = jnp.where(ok, smooth.astype(jnp.int32), 3)
+    x0 = jnp.clip(cols - kk // 2, 0, w)
+    y0 = jnp.clip(rows - kk // 2, 0, h)
+    x1, y1 = jnp.clip(x0 + kk, 0, w), jnp.clip(y0 + kk, 0, h)
+    # Evaluated once: each of the four corner gathers would otherwise recompute the
+    # windows from the depth-change distances. One plane at a time, not stacked (XLA's
+    # CPU backend evaluates the stack's concatenation element by element, the bounds'
+    # arithmetic fused into it), and as int16, which ``computed_once`` passes with one
+    # division where an int32 takes two (bounds are at most H, W < 2^15).
+    small = jnp.int16 if max(h, w) < 2 ** 15 else jnp.int32
+    y0, x0, y1, x1 = (computed_once(b.astype(small)).astype(jnp.int32) for b in (y0, x0, y1, x1))
+    return ok, kk, y0, x0, y1, x1
+
+
 @functools.partial(jax.jit, static_argnames=("method", "max_depth_change_factor", "smoothing_size"))
 def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0.02,
             smoothing_size: float = 10.0) -> Surface:
@@ -306,30 +341,12 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
         raise ValueError(f"method must be {COVARIANCE!r} or {GRADIENT!r}, got {method!r}")
     xyz = jnp.asarray(xyz, jnp.float32)
     h, w, _ = xyz.shape
-    z = xyz[..., 2]
-    dist = depth_change_distance(z, max_depth_change_factor=max_depth_change_factor)
-    smooth = jnp.minimum(dist, jnp.float32(smoothing_size))
-    k = smooth.astype(jnp.int32)
-    border = int(smoothing_size)
-    rows = jnp.arange(h)[:, None]
-    cols = jnp.arange(w)[None, :]
-    inside = (rows >= border) & (rows < h - border) & (cols >= border) & (cols < w - border)
-    ok = inside & jnp.isfinite(z) & (smooth > 2.0)
-    kk = jnp.where(ok, k, 3)
-    x0 = jnp.clip(cols - kk // 2, 0, w)
-    y0 = jnp.clip(rows - kk // 2, 0, h)
-    x1, y1 = jnp.clip(x0 + kk, 0, w), jnp.clip(y0 + kk, 0, h)
-    # Evaluated once: each of the four corner gathers would otherwise recompute the
-    # windows from the depth-change distances. One plane at a time, not stacked (XLA's
-    # CPU backend evaluates the stack's concatenation element by element, the bounds'
-    # arithmetic fused into it), and as int16, which ``computed_once`` passes with one
-    # division where an int32 takes two (bounds are at most H, W < 2^15).
-    small = jnp.int16 if max(h, w) < 2 ** 15 else jnp.int32
-    y0, x0, y1, x1 = (computed_once(b.astype(small)).astype(jnp.int32) for b in (y0, x0, y1, x1))
+    ok, _, y0, x0, y1, x1 = _windows(xyz[..., 2], max_depth_change_factor=max_depth_change_factor,
+                                     smoothing_size=smoothing_size)
     finite = jnp.isfinite(xyz).all(-1)
 
     if method == COVARIANCE:
-        cov, count = _covariance(xyz, finite, y0, x0, y1, x1, max(border, 3))
+        cov, count = _covariance(xyz, finite, y0, x0, y1, x1, max(int(smoothing_size), 3))
         lam, vec = jax.lax.optimization_barrier(_eigenpair(*cov))
         trace = cov[0] + cov[3] + cov[5]
         # Guarded divisor: a 0/0 in the branch not taken would still poison gradients.
@@ -340,6 +357,7 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
     else:
         left, right = shift(xyz, 0, -1, jnp.nan), shift(xyz, 0, 1, jnp.nan)
         up, down = shift(xyz, -1, 0, jnp.nan), shift(xyz, 1, 0, jnp.nan)
+        rows, cols = jnp.arange(h)[:, None], jnp.arange(w)[None, :]
         interior = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1)
         dx = jnp.where(interior[..., None], right - left, 0.0)  # PCL leaves the rim at 0
         dy = jnp.where(interior[..., None], down - up, 0.0)
