@@ -293,8 +293,9 @@ def _windows(z, *, max_depth_change_factor: float, smoothing_size: float):
     """PCL's depth-edge-aware smoothing windows of ``normals``, from the depth f32[H, W].
 
     Returns ``(ok, width, y0, x0, y1, x1)``: ok bool[H, W], where a normal can be
-    defined (finite, at least ``smoothing_size`` pixels from the rim, window wider than
-    2); width i32[H, W], the window's side in pixels (3 where not ok); and the bounds
+    defined (finite, at least ``smoothing_size`` pixels from the rim, depth-change
+    distance over 2 pixels); width i32[H, W], the window's side in pixels (2 up to
+    ``smoothing_size``; 3 where not ok); and the bounds
     i32[H, W] of the window [y0, y1) x [x0, x1) in summed-area-table coordinates."""
     h, w = z.shape
     dist = depth_change_distance(z, max_depth_change_factor=max_depth_change_factor)
