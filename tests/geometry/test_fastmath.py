@@ -143,11 +143,16 @@ def test_profile_script_reports_the_operations(capsys):
 
     script = Path(__file__).resolve().parents[2] / "scripts" / "profile_ops.py"
     main = runpy.run_path(str(script))["main"]
-    assert main(["--program", "normals", "--runs", "1", "--top", "3"]) == 0
-    out = capsys.readouterr().out
-    assert "wall median" in out and "gather" in out  # the summed-area table's corner reads
-    rows = [line for line in out.splitlines()[-3:] if "jit(normals)" in line]
-    assert len(rows) == 3
+    # Every operation is listed (--top over their count): which ones make a one-run top 3
+    # depends on the machine's timing, so CI once saw a top 3 without the gather.
+    assert main(["--program", "normals", "--runs", "1", "--top", "100000"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "wall median" in out[0]
+    rows = out[out.index(next(line for line in out if line.startswith("ms/run  calls"))) + 1:]
+    assert any("gather" in row.split()[2] for row in rows)  # the summed-area table's corners
+    assert any("jit(normals)" in row for row in rows)
+    ms = [float(row.split()[0]) for row in rows]
+    assert ms == sorted(ms, reverse=True) and len(rows) > 3
 
 
 def test_profile_script_profiles_the_tracker_step(capsys):
