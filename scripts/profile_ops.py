@@ -1,7 +1,7 @@
 """Where a compiled program's time goes, operation by operation (the profiles behind
 ``geometry/fastmath.py``'s reduction-free helpers and the normals' planes).
 
-    .venv/bin/python scripts/profile_ops.py [PCD] [--program detector|chain|normals|fec|tracker]
+    .venv/bin/python scripts/profile_ops.py [PCD] [--program detector|chain|normals|edges|fec|tracker]
         [--runs 5] [--top 25]
 
 Traces ``--runs`` warm runs of the program with ``jax.profiler`` and prints, per run,
@@ -43,6 +43,8 @@ def program(name: str, xyz):
         return jax.jit(lambda x: detect(x, model, cfg)), (xyz,)
     if name == "chain":
         return kernel_stages()["chain"], (xyz,)
+    if name == "edges":  # the bench's edges stage, normals given
+        return kernel_stages()["edges"], (xyz, normals(xyz).normals)
     if name == "fec":  # the bench's FEC clustering stage
         return kernel_stages()["fec_clusters"], (xyz,)
     if name == "tracker":  # the bench's step: 8 tracks x 100 particles on this frame
@@ -84,7 +86,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("frame", nargs="?", default=str(FRAME), help="an organised PCD")
     ap.add_argument("--program", default="detector",
-                    choices=("detector", "chain", "normals", "fec", "tracker"))
+                    choices=("detector", "chain", "normals", "edges", "fec", "tracker"))
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--top", type=int, default=25)
     args = ap.parse_args(argv)

@@ -105,3 +105,74 @@ def test_canny_sectors_are_the_arctangent_sectors():
     assert (np.sum(got, 0) == np.where(np.isnan(mx), 0, 1)).all()  # one sector each, NaN none
     for g, w in zip(got, want, strict=True):
         assert (g != w).sum() <= 10  # float32 rounding at the four boundaries only
+
+
+def _depth_labels_numpy(z, *, threshold=0.02, max_search=50):
+    """PCL's depth-edge rules (module docstring) walked for every point at once, in numpy:
+    the reference for the compacted walks. Returns (labels, points walking before the
+    first and the fifth step)."""
+    h, w = z.shape
+    dirs = ((-1, 0), (-1, -1), (0, -1), (1, -1), (1, 0), (1, 1), (0, 1), (-1, 1))
+    pad = np.pad(z, 1, constant_values=np.nan)
+    nbs = [pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dx, dy in dirs]
+    absz = np.abs(z)
+    bad = [~np.isfinite(n) for n in nbs]
+    count = sum(b.astype(np.int32) for b in bad)
+    diff = np.stack([absz - np.abs(n) for n in nbs])
+    with np.errstate(invalid="ignore"):
+        dmin, dmax = diff.min(0), diff.max(0)
+        dominant = np.where(np.abs(dmin) > np.abs(dmax), dmin, dmax)
+    fdx = (sum(np.where(b, d[0], 0) for b, d in zip(bad, dirs, strict=True))
+           / np.maximum(count, 1)).astype(np.float32)
+    fdy = (sum(np.where(b, d[1], 0) for b, d in zip(bad, dirs, strict=True))
+           / np.maximum(count, 1)).astype(np.float32)
+    rows, cols = np.mgrid[0:h, 0:w]
+    inner = (rows >= 1) & (rows < h - 1) & (cols >= 1) & (cols < w - 1) & np.isfinite(z)
+    active = inner & (count > 0)
+    walking = [active.sum()]
+    corr = np.full((h, w), np.nan, np.float32)
+    for s in range(1, max_search):
+        if s == 5:
+            walking.append(active.sum())
+        r = rows + np.floor(fdy * np.float32(s)).astype(int)
+        c = cols + np.floor(fdx * np.float32(s)).astype(int)
+        out = (r < 0) | (r >= h) | (c < 0) | (c >= w)
+        zz = z[np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)]
+        hit = active & ~out & np.isfinite(zz)
+        corr = np.where(hit, np.abs(zz), corr)
+        active &= ~out & ~hit
+    found = np.isfinite(corr)
+    dist = np.where(count > 0, absz - corr, dominant)
+    with np.errstate(invalid="ignore"):
+        jump = inner & ((count == 0) | found) & (np.abs(dist) > threshold * absz)
+    labels = (np.where(jump & (dist > 0), OCCLUDED, 0) | np.where(jump & (dist <= 0), OCCLUDING, 0)
+              | np.where(inner & (count > 0) & ~found, NAN_BOUNDARY, 0))
+    return labels, walking  # walking: points still walking before steps 1 and 5
+
+
+def test_depth_walk_matches_numpy_at_every_list_size():
+    """The walk past NaN neighbours runs on the shortest list that holds the walking
+    points (1/256, 1/64 or 1/16 of the grid) or on the grid, for its first 4 steps and
+    again for the rest: these scenes reach every size in both, and the labels are the
+    numpy walk's, point for point."""
+    rng = np.random.default_rng(0)
+    h, w = 64, 80
+    caps = np.array([h * w // 256, h * w // 64, h * w // 16])
+    reached = set()
+    for holes, void in [(0.0, False), (0.0, True), (0.003, True), (0.01, False),
+                        (0.05, True), (0.15, True), (0.3, False), (0.7, True)]:
+        z = (1.0 + 0.5 * (rng.random((h, w)) < 0.1)
+             + 0.005 * rng.random((h, w))).astype(np.float32)
+        z[30:33, 40:43] = np.nan
+        z[ndimage.binary_dilation(rng.random((h, w)) < holes / 4, np.ones((2, 2), bool))
+          | (rng.random((h, w)) < holes / 2)] = np.nan
+        if void:
+            z[:, 60:] = np.nan  # walks into it find nothing in 49 steps
+        xyz = np.stack([np.zeros_like(z), np.zeros_like(z), z], -1)
+        want, walking = _depth_labels_numpy(z)
+        reached |= {(phase, int((n > caps).sum())) for phase, n in enumerate(walking)}
+        got = np.asarray(organized_edges(xyz)) & (NAN_BOUNDARY | OCCLUDING | OCCLUDED)
+        np.testing.assert_array_equal(got, want)
+        short = np.asarray(organized_edges(xyz, max_search_neighbors=3)) & 7
+        np.testing.assert_array_equal(short, _depth_labels_numpy(z, max_search=3)[0])
+    assert reached >= {(phase, size) for phase in (0, 1) for size in range(4)}, sorted(reached)
