@@ -8,8 +8,8 @@ Depth edges (PCL's OrganizedEdgeBase): for a point whose 8 neighbours all have d
 the neighbour difference ``|z| - |z_k|`` of largest magnitude is a discontinuity when
 it exceeds ``depth_discontinuity * |z|``: positive means the point lies behind its
 neighbour (occluded), negative in front (occluding). When some neighbours are NaN, PCL
-walks from the point away from the mean direction of the NaN neighbours, up to
-``max_search_neighbors - 1`` steps, for the first point with depth: found, the same
+walks from the point along the mean direction of its NaN neighbours, across the hole,
+up to ``max_search_neighbors - 1`` steps, for the first point with depth: found, the same
 test applies against it; not found (or the walk leaves the image), the point is a NaN
 boundary. The outermost rows and columns are never labelled.
 
@@ -52,7 +52,7 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     dmin, dmax = min_of(diff), max_of(diff)
     dominant = jnp.where(jnp.abs(dmin) > jnp.abs(dmax), dmin, dmax)
 
-    # Some neighbours NaN: walk away from them for a corresponding point.
+    # Some neighbours NaN: walk toward them, across the hole, for a corresponding point.
     # Sums over the eight neighbour planes written out, not over a stack of them: XLA's
     # CPU backend evaluates the stack's concatenation element by element, the eight
     # shifted reads fused in (3 ms of the detector on a 512 x 424 frame).

@@ -160,13 +160,15 @@ def test_depth_walk_matches_numpy_at_every_list_size():
     caps = np.array([h * w // 256, h * w // 64, h * w // 16])
     reached = set()
     for holes, void in [(0.0, False), (0.0, True), (0.003, True), (0.01, False),
-                        (0.05, True), (0.15, True), (0.3, False), (0.7, True)]:
+                        (0.05, True), (0.15, True), (0.3, False), (0.7, True), (0.0, "lattice")]:
         z = (1.0 + 0.5 * (rng.random((h, w)) < 0.1)
              + 0.005 * rng.random((h, w))).astype(np.float32)
         z[30:33, 40:43] = np.nan
         z[ndimage.binary_dilation(rng.random((h, w)) < holes / 4, np.ones((2, 2), bool))
           | (rng.random((h, w)) < holes / 2)] = np.nan
-        if void:
+        if void == "lattice":  # 6 x 6 holes between lines 2 pixels wide: 6 steps across
+            z[(np.arange(h)[:, None] % 8 < 6) & (np.arange(w) % 8 < 6)] = np.nan
+        elif void:
             z[:, 60:] = np.nan  # walks into it find nothing in 49 steps
         xyz = np.stack([np.zeros_like(z), np.zeros_like(z), z], -1)
         want, walking = _depth_labels_numpy(z)
