@@ -29,7 +29,7 @@ import numpy as np
 
 from broccoli_jax.geometry.fastmath import computed_once, max_of, min_of
 from broccoli_jax.geometry.surface import shift
-from broccoli_jax.segment.propagate import compact_positions, label_components
+from broccoli_jax.segment.propagate import compact_positions, connected_to_seeds
 
 __all__ = ["organized_edges", "NAN_BOUNDARY", "OCCLUDING", "OCCLUDED", "HIGH_CURVATURE"]
 
@@ -181,10 +181,8 @@ def _curvature_edges(normals, low, high):
     # maxima's four consumers.
     maxima = computed_once(jnp.where(inner & keep & (mag >= low), mag, 0.0))
     cand = maxima > 0
-    ones = jnp.ones((h, w), bool)
-    comp, _ = label_components(cand, ones, ones, down_right=ones, down_left=ones)
-    seed = jnp.zeros(h * w + 1, bool).at[comp.ravel()].max((maxima >= high).ravel())
-    return jnp.where(cand & seed[comp], HIGH_CURVATURE, 0).astype(jnp.int32)
+    return jnp.where(connected_to_seeds(cand, maxima >= high), HIGH_CURVATURE,
+                     0).astype(jnp.int32)
 
 
 @functools.partial(jax.jit, static_argnames=("depth_discontinuity", "max_search_neighbors",
