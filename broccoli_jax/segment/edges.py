@@ -69,8 +69,9 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     # of them find a point within a few steps: walk a compacted list of them (the whole
     # grid when there are too many) for the first steps, then a shorter list of the
     # points still walking. Walking all of them the full max_search_neighbors - 1 steps
-    # doubled the edges' time on a 512 x 424 field frame (55-71 ms against 25 on
-    # 2026-12-20), for the few hundred points that never find one.
+    # took the edges 55-71 ms on a 512 x 424 field frame against 25 after (2026-12-20),
+    # for the few hundred points that never find one. (Under vmap a switch runs every
+    # branch: the lists add little beside the grid's walk.)
     def walk(r0, c0, dx, dy, active, corr, first, last):
         def step(state):
             s, corr, active = state

@@ -15,6 +15,9 @@ sweeps as the longest segment is long (hundreds on a 512 x 424 frame). Here:
 
 When a frame has more runs or pairs than the compact lists hold (noise-like masks), the
 same sweeps run on every pixel and pair instead: slower, same result.
+
+``connected_to_seeds`` (Canny's hysteresis) runs the same sweeps on a compacted list of
+sparse pixels, each joined to its forward 8-neighbours, without the runs.
 """
 
 from __future__ import annotations
@@ -213,6 +216,10 @@ def connected_to_seeds(valid, seeds, *, max_sweeps: int = 64):
                                      jnp.concatenate(ends), max_sweeps)
         hit = jnp.zeros(cap, bool).at[par].max(seeds.ravel()[pos] & live)
         out = jnp.zeros(n + 1, bool).at[at].set(hit[par] & live)[:n].reshape(h, w)
-        return jax.lax.cond(sweeps < max_sweeps, lambda _: out, on_grid, None)
+        return out, sweeps < max_sweeps
 
-    return jax.lax.cond(count <= cap, on_list, on_grid, None)
+    # Two conds, not one nested in the other: under vmap each becomes a select and runs
+    # both sides, and the grid's pass then runs once, not twice.
+    out, done = jax.lax.cond(count <= cap, on_list,
+                             lambda _: (jnp.zeros((h, w), bool), jnp.bool_(False)), None)
+    return jax.lax.cond(done, lambda _: out, on_grid, None)
