@@ -70,6 +70,34 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def _release():
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+
+
+def _map_count() -> int:
+    """Memory maps this process holds (0 where /proc is absent)."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+def _map_limit() -> int:
+    try:
+        return int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return 65530
+
+
+_MAP_BUDGET = _map_limit() // 2
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     """Drops JAX's compiled programs after each test module. Every compiled executable
@@ -77,9 +105,18 @@ def _release_compiled_programs():
     process past the kernel's vm.max_map_count (65530) segfaults inside XLA's compiler
     (measured: 14,858 maps after tests/track + tests/segment alone)."""
     yield
-    import gc
+    _release()
 
-    import jax
 
-    jax.clear_caches()
-    gc.collect()
+@pytest.fixture(autouse=True)
+def _release_when_maps_run_short():
+    """Drops them after any test that leaves the process holding more than half of
+    vm.max_map_count maps. One module can run out on its own: on 2026-12-20
+    tests/test_experiments.py reached 64,280 maps at its 23rd test (every experiment
+    compiles its own detector, tracker and CNN) and the process aborted in JAX's
+    compilation-cache write (``put_executable_and_time``) of test_motion3d_small,
+    which passes alone. A program dropped here that took over 0.1 s to compile is
+    loaded again from the run's persistent cache, not recompiled."""
+    yield
+    if _map_count() > _MAP_BUDGET:
+        _release()

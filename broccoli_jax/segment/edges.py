@@ -8,8 +8,8 @@ Depth edges (PCL's OrganizedEdgeBase): for a point whose 8 neighbours all have d
 the neighbour difference ``|z| - |z_k|`` of largest magnitude is a discontinuity when
 it exceeds ``depth_discontinuity * |z|``: positive means the point lies behind its
 neighbour (occluded), negative in front (occluding). When some neighbours are NaN, PCL
-walks from the point away from the mean direction of the NaN neighbours, up to
-``max_search_neighbors - 1`` steps, for the first point with depth: found, the same
+walks from the point along the mean direction of its NaN neighbours, across the hole,
+up to ``max_search_neighbors - 1`` steps, for the first point with depth: found, the same
 test applies against it; not found (or the walk leaves the image), the point is a NaN
 boundary. The outermost rows and columns are never labelled.
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from broccoli_jax.geometry.fastmath import computed_once, max_of, min_of
 from broccoli_jax.geometry.surface import shift
-from broccoli_jax.segment.propagate import compact_positions, label_components
+from broccoli_jax.segment.propagate import compact_positions, connected_to_seeds
 
 __all__ = ["organized_edges", "NAN_BOUNDARY", "OCCLUDING", "OCCLUDED", "HIGH_CURVATURE"]
 
@@ -52,7 +52,7 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     dmin, dmax = min_of(diff), max_of(diff)
     dominant = jnp.where(jnp.abs(dmin) > jnp.abs(dmax), dmin, dmax)
 
-    # Some neighbours NaN: walk away from them for a corresponding point.
+    # Some neighbours NaN: walk toward them, across the hole, for a corresponding point.
     # Sums over the eight neighbour planes written out, not over a stack of them: XLA's
     # CPU backend evaluates the stack's concatenation element by element, the eight
     # shifted reads fused in (3 ms of the detector on a 512 x 424 frame).
@@ -65,11 +65,14 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     fdy = sum_dy / jnp.maximum(count, 1).astype(jnp.float32)
     need = inner & (count > 0)
 
-    # The walk only concerns points next to a NaN (a few percent of a frame): walk
-    # a compacted list of them, or the whole grid when there are too many.
-    cap = max(h * w // 16, 1)
-
-    def walk(r0, c0, dx, dy, active):
+    # The walk only concerns points next to a NaN (a few percent of a frame), and most
+    # of them find a point within a few steps: walk a compacted list of them (the whole
+    # grid when there are too many) for the first steps, then a shorter list of the
+    # points still walking. Walking all of them the full max_search_neighbors - 1 steps
+    # took the edges 55-71 ms on a 512 x 424 field frame against 25 after (2026-12-20),
+    # for the few hundred points that never find one. (Under vmap a switch runs every
+    # branch: the lists add little beside the grid's walk.)
+    def walk(r0, c0, dx, dy, active, corr, first, last):
         def step(state):
             s, corr, active = state
             sf = s.astype(jnp.float32)
@@ -82,23 +85,37 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
             return s + 1, corr, active & ~out & ~hit
 
         def cond(state):
-            return (state[0] < max_search_neighbors) & jnp.any(state[2])
+            return (state[0] < last) & jnp.any(state[2])
 
-        init = (jnp.int32(1), jnp.full(active.shape, jnp.nan, jnp.float32), active)
-        return jax.lax.while_loop(cond, step, init)[1]
+        return jax.lax.while_loop(cond, step, (jnp.int32(first), corr, active))[1:]
 
-    def compact(_):
-        flat = compact_positions(need, cap)
-        ok = jnp.arange(cap) < jnp.sum(need)
-        r0, c0 = flat // w, flat % w
-        got = walk(r0, c0, fdx.ravel()[flat], fdy.ravel()[flat], ok)
-        return jnp.full((h * w,), jnp.nan, jnp.float32).at[jnp.where(ok, flat, h * w)].set(
-            got, mode="drop").reshape(h, w)
+    def phase(corr, active, first, last):
+        """Steps first..last-1 of the points still ``active`` (bool[H, W]), walked as the
+        shortest list that holds them (or as the grid)."""
+        def compact(cap):
+            def run(_):
+                flat = compact_positions(active, cap)
+                ok = jnp.arange(cap) < walking
+                got, still = walk(flat // w, flat % w, fdx.ravel()[flat], fdy.ravel()[flat],
+                                  ok, jnp.full((cap,), jnp.nan, jnp.float32), first, last)
+                at = jnp.where(ok, flat, h * w)
+                return (corr.ravel().at[at].set(got, mode="drop").reshape(h, w),
+                        jnp.zeros(h * w, bool).at[at].set(still, mode="drop").reshape(h, w))
+            return run
 
-    def full(_):
-        return walk(rows + 0 * cols, cols + 0 * rows, fdx, fdy, need)
+        def full(_):
+            return walk(rows + 0 * cols, cols + 0 * rows, fdx, fdy, active, corr, first, last)
 
-    corr = jax.lax.cond(jnp.sum(need) <= cap, compact, full, None)
+        walking = jnp.sum(active)
+        caps = sorted({max(h * w // d, 1) for d in (256, 64, 16)})
+        branch = sum((walking > c).astype(jnp.int32) for c in caps)
+        return jax.lax.switch(branch, [compact(c) for c in caps] + [full], None)
+
+    first_steps = min(4, max_search_neighbors - 1)
+    corr = jnp.full((h, w), jnp.nan, jnp.float32)
+    corr, active = phase(corr, need, 1, first_steps + 1)
+    if first_steps + 1 < max_search_neighbors:
+        corr, _ = phase(corr, active, first_steps + 1, max_search_neighbors)
     found = jnp.isfinite(corr)
     dist = jnp.where(count > 0, absz - corr, dominant)
     usable = inner & ((count == 0) | found)
@@ -165,10 +182,8 @@ def _curvature_edges(normals, low, high):
     # maxima's four consumers.
     maxima = computed_once(jnp.where(inner & keep & (mag >= low), mag, 0.0))
     cand = maxima > 0
-    ones = jnp.ones((h, w), bool)
-    comp, _ = label_components(cand, ones, ones, down_right=ones, down_left=ones)
-    seed = jnp.zeros(h * w + 1, bool).at[comp.ravel()].max((maxima >= high).ravel())
-    return jnp.where(cand & seed[comp], HIGH_CURVATURE, 0).astype(jnp.int32)
+    return jnp.where(connected_to_seeds(cand, maxima >= high), HIGH_CURVATURE,
+                     0).astype(jnp.int32)
 
 
 @functools.partial(jax.jit, static_argnames=("depth_discontinuity", "max_search_neighbors",

@@ -15,6 +15,9 @@ sweeps as the longest segment is long (hundreds on a 512 x 424 frame). Here:
 
 When a frame has more runs or pairs than the compact lists hold (noise-like masks), the
 same sweeps run on every pixel and pair instead: slower, same result.
+
+``connected_to_seeds`` (Canny's hysteresis) runs the same sweeps on a compacted list of
+sparse pixels, each joined to its forward 8-neighbours, without the runs.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["label_components", "compact_positions"]
+__all__ = ["label_components", "compact_positions", "connected_to_seeds"]
 
 
 def _hook_and_jump(parent, ea, eb, max_sweeps):
@@ -165,3 +168,58 @@ def label_components(valid, right, down, *, down_right=None, down_left=None,
     label, sweeps = jax.lax.cond((n_runs <= cap_runs) & (n_pairs <= cap_pairs), on_runs,
                                  on_pixels, None)
     return jnp.where(flat_valid, label, 0).reshape(h, w), sweeps
+
+
+@functools.partial(jax.jit, static_argnames=("max_sweeps",))
+def connected_to_seeds(valid, seeds, *, max_sweeps: int = 64):
+    """The valid pixels 8-connected, through valid pixels, to a valid seed (Canny's
+    hysteresis).
+
+    Args:
+      valid: bool[H, W], the pixels that take part.
+      seeds: bool[H, W]; only valid seeds count.
+    Returns:
+      bool[H, W].
+
+    When the valid pixels are sparse (at most 1/16 of the grid, as edge candidates
+    are), they are compacted into a list and joined there, each to its four forward
+    neighbours (E, SW, S, SE) found through a grid of list slots; else, or when the
+    list's sweeps do not converge within ``max_sweeps``, the components come from
+    ``label_components`` on the grid. Same result either way.
+    """
+    valid = jnp.asarray(valid, bool)
+    seeds = jnp.asarray(seeds, bool) & valid
+    h, w = valid.shape
+    n, cap = h * w, max(h * w // 16, 1)
+    count = jnp.sum(valid)
+
+    def on_grid(_):
+        ones = jnp.ones((h, w), bool)
+        comp, _ = label_components(valid, ones, ones, down_right=ones, down_left=ones,
+                                   max_sweeps=max_sweeps)
+        hit = jnp.zeros(n + 1, bool).at[comp.ravel()].max(seeds.ravel())
+        return valid & hit[comp]
+
+    def on_list(_):
+        pos = compact_positions(valid, cap)
+        live = jnp.arange(cap) < count
+        at = jnp.where(live, pos, n)
+        slot = jnp.full(n + 1, cap, jnp.int32).at[jnp.where(live, pos, n + 1)].set(
+            jnp.arange(cap, dtype=jnp.int32), mode="drop")  # slot[n]: no neighbour
+        r, c = pos // w, pos % w
+        ends = []
+        for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
+            inside = live & (r + dy < h) & (c + dx >= 0) & (c + dx < w)
+            ends.append(slot[jnp.where(inside, pos + dy * w + dx, n)])
+        par, sweeps = _hook_and_jump(jnp.arange(cap, dtype=jnp.int32),
+                                     jnp.tile(jnp.arange(cap, dtype=jnp.int32), 4),
+                                     jnp.concatenate(ends), max_sweeps)
+        hit = jnp.zeros(cap, bool).at[par].max(seeds.ravel()[pos] & live)
+        out = jnp.zeros(n + 1, bool).at[at].set(hit[par] & live)[:n].reshape(h, w)
+        return out, sweeps < max_sweeps
+
+    # Two conds, not one nested in the other: under vmap each becomes a select and runs
+    # both sides, and the grid's pass then runs once, not twice.
+    out, done = jax.lax.cond(count <= cap, on_list,
+                             lambda _: (jnp.zeros((h, w), bool), jnp.bool_(False)), None)
+    return jax.lax.cond(done, lambda _: out, on_grid, None)

@@ -151,11 +151,10 @@ def _depth_labels_numpy(z, *, threshold=0.02, max_search=50):
 
 
 def test_depth_walk_matches_numpy_at_every_list_size():
-    """The walk past NaN neighbours gives the numpy walk's labels, point for point, on
-    scenes whose walking points, before the first and the fifth step, span every size
-    band (1/256, 1/64, 1/16 of the grid and more): the compacted list (1/16) and the
-    grid path both run. The bands are those of a list-per-size walk measured on
-    2026-12-20 and taken out again (README); the check holds for either."""
+    """The walk past NaN neighbours runs on the shortest list that holds the walking
+    points (1/256, 1/64 or 1/16 of the grid) or on the grid, for its first 4 steps and
+    again for the rest: these scenes reach every size in both, and the labels are the
+    numpy walk's, point for point."""
     rng = np.random.default_rng(0)
     h, w = 64, 80
     caps = np.array([h * w // 256, h * w // 64, h * w // 16])

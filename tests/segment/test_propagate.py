@@ -14,6 +14,7 @@ from scipy.sparse.csgraph import connected_components
 
 from broccoli_jax import read_pcd
 from broccoli_jax.segment import euclidean_connectivity, label_components, segment_table
+from broccoli_jax.segment.propagate import connected_to_seeds
 
 
 def scipy_labels(valid, right, down, down_right=None, down_left=None):
@@ -237,3 +238,59 @@ def test_segment_table_compiles_once_and_vmaps():
     for i in range(2):
         np.testing.assert_array_equal(np.asarray(one[i][0]), np.asarray(both[0][i]))
         np.testing.assert_allclose(np.asarray(one[i][1]), np.asarray(both[1][i]), atol=1e-6)
+
+
+def _scipy_connected_to_seeds(valid, seeds):
+    from scipy import ndimage
+
+    comp, _ = ndimage.label(valid, structure=np.ones((3, 3), bool))
+    hit = np.unique(comp[seeds & valid])
+    return valid & np.isin(comp, hit[hit > 0])
+
+
+@settings(max_examples=120, deadline=None)
+@given(st.sampled_from([(1, 1), (1, 17), (13, 1), (16, 16), (24, 40), (48, 64)]),
+       st.one_of(st.floats(0.0, 0.07), st.floats(0.0, 0.9)), st.floats(0.0, 0.3),
+       st.integers(0, 2**32 - 1))
+def test_connected_to_seeds_is_scipys_hysteresis(shape, density, seed_rate, seed):
+    """Densities under and over 1/16 of the grid (the list path and the grid path), with
+    pixels on the last row and column, whose forward neighbours are off the grid."""
+    rng = np.random.default_rng(seed)
+    valid = rng.random(shape) < density
+    seeds = rng.random(shape) < seed_rate
+    got = np.asarray(connected_to_seeds(valid, seeds))
+    np.testing.assert_array_equal(got, _scipy_connected_to_seeds(valid, seeds))
+
+
+def test_connected_to_seeds_on_long_thin_curves():
+    """Edge-like input, sparse enough for the list path: 1-pixel curves across a 424 x 512
+    grid (diagonal steps, gaps), every other one seeded at its end, and a serpentine
+    seeded at one end. Then straight lines 500 pixels long: on the list, chains that
+    two sweeps cannot join, so with max_sweeps=2 the grid path answers (one run per
+    line there, joined in one sweep), the same."""
+    h, w = 424, 512
+    valid = np.zeros((h, w), bool)
+    seeds = np.zeros((h, w), bool)
+    t = np.arange(0, 3000)
+    for k in range(6):
+        rows = (40 + 60 * k + 25 * np.sin(t / (40.0 + 7 * k))).astype(int)
+        cols = (t * (w - 1) / t[-1]).astype(int)
+        valid[rows, cols] = True
+        seeds[rows[-1], cols[-1]] = k % 2 == 0
+    valid[400:420:2, 5:500] = True  # rows joined at alternating ends, through odd rows
+    valid[401:419:4, 500] = valid[403:419:4, 5] = True
+    valid[400:420:4, 500] = valid[402:420:4, 5] = True
+    seeds[400, 5] = True
+    assert valid.sum() <= h * w // 16
+    want = _scipy_connected_to_seeds(valid, seeds)
+    assert want[400:420].sum() == valid[400:420].sum() and (valid & ~want).sum() > 1000
+    np.testing.assert_array_equal(np.asarray(connected_to_seeds(valid, seeds)), want)
+
+    lines = np.zeros((h, w), bool)
+    lines[100:200:10, 5:505] = True
+    marks = np.zeros((h, w), bool)
+    marks[100:200:20, 300] = True
+    want = _scipy_connected_to_seeds(lines, marks)
+    assert want.sum() == 5 * 500
+    np.testing.assert_array_equal(np.asarray(connected_to_seeds(lines, marks, max_sweeps=2)),
+                                  want)
