@@ -200,10 +200,21 @@ def organized_edges(xyz, normals=None, *, depth_discontinuity: float = 0.02,
     Returns:
       i32[H, W] label bits.
     """
-    xyz = jnp.asarray(xyz, jnp.float32)
-    label = _depth_edges(xyz[..., 2], depth_discontinuity, max_search_neighbors)
+    def labels(xyz, *normal):
+        label = _depth_edges(xyz[..., 2], depth_discontinuity, max_search_neighbors)
+        if normal:
+            label = label | _curvature_edges(normal[0], canny_low, canny_high)
+        return label
+
+    args = (jnp.asarray(xyz, jnp.float32),)
     if normals is not None:
-        label = label | _curvature_edges(jnp.asarray(normals, jnp.float32), canny_low, canny_high)
+        args += (jnp.asarray(normals, jnp.float32),)
+    if jax.default_backend() == "cpu":
+        # Under vmap, frames in turn (a loop), as ``evaluate.frames_program`` takes them
+        # on CPU: batched, the walk's and the hysteresis's switches run every branch
+        # and their loops run until the slowest frame ends. Four copies of the uk1 frame
+        # took 499-929 ms batched (2026-12-20, this machine; 14-34 ms one frame).
+        labels = jax.custom_batching.sequential_vmap(labels)
     # Evaluated once: the clusterings read the labels at several offsets and in every
     # level of their prefix scans, and XLA would recompute them in each.
-    return computed_once(label)
+    return computed_once(labels(*args))
