@@ -198,7 +198,8 @@ def organized_edges(xyz, normals=None, *, depth_discontinuity: float = 0.02,
       xyz: f32[H, W, 3] (NaN = no return).
       normals: optional f32[H, W, 3]; with it, high-curvature edges are found too.
     Returns:
-      i32[H, W] label bits.
+      i32[H, W] label bits. Batch with ``jax.vmap``; on CPU the batch's frames run in
+      turn (a loop), which is faster there than batching this stage.
     """
     def labels(xyz, *normal):
         label = _depth_edges(xyz[..., 2], depth_discontinuity, max_search_neighbors)
