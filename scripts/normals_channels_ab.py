@@ -10,25 +10,18 @@ alternating medians of warm compiled runs (ms).
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from broccoli_jax.evaluate.timing import median_ms
 from broccoli_jax.geometry import surface as S
-from broccoli_jax.geometry.fastmath import computed_once
 from broccoli_jax.io import read_pcd
 
 
-def _q(xyz, finite):
-    mean = jnp.sum(jnp.where(finite[..., None], xyz, 0.0), (0, 1)) / jnp.maximum(jnp.sum(finite), 1)
-    return computed_once(jnp.where(finite[..., None], jnp.round((xyz - mean) / S.QUANTUM), 0.0)
-                         ).astype(jnp.int32)
-
-
 def channels_select(xyz, finite):
-    q = _q(xyz, finite)
+    q = S._fixed_point(xyz, finite)
     planes = [finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]] + [
         q[..., i] * q[..., j] for i, j in S._PAIRS]
     idx = jnp.arange(len(planes)).reshape(1, -1, 1)
@@ -39,7 +32,7 @@ def channels_select(xyz, finite):
 
 
 def channels_products(xyz, finite):
-    q = _q(xyz, finite)
+    q = S._fixed_point(xyz, finite)
     base = jnp.transpose(jnp.concatenate([finite.astype(jnp.int32)[..., None], q], -1), (0, 2, 1))
     # (1, q0, q1, q2) x (1, q0, q1, q2): count, q, then q_i q_j in _PAIRS order (q is 0
     # where the count is)
@@ -65,12 +58,7 @@ def main(argv=None) -> int:
     times = {name: [] for name in variants}
     for _ in range(args.rounds):
         for name, fn in variants.items():
-            ts = []
-            for _ in range(args.repeats):
-                t = time.perf_counter()
-                fn(xyz, finite).block_until_ready()
-                ts.append(time.perf_counter() - t)
-            times[name].append(1e3 * float(np.median(ts)))
+            times[name].append(median_ms(fn, xyz, finite, repeats=args.repeats))
     for name, ms in times.items():
         print(f"{name:9s} " + " / ".join(f"{m:.2f}" for m in ms) + " ms")
     return 0

@@ -10,25 +10,13 @@ compare commits.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from broccoli_jax.evaluate.timing import kernel_stages
+from broccoli_jax.evaluate.timing import kernel_stages, median_ms
 from broccoli_jax.geometry import normals
 from broccoli_jax.io import read_pcd
-
-
-def _median_ms(fn, args, repeats):
-    jax.block_until_ready(fn(*args))
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(ts))
 
 
 def main(argv=None) -> int:
@@ -42,10 +30,11 @@ def main(argv=None) -> int:
         x = jnp.asarray(read_pcd(path).xyz, jnp.float32)
         n = normals(x).normals
         xs, ns = jnp.stack([x] * 4), jnp.stack([n] * 4)
-        row = {"chain": _median_ms(chain, (x,), args.repeats),
-               "vmap chain x4": _median_ms(jax.jit(jax.vmap(chain)), (xs,), args.repeats),
-               "edges": _median_ms(edges, (x, n), args.repeats),
-               "vmap edges x4": _median_ms(jax.jit(jax.vmap(edges)), (xs, ns), args.repeats)}
+        r = args.repeats
+        row = {"chain": median_ms(chain, x, repeats=r),
+               "vmap chain x4": median_ms(jax.jit(jax.vmap(chain)), xs, repeats=r),
+               "edges": median_ms(edges, x, n, repeats=r),
+               "vmap edges x4": median_ms(jax.jit(jax.vmap(edges)), xs, ns, repeats=r)}
         print(path, " ".join(f"{k}={v:.1f}ms" for k, v in row.items()), flush=True)
     return 0
 

@@ -208,10 +208,9 @@ def _covariance_jvp(max_width, primals, tangents):
     return out, (tuple(dm[..., k] for k in range(6)), jnp.zeros_like(out[1]))
 
 
-def _covariance_channels(xyz, finite):
-    """The integer channels the window covariance sums: i32[H, 10, W], channels on axis 1
-    for ``_sat``: the point count, q = the points in QUANTUM units about the frame's
-    mean (3), and q_i q_j for ``_PAIRS`` (6); zero where a point is not finite."""
+def _fixed_point(xyz, finite):
+    """The points in QUANTUM units about the frame's mean, i32[H, W, 3]; 0 where a point
+    is not finite."""
     mean = jnp.sum(jnp.where(finite[..., None], xyz, 0.0), (0, 1)) / jnp.maximum(
         jnp.sum(finite), 1)
     # Rounded once: every channel must see the same integers. Left to XLA, the rounding
@@ -219,8 +218,15 @@ def _covariance_channels(xyz, finite):
     # some copies rounded a tie the other way: 1332 * -70 in one channel, 1332 * -69 in
     # another, so the window covariance lost its exactness and 0.02-0.1% of the normals
     # were 10-110 degrees off (``test_normals.py::test_same_normals_inside_a_loop_body``).
-    q = computed_once(jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0)
-                      ).astype(jnp.int32)
+    return computed_once(jnp.where(finite[..., None], jnp.round((xyz - mean) / QUANTUM), 0.0)
+                         ).astype(jnp.int32)
+
+
+def _covariance_channels(xyz, finite):
+    """The integer channels the window covariance sums: i32[H, 10, W], channels on axis 1
+    for ``_sat``: the point count, q = the points in QUANTUM units about the frame's
+    mean (3), and q_i q_j for ``_PAIRS`` (6); zero where a point is not finite."""
+    q = _fixed_point(xyz, finite)
     return jnp.stack([finite.astype(jnp.int32), q[..., 0], q[..., 1], q[..., 2]]
                      + [q[..., i] * q[..., j] for i, j in _PAIRS], 1)
 
