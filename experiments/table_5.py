@@ -90,8 +90,20 @@ def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,
                    measurements(sets[test], te, model), [truth[test][i] for i in te])
 
 
-def evaluate(key, obs, meas, truths, config):
-    """(Det counts, PF summary, ms per frame of the whole compiled sequence)."""
+def travel(preset: str, frames: int):
+    """(the sensor's travel along the row at each of the field's ``frames`` frames,
+    metres f[frames]; its tilt, degrees): the field ``common.render`` films."""
+    import jax
+
+    from broccoli_jax.synth import get_preset, make_field
+
+    field = make_field(jax.random.key(common.SEEDS[preset]), get_preset(preset), frames=frames)
+    return np.asarray(field.camera_y, np.float64), float(get_preset(preset).tilt_deg)
+
+
+def evaluate(key, obs, meas, truths, config, *, travel_m=None, tilt_deg: float = 0.0):
+    """(Det counts, PF summary, ms per frame of the whole compiled sequence); with the
+    sensor's travel the summary has the field map's count too (``field_count``)."""
     import jax
 
     from broccoli_jax.evaluate.tracking import detector_counts, tracking_summary
@@ -102,7 +114,8 @@ def evaluate(key, obs, meas, truths, config):
     _, frames = jax.block_until_ready(run_sequence(key, tracker_init(config), obs, meas,
                                                    config=config))
     ms = 1000 * (time.perf_counter() - t0) / len(truths)
-    return det, tracking_summary(jax.device_get(frames), truths, min_hits=config.min_hits), ms
+    return det, tracking_summary(jax.device_get(frames), truths, min_hits=config.min_hits,
+                                 travel_m=travel_m, tilt_deg=tilt_deg), ms
 
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
@@ -112,6 +125,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     import jax
 
     from broccoli_jax.track import TrackerConfig
+    from broccoli_jax.track.harvest import MERGE_RADIUS
 
     score_change = {} if report_score is None else {"report_score": report_score}
     used_score = TrackerConfig(**score_change).report_score
@@ -124,8 +138,10 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                                      features=features)
         for train, test, obs, meas, truths in combinations(data, sets, frames, C=C, gamma=gamma,
                                                            progress=progress, cache=shared):
+            way, tilt = shared.setdefault(("travel", test), travel(test, frames))
             det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
-                                   tracker_config(test, reid_frames=reid_frames, **score_change))
+                                   tracker_config(test, reid_frames=reid_frames, **score_change),
+                                   travel_m=way[cut:] if train == test else way, tilt_deg=tilt)
             cells[(method, test, train)] = (det, pf, ms)
             common.log(f"{method} train {train} test {test}: Det F1 {det.f1:.3f} PF F1 "
                        f"{pf['f1']:.3f} IDF1 {pf['idf1']:.3f} count {pf['count']}")
@@ -172,12 +188,22 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
         for test in SETS:
             for train in SETS:
                 pf = cells[(method, test, train)][1]
-                c = pf["count"]
+                c, fc = pf["count"], pf["field_count"]
                 rows.append([f"{train} v {test}", f"{pf['mota']:.3f}", f"{pf['idf1']:.3f}",
                              int(pf["num_switches"]), f"{c['tracks']} / {c['heads']}",
-                             f"{100 * c['error']:+.1f}%"])
+                             f"{100 * c['error']:+.1f}%",
+                             f"{fc['heads_in_map']} / {fc['heads']}", f"{100 * fc['error']:+.1f}%"])
         text += common.md_table(["train v test", "MOTA", "IDF1", "ID switches",
-                                 "tracks / heads", "count error"], rows)
+                                 "tracks / heads", "count error", "field map heads / heads",
+                                 "field map count error"], rows)
+        errs = [cells[(method, te, tr)][1][k]["error"] for te in SETS for tr in SETS
+                for k in ("count", "field_count")]
+        text += (f"\nMean |count error|: tracks {100 * np.mean(np.abs(errs[0::2])):.1f}%, "
+                 f"field map {100 * np.mean(np.abs(errs[1::2])):.1f}%; within 5% of the heads: "
+                 f"{sum(abs(e) <= 0.05 for e in errs[0::2])} and "
+                 f"{sum(abs(e) <= 0.05 for e in errs[1::2])} of 9. The field map merges "
+                 f"counted tracks whose places along the row lie within "
+                 f"{MERGE_RADIUS:g} m (`track.merge_heads`; past the thesis).\n")
     if reid_frames:
         text += (f"\nWith re-identification: TrackerConfig(reid_frames={reid_frames}), other "
                  "settings as above.\n")

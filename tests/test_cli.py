@@ -55,6 +55,7 @@ def test_demo_runs_every_stage(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path), "--frames", "4", "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "read PCD" in text and "distinct heads seen" in text
+    assert re.search(r"count: \d+ tracks for \d+ heads \([+-]\d+\.\d%\); field map: \d+ heads", text)
     assert (tmp_path / "frame.png").is_file()
     assert read_pcd(tmp_path / "frames" / "frame_000003.pcd").shape == (424, 512)
 
@@ -267,6 +268,11 @@ def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
     assert all(r["diameter_m"] is None or 0.01 < r["diameter_m"] < 0.5 for r in confirmed)
     assert any(r["diameter_m"] for r in confirmed)
     assert (out / "field_map.png").stat().st_size > 1000 and "yield per grade" in text.out
+    # One line per head: counted tracks at one place along the row are merged.
+    n_counted = int(text.out.split(" heads counted")[0].split("\n")[-1])
+    assert sum(int(h["tracks"]) for h in heads) == n_counted
+    assert f"{len(heads)} heads in the field map ({n_counted} tracks" in text.out
+    assert f"field map: {len(heads)} heads for" in text.out
     # Detector every second frame: the odd frames' tracks are never confirmed. Without
     # scene.json nor --travel there is no field map, and the output says so.
     plain = tmp_path / "plain"
@@ -288,3 +294,7 @@ def test_track_errors(labelled_folder, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["track", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()  # nothing half-written
+    assert main(["track", str(labelled_folder), "--out", str(tmp_path / "o"),
+                 "--merge-radius", "-1"]) == 2
+    assert "--merge-radius must be >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

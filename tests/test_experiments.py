@@ -260,10 +260,13 @@ def test_table_5_small(tmp_path):
     assert len(res) == 9
     for v in res.values():
         assert 0 <= v["det"]["f1"] <= 1 and 0 <= v["pf"]["f1"] <= 1
-        assert {"mota", "idf1", "num_switches", "count"} <= set(v["pf"])
+        assert {"mota", "idf1", "num_switches", "count", "field_count"} <= set(v["pf"])
+        # the field map merges tracks: never more heads than tracks
+        assert v["pf"]["field_count"]["heads_in_map"] <= v["pf"]["count"]["tracks"]
+        assert v["pf"]["field_count"]["heads"] == v["pf"]["count"]["heads"]
     md = (tmp_path / "table_5.md").read_text()
     assert "Table 5.1: OES" in md and "(98.1 / 98.5 / 98.3)" in md  # thesis PF uk1 v uk1
-    assert "PF improves F1 in" in md and "count error" in md
+    assert "PF improves F1 in" in md and "count error" in md and "field map count error" in md
     assert "report_score 0.65" in md  # TrackerConfig's default
     every = table_5.run(12, ["oes"], tmp_path, cache=True, progress=False, report_score=0.0)
     assert "report_score 0.0" in (tmp_path / "table_5_score0.md").read_text()

@@ -125,13 +125,16 @@ def cmd_demo(args) -> int:
     print(f"\ndefault OES model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
           f"score 0.5): precision {scores['precision']:.3f}, recall {scores['recall']:.3f}, "
           f"F1 {scores['f1']:.3f}, AP@0.5 {scores['ap50']:.3f} over {scores['n_gt']} heads")
-    _demo_track(clouds, preset, out, seed=args.seed)
+    _demo_track(clouds, preset, out, seed=args.seed,
+                travel_m=np.asarray(meta["camera_y_m"][:len(clouds)], np.float64))
     return 0
 
 
-def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
+def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
     """Tracks the demo's frames with the particle filter (one compiled scan) and prints
-    detector-alone against tracked figures, MOTA/IDF1 and the head count."""
+    detector-alone against tracked figures, MOTA/IDF1, the head count of the tracks and
+    that of the field map (tracks merged by place along the row; ``travel_m`` f[F] is
+    the sensor's travel, metres)."""
     import jax
 
     from broccoli_jax.detect import default_model, detector_config_for
@@ -159,7 +162,8 @@ def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
     frames = jax.device_get(frames)
     truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
     det = detector_counts(meas, truths)
-    s = tracking_summary(frames, truths, min_hits=tc.min_hits)
+    s = tracking_summary(frames, truths, min_hits=tc.min_hits, travel_m=travel_m,
+                         tilt_deg=preset.tilt_deg)
     print(f"\nparticle filter ({tc.particles} particles per track, one compiled scan over "
           f"{len(clouds)} frames in {seconds:.1f} s including compilation), boxes at IoU 0.5:")
     print(_table([
@@ -168,7 +172,9 @@ def _demo_track(clouds, preset, out: Path, *, seed: int) -> None:
         {"": "with the filter", "P": s["precision"], "R": s["recall"], "F1": s["f1"],
          "MOTA": s["mota"], "IDF1": s["idf1"], "ID switches": int(s["num_switches"])}]))
     c = s["count"]
-    print(f"count: {c['tracks']} tracks for {c['heads']} heads ({100 * c['error']:+.1f}%)")
+    fc = s["field_count"]
+    print(f"count: {c['tracks']} tracks for {c['heads']} heads ({100 * c['error']:+.1f}%); "
+          f"field map: {fc['heads_in_map']} heads ({100 * fc['error']:+.1f}%)")
     rows = [{"frame": str(f), "track_id": int(frames.id[f, k]), "bbox": frames.box[f, k].tolist(),
              "velocity": frames.velocity[f, k].tolist()}
             for f in range(len(clouds)) for k in np.flatnonzero(frames.reported[f])]

@@ -38,6 +38,8 @@ def cmd_track(args) -> int:
     from broccoli_jax.plot.tracks import save_track_map_png
     from broccoli_jax.track import TrackerConfig, stack_frames, track_frames
 
+    if args.merge_radius is not None and not args.merge_radius >= 0:
+        raise ValueError(f"--merge-radius must be >= 0 metres, got {args.merge_radius}")
     model, det_config, source = _model_and_config(args)
     config = TrackerConfig(capacity=args.capacity, particles=args.particles,
                            velocity=tuple(args.velocity),
@@ -100,15 +102,25 @@ def cmd_track(args) -> int:
               "camera_y_m beside the frames")
     else:
         from broccoli_jax.plot.harvest import save_field_map_png
-        from broccoli_jax.track.harvest import harvest_table, write_field_map_csv, yield_counts
+        from broccoli_jax.track.harvest import (
+            MERGE_RADIUS,
+            harvest_table,
+            merge_heads,
+            write_field_map_csv,
+            yield_counts,
+        )
 
         travel, tilt = travel
-        heads = harvest_table([r for r in rows if r["track_id"] in counted], frames=stems,
-                              travel_m=travel, min_frames=1, tilt_deg=tilt)
+        radius = MERGE_RADIUS if args.merge_radius is None else args.merge_radius
+        heads = merge_heads(harvest_table([r for r in rows if r["track_id"] in counted],
+                                          frames=stems, travel_m=travel, min_frames=1,
+                                          tilt_deg=tilt), radius=radius)
         csv_path = write_field_map_csv(out / "field_map.csv", heads)
         y = yield_counts(heads)
         map_png = save_field_map_png(heads, out / "field_map.png",
                                      title=f"{len(heads)} heads along the row")
+        print(f"{len(heads)} heads in the field map ({len(counted)} tracks; tracks within "
+              f"{radius:g} m of each other along the row are one head)")
         print("yield per grade: " + ", ".join(f"{k} {v}" for k, v in y.items()))
         print(f"wrote {csv_path} and {map_png}")
     if any(clouds_meta):
@@ -126,6 +138,10 @@ def cmd_track(args) -> int:
              "MOTA": s["mota"], "IDF1": s["idf1"], "ID switches": int(s["num_switches"])}]))
         c = s["count"]
         print(f"count: {c['tracks']} tracks for {c['heads']} heads ({100 * c['error']:+.1f}%)")
+        if travel is not None:
+            n_map = len(heads)
+            print(f"field map: {n_map} heads for {c['heads']} "
+                  f"({100 * (n_map - c['heads']) / max(c['heads'], 1):+.1f}%)")
     return 0
 
 
@@ -172,6 +188,10 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--travel", type=float, default=None, metavar="M",
                    help="the sensor's travel per frame in metres, for the field map "
                    "(default: scene.json's camera track when the folder has one)")
+    s.add_argument("--merge-radius", type=float, default=None, metavar="M",
+                   help="counted tracks whose places along the row lie within M metres "
+                   "are one head of the field map (default: track.harvest.MERGE_RADIUS, "
+                   "0.1; 0 keeps one head per track)")
     s.add_argument("--seed", type=int, default=0)
     _common(s, model=True)
     s.set_defaults(func=cmd_track)

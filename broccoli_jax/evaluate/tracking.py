@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 __all__ = ["FrameTruth", "frame_truth", "box_iou_np", "match_boxes", "TrackingCounts",
-           "box_counts", "detector_counts", "mot_metrics", "count_heads", "tracking_summary"]
+           "box_counts", "detector_counts", "mot_metrics", "count_heads", "field_heads", "tracking_summary"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,14 +171,42 @@ def count_heads(track_ids: Iterable, truths: Sequence[FrameTruth]) -> dict:
     return {"tracks": n_t, "heads": n_h, "error": (n_t - n_h) / n_h if n_h else float("nan")}
 
 
+def field_heads(frames, track_ids, *, travel_m, tilt_deg: float = 0.0,
+                merge_radius: float | None = None) -> list:
+    """The field map's heads (``track.harvest``) of the tracks ``track_ids`` of a
+    tracker's output ``frames`` (TrackFrame, [F, T, ...] leaves): each track placed
+    along the row from its reported frames' centroids and the sensor's travel
+    ``travel_m`` (metres, f[F]), then tracks within ``merge_radius`` merged
+    (``merge_heads``; None: its default)."""
+    from broccoli_jax.track.harvest import MERGE_RADIUS, harvest_table, merge_heads
+
+    reported, ids = np.asarray(frames.reported), np.asarray(frames.id)
+    cen, dia = np.asarray(frames.centroid), np.asarray(frames.diameter)
+    wanted = {int(i) for i in track_ids}
+    rows = [{"frame": f, "track_id": int(ids[f, s]), "centroid": cen[f, s].tolist(),
+             "diameter_m": float(dia[f, s]) if np.isfinite(dia[f, s]) else None}
+            for f in range(reported.shape[0]) for s in np.nonzero(reported[f])[0]
+            if int(ids[f, s]) in wanted]
+    rows = [dict(r, centroid=[None if not np.isfinite(v) else v for v in r["centroid"]])
+            for r in rows]
+    records = harvest_table(rows, frames=list(range(reported.shape[0])), travel_m=travel_m,
+                            min_frames=1, tilt_deg=tilt_deg)
+    return merge_heads(records, radius=MERGE_RADIUS if merge_radius is None else merge_radius)
+
+
 def tracking_summary(frames, truths: Sequence[FrameTruth], *, min_hits: int = 1,
-                     iou: float = 0.5) -> dict:
+                     iou: float = 0.5, travel_m=None, tilt_deg: float = 0.0,
+                     merge_radius: float | None = None) -> dict:
     """Everything above for a tracker's output.
 
     Args:
       frames: a TrackFrame with [F, T, ...] numpy-convertible leaves (``run_sequence``).
       truths: F FrameTruth.
       min_hits: tracks counted as heads are those reported at least this many frames.
+      travel_m: the sensor's travel at each frame (metres, f[F]); when given, the
+        result's ``field_count`` is the count of the field map's heads
+        (``field_heads``: the counted tracks within ``merge_radius`` merged) against
+        the heads, as ``count`` is of the tracks.
     """
     reported = np.asarray(frames.reported)
     boxes = np.asarray(frames.box)
@@ -190,5 +218,12 @@ def tracking_summary(frames, truths: Sequence[FrameTruth], *, min_hits: int = 1,
     out.update(mot_metrics(per_ids, per_boxes, truths, iou=iou))
     seen, n = np.unique(np.concatenate(per_ids) if per_ids else np.zeros(0, int),
                         return_counts=True)
-    out["count"] = count_heads([seen[n >= min_hits]], truths)
+    counted = seen[n >= min_hits]
+    out["count"] = count_heads([counted], truths)
+    if travel_m is not None:
+        heads = field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg,
+                            merge_radius=merge_radius)
+        c = out["count"]["heads"]
+        out["field_count"] = {"heads_in_map": len(heads), "heads": c,
+                              "error": (len(heads) - c) / c if c else float("nan")}
     return out

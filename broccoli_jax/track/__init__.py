@@ -10,6 +10,7 @@ from broccoli_jax.track.harvest import (
                                         fit_size_calibration,
                                         grade,
                                         harvest_table,
+                                        merge_heads,
                                         write_field_map_csv,
                                         yield_counts,
 )
@@ -34,7 +35,7 @@ from broccoli_jax.track.state import (
 from broccoli_jax.track.tracker import run_sequence, tracker_init, tracker_step
 
 __all__ = ["LostTracks", "TrackerParams", "fit_size_calibration", "fit_tracker", "grade",
-           "harvest_table", "prediction_loss", "resampled_weights", "sequence_loss",
+           "harvest_table", "merge_heads", "prediction_loss", "resampled_weights", "sequence_loss",
            "truth_table", "write_field_map_csv", "yield_counts",
            "Measurements", "Observation", "TrackFrame", "TrackerConfig", "Tracks", "box_iou",
            "detect_and_observe", "effective_sample_size", "field_velocity_px", "greedy_assign",

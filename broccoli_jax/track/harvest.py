@@ -16,11 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["GRADES", "HARVEST_RANGE", "grade", "HeadRecord", "harvest_table", "yield_counts",
-           "fit_size_calibration", "write_field_map_csv"]
+__all__ = ["GRADES", "HARVEST_RANGE", "MERGE_RADIUS", "grade", "HeadRecord", "harvest_table",
+           "merge_heads", "yield_counts", "fit_size_calibration", "write_field_map_csv"]
 
 GRADES = ("immature", "harvestable", "oversized")
 HARVEST_RANGE = (0.10, 0.15)  # metres: the harvestable diameter (Blok 2020, thesis §1)
+# metres: two heads' centres are at least the sum of their radii apart, and a head smaller
+# than the harvestable 0.10 m is one a count may merge with its neighbour (``merge_heads``)
+MERGE_RADIUS = 0.10
 
 
 def grade(diameter_m: float, *, harvest: tuple[float, float] = HARVEST_RANGE) -> str:
@@ -43,6 +46,8 @@ class HeadRecord:
       diameter_m: median of those diameters (NaN if none); grade: from it.
       field_x_m: across the row (the sensor's x), field_y_m: along the row (the
         travel), metres; medians over the track's frames.
+      tracks: how many tracks this head stands for (``merge_heads``; 1 for one track,
+        whose id ``track_id`` is).
     """
 
     track_id: int
@@ -52,6 +57,7 @@ class HeadRecord:
     grade: str
     field_x_m: float
     field_y_m: float
+    tracks: int = 1
 
 
 def fit_size_calibration(measured, true, *, fit_scale: bool = False) -> tuple[float, float]:
@@ -122,6 +128,57 @@ def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
         out.append(HeadRecord(track_id=tid, frames=len(rs), sized=len(d), diameter_m=dm,
                               grade=grade(dm, harvest=harvest), field_x_m=float(fx),
                               field_y_m=float(fy)))
+    return out
+
+
+def merge_heads(records: Sequence[HeadRecord], *, radius: float = MERGE_RADIUS,
+                harvest: tuple[float, float] = HARVEST_RANGE) -> list[HeadRecord]:
+    """One record per head in the field: tracks whose field positions lie within
+    ``radius`` metres of each other are taken for the same head (past the thesis).
+
+    The tracker starts a new id for a head it lost for longer than O_top, and for a
+    second segment of a head it already tracks (a head split by a leaf). Both land at
+    the head's place in the field, which the tracks' medians put within 1-2 cm of the
+    true centre on the synthetic fields, while two heads' centres are at least the sum
+    of their radii apart. Their frames may overlap: two tracks at one place at one time
+    are one head seen twice.
+
+    Greedy, without chaining: the tracks seen on most frames come first, and each
+    other track joins the first kept head within ``radius`` of it, else becomes a head.
+    A merged head keeps the position and id of its first track, the frame counts
+    summed, and the median of its tracks' diameters (regraded). Tracks without a field
+    position (no finite centroid) stay heads of their own. ``radius`` 0 merges nothing.
+
+    Args:
+      records: ``harvest_table``'s records.
+    Returns:
+      the heads, in the order of ``records``' first track of each.
+    """
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0 metres, got {radius}")
+    order = sorted(range(len(records)), key=lambda i: (-records[i].frames, i))
+    seeds: list[int] = []
+    members: dict[int, list[int]] = {}
+    for i in order:
+        r = records[i]
+        home = next((s for s in seeds
+                     if np.hypot(records[s].field_x_m - r.field_x_m,
+                                 records[s].field_y_m - r.field_y_m) < radius), None)
+        if home is None:
+            seeds.append(i)
+            members[i] = [i]
+        else:
+            members[home].append(i)
+    out = []
+    for s in sorted(seeds, key=lambda i: min(members[i])):
+        group = [records[i] for i in members[s]]
+        d = np.array([g.diameter_m for g in group], float)
+        d = d[np.isfinite(d)]
+        dm = float(np.median(d)) if len(d) else float("nan")
+        out.append(dataclasses.replace(
+            records[s], frames=sum(g.frames for g in group), sized=sum(g.sized for g in group),
+            diameter_m=dm, grade=grade(dm, harvest=harvest),
+            tracks=sum(g.tracks for g in group)))
     return out
 
 

@@ -10,6 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from broccoli_jax.track import TrackerConfig, run_sequence, tracker_init
 from broccoli_jax.track.harvest import grade, harvest_table, write_field_map_csv, yield_counts
@@ -141,3 +143,99 @@ def test_measurements_carry_the_size_asked_for_and_the_score():
                                [0.09, 0.05])
     with pytest.raises(ValueError, match="size must be one of"):
         Measurements.from_detections(det, size="sphere")
+
+
+def _record(tid, x, y, frames=5, d=0.12):
+    from broccoli_jax.track.harvest import HeadRecord
+
+    return HeadRecord(track_id=tid, frames=frames, sized=frames, diameter_m=d, grade=grade(d),
+                      field_x_m=x, field_y_m=y)
+
+
+def test_merge_heads_joins_tracks_of_one_place_and_keeps_neighbours_apart():
+    from broccoli_jax.track.harvest import merge_heads
+
+    recs = [_record(1, 0.18, 1.00, frames=20, d=0.12),
+            _record(2, 0.18, 1.34, frames=15),           # the next plant: 0.34 m on
+            _record(3, 0.15, 1.04, frames=4, d=0.16),     # head 1 again, 5 cm off
+            _record(4, -0.18, 1.02, frames=9),            # the other row
+            _record(5, float("nan"), float("nan"), frames=30)]  # no position
+    heads = merge_heads(recs)
+    assert [h.track_id for h in heads] == [1, 2, 4, 5]
+    h1 = heads[0]
+    assert (h1.tracks, h1.frames, h1.sized) == (2, 24, 24)
+    assert h1.diameter_m == pytest.approx(0.14) and h1.grade == "harvestable"
+    assert (h1.field_x_m, h1.field_y_m) == (0.18, 1.00)  # the longest track's place
+    assert all(h.tracks == 1 for h in heads[1:])
+    assert merge_heads(recs, radius=0.0) == recs
+    with pytest.raises(ValueError, match="radius"):
+        merge_heads(recs, radius=-0.1)
+
+
+def test_merge_heads_does_not_chain():
+    """Three tracks 0.09 m apart in a line: the middle one (most frames) takes both
+    neighbours at 0.1 m; with the first the longest, the third stays on its own."""
+    from broccoli_jax.track.harvest import merge_heads
+
+    line = [_record(1, 0.0, 0.00, frames=10), _record(2, 0.0, 0.09, frames=5),
+            _record(3, 0.0, 0.18, frames=3)]
+    assert [h.track_id for h in merge_heads(line)] == [1, 3]
+    middle = [_record(1, 0.0, 0.00, frames=3), _record(2, 0.0, 0.09, frames=10),
+              _record(3, 0.0, 0.18, frames=5)]
+    assert [(h.track_id, h.tracks) for h in merge_heads(middle)] == [(2, 3)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-0.5, 0.5), st.floats(0.0, 3.0), st.integers(1, 40)),
+                min_size=0, max_size=25),
+       st.floats(0.0, 0.3))
+def test_merge_heads_properties(tracks, radius):
+    """Every track is in exactly one head; heads are at least ``radius`` apart (their
+    kept places); and a track lies within ``radius`` of the head it joined, which
+    ``merge_heads`` does not report: checked by redoing the assignment."""
+    from broccoli_jax.track.harvest import merge_heads
+
+    recs = [_record(i, x, y, frames=n) for i, (x, y, n) in enumerate(tracks)]
+    heads = merge_heads(recs, radius=radius)
+    assert sum(h.tracks for h in heads) == len(recs)
+    assert sum(h.frames for h in heads) == sum(r.frames for r in recs)
+    pos = np.array([(h.field_x_m, h.field_y_m) for h in heads]).reshape(-1, 2)
+    gaps = np.hypot(*(pos[:, None] - pos[None]).transpose(2, 0, 1))
+    np.fill_diagonal(gaps, np.inf)
+    assert (gaps >= radius).all()
+    for r in recs:  # a track that is not a head's own lies within radius of some head
+        if r.track_id not in {h.track_id for h in heads}:
+            assert np.hypot(pos[:, 0] - r.field_x_m, pos[:, 1] - r.field_y_m).min() < radius
+
+
+def test_field_heads_count_from_a_tracker_output():
+    """``tracking_summary``'s field count: two tracks on one head (one of them a re-born
+    id after a gap), one on another head 0.3 m on, with the sensor moving 0.05 m a
+    frame; the tracks count 3, the field map 2."""
+    from types import SimpleNamespace
+
+    from broccoli_jax.evaluate.tracking import FrameTruth, field_heads, tracking_summary
+
+    frames_n, slots = 8, 3
+    travel = 0.05 * np.arange(frames_n)
+    reported = np.zeros((frames_n, slots), bool)
+    ids = np.zeros((frames_n, slots), np.int32)
+    cen = np.full((frames_n, slots, 3), np.nan, np.float32)
+    box = np.zeros((frames_n, slots, 4), np.float32)
+    for f in range(frames_n):
+        for s, (tid, field_y, alive) in enumerate(((0, 1.0, f < 3), (1, 1.0, f >= 5),
+                                                   (2, 1.3, True))):
+            reported[f, s], ids[f, s] = alive, tid
+            cen[f, s] = (0.1, travel[f] - field_y, 0.8)  # along the row = travel - y
+    fr = SimpleNamespace(reported=reported, id=ids, centroid=cen, box=box,
+                         diameter=np.full((frames_n, slots), 0.12, np.float32))
+    heads = field_heads(fr, [0, 1, 2], travel_m=travel)
+    assert [(h.track_id, h.tracks) for h in heads] == [(0, 2), (2, 1)]
+    for h in heads:
+        assert h.field_y_m == pytest.approx(1.3 if h.track_id == 2 else 1.0, abs=1e-6)
+    truth = FrameTruth(ids=np.array([7, 8]), boxes=np.zeros((2, 4), np.float32),
+                       counted=np.array([True, True]))
+    s = tracking_summary(fr, [truth] * frames_n, min_hits=2, travel_m=travel)
+    assert s["count"] == {"tracks": 3, "heads": 2, "error": 0.5}
+    assert s["field_count"] == {"heads_in_map": 2, "heads": 2, "error": 0.0}
+    assert "field_count" not in tracking_summary(fr, [truth] * frames_n, min_hits=2)
