@@ -166,7 +166,9 @@ def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) ->
 
     Args:
       cloud: a Cloud or f32[H, W, 3] xyz in the sensor frame, metres (NaN = no
-        return). Batch frames with ``jax.vmap(detect, in_axes=(0, None, None))``.
+        return). Batch frames with ``jax.vmap(detect, in_axes=(0, None, None))``; on
+        CPU the frames are then taken in turn (faster there than batched), on an
+        accelerator batched.
       model: a fitted SVMModel (``load_model`` / ``default_model``).
       config: static DetectorConfig; its clustering must be the model's.
 
@@ -180,4 +182,12 @@ def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) ->
     if model.n_features != feature_count(config):
         raise ValueError(f"the model takes {model.n_features} features, the detector makes "
                          f"{feature_count(config)} (features={config.features!r})")
-    return score_candidates(candidates(cloud, config=config), model, config=config)
+    def run(cloud, model):
+        return score_candidates(candidates(cloud, config=config), model, config=config)
+
+    if jax.default_backend() == "cpu":
+        # Under vmap on CPU, frames in turn (a lax.map), as ``evaluate.frames_program``
+        # takes them: batched, the gathers carry a batch index per element and the
+        # while loops run every frame until the slowest is done.
+        run = jax.custom_batching.sequential_vmap(run)
+    return run(cloud, model)
