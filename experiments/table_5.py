@@ -90,15 +90,19 @@ def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,
                    measurements(sets[test], te, model), [truth[test][i] for i in te])
 
 
-def travel(preset: str, frames: int):
-    """(the sensor's travel along the row at each of the field's ``frames`` frames,
-    metres f[frames]; its tilt, degrees): the field ``common.render`` films."""
+def field_of(preset: str, frames: int):
+    """The synth Field (layout, camera track, heads) that ``common.render`` films."""
     import jax
 
     from broccoli_jax.synth import get_preset, make_field
 
-    field = make_field(jax.random.key(common.SEEDS[preset]), get_preset(preset), frames=frames)
-    return np.asarray(field.camera_y, np.float64), float(get_preset(preset).tilt_deg)
+    return make_field(jax.random.key(common.SEEDS[preset]), get_preset(preset), frames=frames)
+
+
+def travel(field):
+    """(the sensor's travel along the row at each of ``field``'s frames, metres f[F]; its
+    tilt, degrees)."""
+    return np.asarray(field.camera_y, np.float64), float(field.preset.tilt_deg)
 
 
 def evaluate(key, obs, meas, truths, config, *, travel_m=None, tilt_deg: float = 0.0):
@@ -138,7 +142,9 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                                      features=features)
         for train, test, obs, meas, truths in combinations(data, sets, frames, C=C, gamma=gamma,
                                                            progress=progress, cache=shared):
-            way, tilt = shared.setdefault(("travel", test), travel(test, frames))
+            if ("travel", test) not in shared:
+                shared[("travel", test)] = travel(field_of(test, frames))
+            way, tilt = shared[("travel", test)]
             det, pf, ms = evaluate(jax.random.key(0), obs, meas, truths,
                                    tracker_config(test, reid_frames=reid_frames, **score_change),
                                    travel_m=way[cut:] if train == test else way, tilt_deg=tilt)

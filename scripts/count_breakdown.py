@@ -50,7 +50,6 @@ def main() -> None:
     import jax
 
     from broccoli_jax.evaluate.tracking import field_heads
-    from broccoli_jax.synth import get_preset, make_field
     from broccoli_jax.track import run_sequence, tracker_init
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -62,13 +61,18 @@ def main() -> None:
     cands = common.synthetic_sets(data, "oes", common.RESULTS, cache=True, progress=True,
                                   features=args.features)
     cut = int(round(0.75 * args.frames))
+    fields = {}  # test set -> (travel, tilt, true head centres by id): one field each
     for train, test, obs, meas, truths in table_5.combinations(data, cands, args.frames, C=C,
                                                                gamma=gamma, progress=True):
         config = table_5.tracker_config(test)
         _, frames = run_sequence(jax.random.key(0), tracker_init(config), obs, meas,
                                  config=config)
         frames = jax.device_get(frames)
-        way, tilt = table_5.travel(test, args.frames)
+        if test not in fields:
+            field = table_5.field_of(test, args.frames)
+            fields[test] = (*table_5.travel(field),
+                            {r["id"]: np.array([r["x"], r["y"]]) for r in field.head_table()})
+        way, tilt, centre = fields[test]
         way = way[cut:] if train == test else way
         ids, n = np.unique(np.asarray(frames.id)[np.asarray(frames.reported)], return_counts=True)
         counted = ids[n >= config.min_hits]
@@ -77,9 +81,7 @@ def main() -> None:
         places = {h.track_id: np.array([h.field_x_m, h.field_y_m])
                   for h in field_heads(frames, counted, travel_m=way, tilt_deg=tilt,
                                        merge_radius=0.0)}
-        field = make_field(jax.random.key(common.SEEDS[test]), get_preset(test),
-                           frames=args.frames)
-        true = {r["id"]: np.array([r["x"], r["y"]]) for r in field.head_table() if r["id"] in heads}
+        true = {i: c for i, c in centre.items() if i in heads}
         centres = np.array(list(true.values()))
         first = {}
         for k in sorted(owner, key=lambda k: int(np.flatnonzero(

@@ -20,6 +20,7 @@ from broccoli_jax.describe.shape import SHAPE_FEATURES, SHAPE_LAYOUT, segment_sh
 from broccoli_jax.describe.vfh import BLOCKS, vfh
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.size import segment_sizes
+from broccoli_jax.geometry.fastmath import in_turn_on_cpu
 from broccoli_jax.geometry.filter import sphere_filter
 from broccoli_jax.geometry.plane import remove_support_plane
 from broccoli_jax.geometry.surface import normals
@@ -182,12 +183,9 @@ def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) ->
     if model.n_features != feature_count(config):
         raise ValueError(f"the model takes {model.n_features} features, the detector makes "
                          f"{feature_count(config)} (features={config.features!r})")
+    # Under vmap on CPU, frames in turn, as ``evaluate.frames_program`` takes them.
+    @in_turn_on_cpu
     def run(cloud, model):
         return score_candidates(candidates(cloud, config=config), model, config=config)
 
-    if jax.default_backend() == "cpu":
-        # Under vmap on CPU, frames in turn (a lax.map), as ``evaluate.frames_program``
-        # takes them: batched, the gathers carry a batch index per element and the
-        # while loops run every frame until the slowest is done.
-        run = jax.custom_batching.sequential_vmap(run)
     return run(cloud, model)

@@ -183,12 +183,11 @@ def field_heads(frames, track_ids, *, travel_m, tilt_deg: float = 0.0,
     reported, ids = np.asarray(frames.reported), np.asarray(frames.id)
     cen, dia = np.asarray(frames.centroid), np.asarray(frames.diameter)
     wanted = {int(i) for i in track_ids}
-    rows = [{"frame": f, "track_id": int(ids[f, s]), "centroid": cen[f, s].tolist(),
+    rows = [{"frame": f, "track_id": int(ids[f, s]),
+             "centroid": [float(v) if np.isfinite(v) else None for v in cen[f, s]],
              "diameter_m": float(dia[f, s]) if np.isfinite(dia[f, s]) else None}
             for f in range(reported.shape[0]) for s in np.nonzero(reported[f])[0]
             if int(ids[f, s]) in wanted]
-    rows = [dict(r, centroid=[None if not np.isfinite(v) else v for v in r["centroid"]])
-            for r in rows]
     records = harvest_table(rows, frames=list(range(reported.shape[0])), travel_m=travel_m,
                             min_frames=1, tilt_deg=tilt_deg)
     return merge_heads(records, radius=MERGE_RADIUS if merge_radius is None else merge_radius)

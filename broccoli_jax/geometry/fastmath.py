@@ -1,6 +1,7 @@
 """Polynomial arctangent, sine and cosine for float32 arrays, ``computed_once``, and
 reduction-free forms of short-axis sums, minima and stacks (``dot3``, ``norm3``,
-``min_of``, ``max_of``, ``stack_last``) that XLA's CPU backend runs several times faster.
+``min_of``, ``max_of``, ``stack_last``) that XLA's CPU backend runs several times faster,
+and ``in_turn_on_cpu`` for stages that run faster frame by frame there than batched.
 
 XLA's CPU backend evaluates ``atan2``, ``sin`` and ``cos`` one element at a time (on a
 512 x 424 grid ``jnp.arctan2`` costs about ten times an ``exp``), while polynomials
@@ -13,9 +14,11 @@ NaN and subnormals are not supported inputs).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
-__all__ = ["atan2", "cos_sin", "computed_once", "dot3", "norm3", "min_of", "max_of", "stack_last"]
+__all__ = ["atan2", "cos_sin", "computed_once", "dot3", "norm3", "min_of", "max_of", "stack_last",
+           "in_turn_on_cpu"]
 
 _TAN_PI_8 = 0.41421356237309503
 
@@ -130,3 +133,12 @@ def stack_last(planes):
     for i in range(len(planes) - 2, -1, -1):
         out = jnp.where(idx == i, planes[i][..., None], out)
     return out
+
+
+def in_turn_on_cpu(fn):
+    """``fn``, taking the frames of a ``jax.vmap`` batch in turn (a ``lax.map``,
+    ``jax.custom_batching.sequential_vmap``) when JAX runs on a CPU, and ``fn`` itself
+    elsewhere. For stages whose batched form is slower on XLA's CPU backend than a loop:
+    there, batched gathers carry a batch index per element, every branch of a switch
+    runs, and while loops run every frame until the slowest one ends."""
+    return jax.custom_batching.sequential_vmap(fn) if jax.default_backend() == "cpu" else fn

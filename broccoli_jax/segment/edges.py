@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from broccoli_jax.geometry.fastmath import computed_once, max_of, min_of
+from broccoli_jax.geometry.fastmath import computed_once, in_turn_on_cpu, max_of, min_of
 from broccoli_jax.geometry.surface import shift
 from broccoli_jax.segment.propagate import compact_positions, connected_to_seeds
 
@@ -210,12 +210,10 @@ def organized_edges(xyz, normals=None, *, depth_discontinuity: float = 0.02,
     args = (jnp.asarray(xyz, jnp.float32),)
     if normals is not None:
         args += (jnp.asarray(normals, jnp.float32),)
-    if jax.default_backend() == "cpu":
-        # Under vmap, frames in turn (a loop), as ``evaluate.frames_program`` takes them
-        # on CPU: batched, the walk's and the hysteresis's switches run every branch
-        # and their loops run until the slowest frame ends. Four copies of the uk1 frame
-        # took 499-929 ms batched (2026-12-20, this machine; 14-34 ms one frame).
-        labels = jax.custom_batching.sequential_vmap(labels)
+    # Under vmap on CPU, frames in turn, as ``evaluate.frames_program`` takes them: four
+    # copies of the uk1 frame took 499-929 ms batched (2026-12-20, this machine; 14-34 ms
+    # one frame), the walk's and the hysteresis's switches running every branch.
+    labels = in_turn_on_cpu(labels)
     # Evaluated once: the clusterings read the labels at several offsets and in every
     # level of their prefix scans, and XLA would recompute them in each.
     return computed_once(labels(*args))

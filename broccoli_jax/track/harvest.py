@@ -157,20 +157,15 @@ def merge_heads(records: Sequence[HeadRecord], *, radius: float = MERGE_RADIUS,
     if radius < 0:
         raise ValueError(f"radius must be >= 0 metres, got {radius}")
     order = sorted(range(len(records)), key=lambda i: (-records[i].frames, i))
-    seeds: list[int] = []
-    members: dict[int, list[int]] = {}
+    members: dict[int, list[int]] = {}  # each head's first track (in ``order``) -> its tracks
     for i in order:
         r = records[i]
-        home = next((s for s in seeds
+        home = next((s for s in members
                      if np.hypot(records[s].field_x_m - r.field_x_m,
-                                 records[s].field_y_m - r.field_y_m) < radius), None)
-        if home is None:
-            seeds.append(i)
-            members[i] = [i]
-        else:
-            members[home].append(i)
+                                 records[s].field_y_m - r.field_y_m) < radius), i)
+        members.setdefault(home, []).append(i)
     out = []
-    for s in sorted(seeds, key=lambda i: min(members[i])):
+    for s in sorted(members, key=lambda i: min(members[i])):
         group = [records[i] for i in members[s]]
         d = np.array([g.diameter_m for g in group], float)
         d = d[np.isfinite(d)]
