@@ -271,6 +271,8 @@ def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
     # One line per head: counted tracks at one place along the row are merged.
     n_counted = int(text.out.split(" heads counted")[0].split("\n")[-1])
     assert sum(int(h["tracks"]) for h in heads) == n_counted
+    # The command's count and the summary's are one definition (counted_tracks).
+    assert f"count: {n_counted} tracks for" in text.out
     assert f"{len(heads)} heads in the field map ({n_counted} tracks" in text.out
     assert f"field map: {len(heads)} heads for" in text.out
     # Detector every second frame: the odd frames' tracks are never confirmed. Without

@@ -34,7 +34,12 @@ def cmd_track(args) -> int:
     from tqdm.auto import tqdm
 
     from broccoli_jax.cli.detector import _Frames, _model_and_config
-    from broccoli_jax.evaluate.tracking import box_counts, frame_truth, tracking_summary
+    from broccoli_jax.evaluate.tracking import (
+        box_counts,
+        counted_tracks,
+        frame_truth,
+        tracking_summary,
+    )
     from broccoli_jax.plot.tracks import save_track_map_png
     from broccoli_jax.track import TrackerConfig, stack_frames, track_frames
 
@@ -84,9 +89,8 @@ def cmd_track(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / "tracks.jsonl") as f:
         f.write("".join(json.dumps(r) + "\n" for r in rows).encode())
-    confirmed_ids = {r["track_id"] for r in rows if r["confirmed"]}
-    counted = {k for k in confirmed_ids
-               if sum(r["track_id"] == k and r["confirmed"] for r in rows) >= config.min_hits}
+    stacked = stack_frames(outs, device=False)
+    counted = {int(k) for k in counted_tracks(stacked, min_hits=config.min_hits)}
     png = save_track_map_png([r for r in rows if r["track_id"] in counted], out / "tracks.png",
                              frames=stems, title=f"{len(counted)} heads tracked "
                              f"({len(stems)} frames)")
@@ -94,7 +98,8 @@ def cmd_track(args) -> int:
           f"({det_config.method}), {config.particles} particles per track, detector every "
           f"{args.detect_every} frame(s): {1e3 * seconds / len(stems):.0f} ms per frame "
           f"including compilation")
-    print(f"{len(counted)} heads counted (tracks confirmed at least {config.min_hits} times)")
+    print(f"{len(counted)} heads counted (tracks reported on at least {config.min_hits} "
+          "frames)")
     print(f"wrote {out / 'tracks.jsonl'} ({len(rows)} lines) and {png}")
     travel = _travel(args, frames, stems)
     if travel is None:
@@ -124,7 +129,6 @@ def cmd_track(args) -> int:
         print("yield per grade: " + ", ".join(f"{k} {v}" for k, v in y.items()))
         print(f"wrote {csv_path} and {map_png}")
     if any(clouds_meta):
-        stacked = stack_frames(outs, device=False)
         s = tracking_summary(stacked, truths, min_hits=config.min_hits)
         d = box_counts(det_boxes, truths)
         every = f" (on the {len(range(0, len(stems), args.detect_every))} frames it ran)" \

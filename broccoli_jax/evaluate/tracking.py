@@ -16,7 +16,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 __all__ = ["FrameTruth", "frame_truth", "box_iou_np", "match_boxes", "TrackingCounts",
-           "box_counts", "detector_counts", "mot_metrics", "count_heads", "field_heads", "tracking_summary"]
+           "box_counts", "detector_counts", "mot_metrics", "count_heads", "counted_tracks", "field_heads",
+           "tracking_summary"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +172,16 @@ def count_heads(track_ids: Iterable, truths: Sequence[FrameTruth]) -> dict:
     return {"tracks": n_t, "heads": n_h, "error": (n_t - n_h) / n_h if n_h else float("nan")}
 
 
+def counted_tracks(frames, *, min_hits: int = 1) -> np.ndarray:
+    """The ids (i64[N], ascending) of the tracks a tracker's output ``frames``
+    (TrackFrame, [F, T, ...] leaves) counts as heads: those reported on at least
+    ``min_hits`` frames. The one definition the summary, the ``track`` command and the
+    demo share, so the counts they print agree."""
+    reported, ids = np.asarray(frames.reported), np.asarray(frames.id)
+    seen, n = np.unique(ids[reported].astype(np.int64), return_counts=True)
+    return seen[n >= min_hits]
+
+
 def field_heads(frames, track_ids, *, travel_m, tilt_deg: float = 0.0,
                 merge_radius: float | None = None) -> list:
     """The field map's heads (``track.harvest``) of the tracks ``track_ids`` of a
@@ -215,9 +226,7 @@ def tracking_summary(frames, truths: Sequence[FrameTruth], *, min_hits: int = 1,
     counts = box_counts(per_boxes, truths, iou=iou)
     out = counts.to_dict()
     out.update(mot_metrics(per_ids, per_boxes, truths, iou=iou))
-    seen, n = np.unique(np.concatenate(per_ids) if per_ids else np.zeros(0, int),
-                        return_counts=True)
-    counted = seen[n >= min_hits]
+    counted = counted_tracks(frames, min_hits=min_hits)
     out["count"] = count_heads([counted], truths)
     if travel_m is not None:
         heads = field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg,

@@ -10,6 +10,7 @@ from broccoli_jax.evaluate.tracking import (
     FrameTruth,
     box_counts,
     count_heads,
+    counted_tracks,
     frame_truth,
     match_boxes,
     mot_metrics,
@@ -89,6 +90,34 @@ def test_count_heads():
     truths = [truth([[0, 0, 9, 9]], ids=[4]), truth([[0, 0, 9, 9], [9, 9, 19, 19]],
                                                    ids=[4, 5], counted=[True, False])]
     assert count_heads([[1, 2], [2, 3]], truths) == {"tracks": 3, "heads": 1, "error": 2.0}
+
+
+def test_counted_tracks_are_those_reported_on_min_hits_frames():
+    from types import SimpleNamespace
+
+    # 3 frames x 3 slots; id 7 reported twice (in two different slots), id 8 once, id 9
+    # alive in a slot on every frame but never reported.
+    ids = np.array([[7, 8, 9], [9, 7, 8], [9, 8, 7]])
+    reported = np.array([[True, True, False], [False, True, False], [False, False, False]])
+    frames = SimpleNamespace(id=ids, reported=reported)
+    assert counted_tracks(frames, min_hits=1).tolist() == [7, 8]
+    assert counted_tracks(frames, min_hits=2).tolist() == [7]
+    assert counted_tracks(frames, min_hits=3).tolist() == []
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 4))
+def test_counted_tracks_against_a_loop(seed, min_hits):
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(seed)
+    ids = rng.integers(0, 6, (8, 4))
+    reported = rng.random((8, 4)) < 0.5
+    want = sorted(k for k in set(ids.ravel().tolist())
+                  if sum(int(ids[f, s] == k and reported[f, s])
+                         for f in range(8) for s in range(4)) >= min_hits)
+    got = counted_tracks(SimpleNamespace(id=ids, reported=reported), min_hits=min_hits)
+    assert got.tolist() == want
 
 
 def test_detector_counts_take_the_valid_rows():
