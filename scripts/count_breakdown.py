@@ -8,6 +8,7 @@ from a matched track's field place to its head's true centre, the smallest dista
 between two counted heads, and the field map's count (``track.merge_heads``).
 
     .venv/bin/python scripts/count_breakdown.py [--frames 300] [--features vfh]
+    .venv/bin/python scripts/count_breakdown.py --demo /tmp/demo_frames  # make demo's
 
 Uses the experiments' cache (results/cache) when ``experiments/table_5.py`` has run.
 """
@@ -46,16 +47,93 @@ def track_heads(frames, truths, counted):
             for k, v in votes.items()}
 
 
+def breakdown(frames, truths, counted, *, travel_m, tilt_deg: float, centre: dict) -> str:
+    """One line of the count's breakdown for a tracker's output ``frames`` (TrackFrame,
+    [F, T, ...]), its counted track ids, the sensor's travel (metres f[F]) and tilt, and
+    the true head centres in the field ({head id: (x, y) metres})."""
+    from broccoli_jax.evaluate.tracking import field_heads
+
+    heads = {int(i) for t in truths for i in t.ids[t.counted]}
+    owner = track_heads(frames, truths, counted)
+    places = {h.track_id: np.array([h.field_x_m, h.field_y_m])
+              for h in field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg,
+                                   merge_radius=0.0)}
+    true = {i: c for i, c in centre.items() if i in heads}
+    centres = np.array(list(true.values()))
+    first = {}
+    for k in sorted(owner, key=lambda k: int(np.flatnonzero(
+            (np.asarray(frames.id) == k).any(1))[0])):
+        if owner[k] is not None:
+            first.setdefault(owner[k], k)
+    unmatched = [k for k in owner if owner[k] is None]
+    near = sum(np.hypot(*(centres - places[k]).T).min() < 0.06
+               for k in unmatched if k in places and np.isfinite(places[k]).all())
+    err = [np.hypot(*(places[k] - true[h])) for k, h in owner.items()
+           if h is not None and k in places and np.isfinite(places[k]).all()]
+    gap = np.hypot(*(centres[:, None] - centres[None]).transpose(2, 0, 1))
+    np.fill_diagonal(gap, np.inf)
+    n_map = len(field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg))
+    return (f"{len(heads)} heads, {len(counted)} counted tracks; no head {len(unmatched)} "
+            f"({near} within 6 cm of one), second track "
+            f"{sum(h is not None for h in owner.values()) - len(first)}, heads never counted "
+            f"{len(heads - set(first))}; place error median {100 * np.median(err):.1f} cm; "
+            f"closest heads {gap.min():.3f} m; field map {n_map} heads "
+            f"({(n_map - len(heads)) / len(heads):+.1%})")
+
+
+def demo(out: Path) -> None:
+    """The breakdown of ``make demo``'s sequence: its frames, model and tracker."""
+    import json
+
+    import jax
+
+    from broccoli_jax.detect import default_model, detector_config_for
+    from broccoli_jax.evaluate.tracking import counted_tracks, frame_truth
+    from broccoli_jax.io import iter_frames
+    from broccoli_jax.synth import get_preset, write_sequence
+    from broccoli_jax.track import (
+        TrackerConfig,
+        detect_and_observe,
+        field_velocity_px,
+        run_sequence,
+        stack_frames,
+        tracker_init,
+    )
+
+    preset, seed, n = get_preset("uk1"), 0, 24  # the demo command's defaults
+    seq = write_sequence(out, seed, preset, frames=n, overwrite=True, progress=False)
+    clouds = [c for _, c in iter_frames(seq)]
+    meta = json.loads((seq / "scene.json").read_text())
+    model, _ = default_model("oes")
+    config = detector_config_for(preset, method="oes")
+    pairs = [jax.device_get(detect_and_observe(c.xyz, model, config)) for c in clouds]
+    tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
+    _, frames = run_sequence(jax.random.key(seed), tracker_init(tc),
+                             stack_frames([o for o, _ in pairs]),
+                             stack_frames([m for _, m in pairs]), config=tc)
+    frames = jax.device_get(frames)
+    truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
+    print("demo: " + breakdown(
+        frames, truths, counted_tracks(frames, min_hits=tc.min_hits),
+        travel_m=np.asarray(meta["camera_y_m"][:n], np.float64), tilt_deg=preset.tilt_deg,
+        centre={h["id"]: np.array([h["x"], h["y"]]) for h in meta["heads"]}))
+
+
 def main() -> None:
     import jax
 
-    from broccoli_jax.evaluate.tracking import field_heads
+    from broccoli_jax.evaluate.tracking import counted_tracks
     from broccoli_jax.track import run_sequence, tracker_init
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh")
+    ap.add_argument("--demo", type=Path, metavar="DIR",
+                    help="only ``make demo``'s sequence, its frames written to DIR")
     args = ap.parse_args()
+    if args.demo is not None:
+        demo(args.demo)
+        return
     data = {p: common.render(p, args.frames, progress=False) for p in table_5.SETS}
     C, gamma = common.hyperparameters("oes", features=args.features)
     cands = common.synthetic_sets(data, "oes", common.RESULTS, cache=True, progress=True,
@@ -74,34 +152,9 @@ def main() -> None:
                             {r["id"]: np.array([r["x"], r["y"]]) for r in field.head_table()})
         way, tilt, centre = fields[test]
         way = way[cut:] if train == test else way
-        ids, n = np.unique(np.asarray(frames.id)[np.asarray(frames.reported)], return_counts=True)
-        counted = ids[n >= config.min_hits]
-        heads = {int(i) for t in truths for i in t.ids[t.counted]}
-        owner = track_heads(frames, truths, counted)
-        places = {h.track_id: np.array([h.field_x_m, h.field_y_m])
-                  for h in field_heads(frames, counted, travel_m=way, tilt_deg=tilt,
-                                       merge_radius=0.0)}
-        true = {i: c for i, c in centre.items() if i in heads}
-        centres = np.array(list(true.values()))
-        first = {}
-        for k in sorted(owner, key=lambda k: int(np.flatnonzero(
-                (np.asarray(frames.id) == k).any(1))[0])):
-            if owner[k] is not None:
-                first.setdefault(owner[k], k)
-        unmatched = [k for k in owner if owner[k] is None]
-        near = sum(np.hypot(*(centres - places[k]).T).min() < 0.06
-                   for k in unmatched if k in places and np.isfinite(places[k]).all())
-        err = [np.hypot(*(places[k] - true[h])) for k, h in owner.items()
-               if h is not None and k in places and np.isfinite(places[k]).all()]
-        gap = np.hypot(*(centres[:, None] - centres[None]).transpose(2, 0, 1))
-        np.fill_diagonal(gap, np.inf)
-        n_map = len(field_heads(frames, counted, travel_m=way, tilt_deg=tilt))
-        print(f"{train:5s} v {test:5s}: {len(heads)} heads, {len(counted)} counted tracks; "
-              f"no head {len(unmatched)} ({near} within 6 cm of one), second track "
-              f"{sum(h is not None for h in owner.values()) - len(first)}, heads never "
-              f"counted {len(heads - set(first))}; place error median "
-              f"{100 * np.median(err):.1f} cm; closest heads {gap.min():.3f} m; field map "
-              f"{n_map} heads ({(n_map - len(heads)) / len(heads):+.1%})", flush=True)
+        line = breakdown(frames, truths, counted_tracks(frames, min_hits=config.min_hits),
+                         travel_m=way, tilt_deg=tilt, centre=centre)
+        print(f"{train:5s} v {test:5s}: {line}", flush=True)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,24 @@ def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
     digest = common.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
                                   "min_gt": common.MIN_GT_POINTS}, frames)
     assert f"uk1_oes_6_{digest}.npz" in names
+    # scripts/classifier_ceiling.py reads those caches: its SVM is Table 3.2's, and no
+    # classifier's recall passes the perfect one's (the segmentation's ceiling).
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import classifier_ceiling
+
+    ceiling = classifier_ceiling.run(tmp_path / "cache", combos=("UK v UK",))
+    assert set(ceiling) == {"vfh UK v UK", "vfh+shape UK v UK"}
+    for features, name in (("vfh", "table_3_2"), ("vfh+shape", "table_3_2_shape")):
+        row = ceiling[f"{features} UK v UK"]
+        table = json.loads((tmp_path / f"{name}.json").read_text())["oes UK v UK"]
+        assert row["svm"] == pytest.approx((table["precision"], table["recall"], table["f1"]))
+        assert row["perfect"][0] == 1.0
+        assert all(row[w][1] <= row["perfect"][1] for w in classifier_ceiling.WAYS)
+    # Two disjoint segments cannot both overlap one head by IoU >= 0.5: the SVM's hits
+    # are its true positives.
+    misses = ceiling["vfh+shape UK v UK"]["misses"]
+    n_gt = json.loads((tmp_path / "table_3_2_shape.json").read_text())["oes UK v UK"]["n_gt"]
+    assert misses["hits"]["n"] == round(ceiling["vfh+shape UK v UK"]["svm"][1] * n_gt)
     monkeypatch.delitem(common.SHAPE_HYPERPARAMETERS, "fec", raising=False)
     with pytest.raises(ValueError, match="no C and gamma for fec"):
         common.hyperparameters("fec", features="vfh+shape")
