@@ -8,7 +8,7 @@ from a matched track's field place to its head's true centre, the smallest dista
 between two counted heads, and the field map's count (``track.merge_heads``).
 
     .venv/bin/python scripts/count_breakdown.py [--frames 300] [--features vfh]
-    .venv/bin/python scripts/count_breakdown.py --demo /tmp/demo_frames  # make demo's
+    .venv/bin/python scripts/count_breakdown.py --demo  # make demo's sequence only
 
 Uses the experiments' cache (results/cache) when ``experiments/table_5.py`` has run.
 """
@@ -81,9 +81,11 @@ def breakdown(frames, truths, counted, *, travel_m, tilt_deg: float, centre: dic
             f"({(n_map - len(heads)) / len(heads):+.1%})")
 
 
-def demo(out: Path) -> None:
-    """The breakdown of ``make demo``'s sequence: its frames, model and tracker."""
+def demo() -> None:
+    """The breakdown of ``make demo``'s sequence: its frames (written to and read back
+    from a temporary folder, as the demo does), model and tracker."""
     import json
+    import tempfile
 
     import jax
 
@@ -101,9 +103,10 @@ def demo(out: Path) -> None:
     )
 
     preset, seed, n = get_preset("uk1"), 0, 24  # the demo command's defaults
-    seq = write_sequence(out, seed, preset, frames=n, overwrite=True, progress=False)
-    clouds = [c for _, c in iter_frames(seq)]
-    meta = json.loads((seq / "scene.json").read_text())
+    with tempfile.TemporaryDirectory() as tmp:
+        seq = write_sequence(Path(tmp) / "frames", seed, preset, frames=n, progress=False)
+        clouds = [c for _, c in iter_frames(seq)]
+        meta = json.loads((seq / "scene.json").read_text())
     model, _ = default_model("oes")
     config = detector_config_for(preset, method="oes")
     pairs = [jax.device_get(detect_and_observe(c.xyz, model, config)) for c in clouds]
@@ -128,11 +131,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh")
-    ap.add_argument("--demo", type=Path, metavar="DIR",
-                    help="only ``make demo``'s sequence, its frames written to DIR")
+    ap.add_argument("--demo", action="store_true", help="only make demo's sequence")
     args = ap.parse_args()
-    if args.demo is not None:
-        demo(args.demo)
+    if args.demo:
+        demo()
         return
     data = {p: common.render(p, args.frames, progress=False) for p in table_5.SETS}
     C, gamma = common.hyperparameters("oes", features=args.features)
