@@ -194,12 +194,19 @@ def split(n: int, *, train: float = 0.75, seed: int = SPLIT_SEED):
     return np.sort(perm[:cut]), np.sort(perm[cut:])
 
 
-def train_test(sets: dict, train: str, test: str, *, C: float, gamma: float):
-    """(model, test CandidateSet) for one combination; same name = 75/25 split."""
+def train_test_sets(sets: dict, train: str, test: str):
+    """(training, test) CandidateSets of one combination of named sets; the same name =
+    the 75/25 frame split, else 100% / 100%."""
     if train == test:
         tr, te = split(len(sets[train].n_gt))
-        return fit(sets[train].take(tr), C=C, gamma=gamma), sets[test].take(te)
-    return fit(sets[train], C=C, gamma=gamma), sets[test]
+        return sets[train].take(tr), sets[test].take(te)
+    return sets[train], sets[test]
+
+
+def train_test(sets: dict, train: str, test: str, *, C: float, gamma: float):
+    """(model, test CandidateSet) for one combination; same name = 75/25 split."""
+    tr, te = train_test_sets(sets, train, test)
+    return fit(tr, C=C, gamma=gamma), te
 
 
 def save_figure(fig, out: Path, name: str, *, dpi: int = 120) -> Path:

@@ -42,24 +42,10 @@ def _xy(cset):
 
 def head_record(model, cset):
     """DetectionRecord of an MLPModel on a CandidateSet (as score_candidates_set)."""
-    import jax
-
     from broccoli_jax.classify.mlp import mlp_score
-    from broccoli_jax.evaluate import DetectionRecord
-    from broccoli_jax.evaluate.detection import match_greedy
+    from broccoli_jax.evaluate.detection import scores_record
 
-    score = np.asarray(mlp_score(model, cset.features))
-    tp = np.asarray(jax.vmap(match_greedy)(cset.iou, score, cset.valid))
-    keep = cset.valid & ~cset.ignored
-    return DetectionRecord(score=score[keep], tp=np.transpose(tp, (1, 0, 2))[:, keep],
-                           n_gt=int(cset.n_gt.sum()), semantic=np.zeros((2, 2), np.int64))
-
-
-def split_sets(sets, train, test):
-    if train == test:
-        tr, te = common.split(len(sets[train].n_gt))
-        return sets[train].take(tr), sets[test].take(te)
-    return sets[train], sets[test]
+    return scores_record(cset, mlp_score(model, cset.features))
 
 
 def main(argv=None) -> int:
@@ -95,7 +81,7 @@ def main(argv=None) -> int:
         for combo in table_3_2.COMBOS:
             train, test = combo.split(" v ")
             for kind in ("hard", "soft"):
-                tr, te = split_sets(named[kind], train, test)
+                tr, te = common.train_test_sets(named[kind], train, test)
                 t0 = time.perf_counter()
                 svm = common.fit(tr, C=C, gamma=gamma)
                 fit_s[(method, "svm", kind)] = time.perf_counter() - t0

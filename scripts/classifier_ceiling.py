@@ -31,7 +31,6 @@ import json
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -58,12 +57,11 @@ def load_sets(folder: Path) -> dict:
 
 def f1_of(cset, score) -> tuple[float, float, float]:
     """P, R, F1 of scores f[F, K] on a CandidateSet (score 0.5 and IoU 0.5)."""
-    from broccoli_jax.evaluate import match_greedy, precision_recall_f1
+    from broccoli_jax.evaluate import precision_recall_f1
+    from broccoli_jax.evaluate.detection import scores_record
 
-    tp = np.asarray(jax.vmap(match_greedy)(cset.iou, np.nan_to_num(score, nan=-1.0),
-                                           cset.valid))
-    keep = cset.valid & ~cset.ignored
-    return precision_recall_f1(score[keep], tp[:, 0][keep], int(cset.n_gt.sum()))
+    rec = scores_record(cset, np.nan_to_num(score, nan=-1.0))  # unscored rows last
+    return precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
 
 
 def _labels(cset):
@@ -167,11 +165,7 @@ def run(folder: Path, *, combos=COMBOS, ways=WAYS) -> dict:
                  "Spain": sets[("spain", features)]}
         for combo in combos:
             a, b = combo.split(" v ")
-            if a == b:
-                tr, te = common.split(len(named[a].n_gt))
-                train, test = named[a].take(tr), named[b].take(te)
-            else:
-                train, test = named[a], named[b]
+            train, test = common.train_test_sets(named, a, b)
             results[f"{features} {combo}"] = r = combination(
                 train, test, features=features, radius_train=radius[a],
                 radius_test=radius[b], ways=ways)

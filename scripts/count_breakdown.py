@@ -52,12 +52,14 @@ def breakdown(frames, truths, counted, *, travel_m, tilt_deg: float, centre: dic
     [F, T, ...]), its counted track ids, the sensor's travel (metres f[F]) and tilt, and
     the true head centres in the field ({head id: (x, y) metres})."""
     from broccoli_jax.evaluate.tracking import field_heads
+    from broccoli_jax.track.harvest import merge_heads
 
     heads = {int(i) for t in truths for i in t.ids[t.counted]}
     owner = track_heads(frames, truths, counted)
-    places = {h.track_id: np.array([h.field_x_m, h.field_y_m])
-              for h in field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg,
-                                   merge_radius=0.0)}
+    # Each track placed once (radius 0 merges nothing); the field map merges those.
+    tracks = field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg,
+                         merge_radius=0.0)
+    places = {h.track_id: np.array([h.field_x_m, h.field_y_m]) for h in tracks}
     true = {i: c for i, c in centre.items() if i in heads}
     centres = np.array(list(true.values()))
     first = {}
@@ -72,7 +74,7 @@ def breakdown(frames, truths, counted, *, travel_m, tilt_deg: float, centre: dic
            if h is not None and k in places and np.isfinite(places[k]).all()]
     gap = np.hypot(*(centres[:, None] - centres[None]).transpose(2, 0, 1))
     np.fill_diagonal(gap, np.inf)
-    n_map = len(field_heads(frames, counted, travel_m=travel_m, tilt_deg=tilt_deg))
+    n_map = len(merge_heads(tracks))
     return (f"{len(heads)} heads, {len(counted)} counted tracks; no head {len(unmatched)} "
             f"({near} within 6 cm of one), second track "
             f"{sum(h is not None for h in owner.values()) - len(first)}, heads never counted "
@@ -87,34 +89,17 @@ def demo() -> None:
     import json
     import tempfile
 
-    import jax
-
-    from broccoli_jax.detect import default_model, detector_config_for
+    from broccoli_jax.cli import demo_tracking
     from broccoli_jax.evaluate.tracking import counted_tracks, frame_truth
     from broccoli_jax.io import iter_frames
     from broccoli_jax.synth import get_preset, write_sequence
-    from broccoli_jax.track import (
-        TrackerConfig,
-        detect_and_observe,
-        field_velocity_px,
-        run_sequence,
-        stack_frames,
-        tracker_init,
-    )
 
     preset, seed, n = get_preset("uk1"), 0, 24  # the demo command's defaults
     with tempfile.TemporaryDirectory() as tmp:
         seq = write_sequence(Path(tmp) / "frames", seed, preset, frames=n, progress=False)
         clouds = [c for _, c in iter_frames(seq)]
         meta = json.loads((seq / "scene.json").read_text())
-    model, _ = default_model("oes")
-    config = detector_config_for(preset, method="oes")
-    pairs = [jax.device_get(detect_and_observe(c.xyz, model, config)) for c in clouds]
-    tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
-    _, frames = run_sequence(jax.random.key(seed), tracker_init(tc),
-                             stack_frames([o for o, _ in pairs]),
-                             stack_frames([m for _, m in pairs]), config=tc)
-    frames = jax.device_get(frames)
+    frames, _, tc, _ = demo_tracking(clouds, preset, seed=seed)
     truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
     print("demo: " + breakdown(
         frames, truths, counted_tracks(frames, min_hits=tc.min_hits),

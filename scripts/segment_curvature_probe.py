@@ -102,12 +102,7 @@ def as_features(cache: Path) -> None:
     named = {"UK": CandidateSet.concat([more["uk1"], more["uk2"]]), "Spain": more["spain"]}
     C, gamma = common.hyperparameters("oes", features="vfh+shape")
     for combo in cc.COMBOS:
-        a, b = combo.split(" v ")
-        if a == b:
-            tr, te = common.split(len(named[a].n_gt))
-            train, test = named[a].take(tr), named[b].take(te)
-        else:
-            train, test = named[a], named[b]
+        train, test = common.train_test_sets(named, *combo.split(" v "))
         keep, pos = cc._labels(train)
         tkeep, _ = cc._labels(test)
         line = f"{combo:14s}"

@@ -14,7 +14,7 @@ import numpy as np
 
 from broccoli_jax.cli._format import _fmt, _machine, _table  # noqa: F401
 
-__all__ = ["main"]
+__all__ = ["main", "demo_tracking"]
 
 
 def _frame_stats(cloud) -> dict:
@@ -130,16 +130,15 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
-    """Tracks the demo's frames with the particle filter (one compiled scan) and prints
-    detector-alone against tracked figures, MOTA/IDF1, the head count of the tracks and
-    that of the field map (tracks merged by place along the row; ``travel_m`` f[F] is
-    the sensor's travel, metres)."""
+def demo_tracking(clouds, preset, *, seed: int):
+    """The demo's tracking of ``clouds`` (frames of the synth Preset ``preset``): the
+    default OES model on every frame, then the particle filter in one compiled scan
+    keyed by ``seed``. Returns (TrackFrame [F, T, ...] on the host, the detector's
+    measurements [F, ...], the TrackerConfig, seconds the scan took with its
+    compilation). ``scripts/count_breakdown.py --demo`` traces the same run."""
     import jax
 
     from broccoli_jax.detect import default_model, detector_config_for
-    from broccoli_jax.evaluate.tracking import detector_counts, frame_truth, tracking_summary
-    from broccoli_jax.plot.tracks import save_track_map_png
     from broccoli_jax.track import (
         TrackerConfig,
         detect_and_observe,
@@ -159,7 +158,18 @@ def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
     _, frames = jax.block_until_ready(run_sequence(jax.random.key(seed), tracker_init(tc), obs,
                                                    meas, config=tc))
     seconds = time.perf_counter() - t0
-    frames = jax.device_get(frames)
+    return jax.device_get(frames), meas, tc, seconds
+
+
+def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
+    """Tracks the demo's frames (``demo_tracking``) and prints detector-alone against
+    tracked figures, MOTA/IDF1, the head count of the tracks and that of the field map
+    (tracks merged by place along the row; ``travel_m`` f[F] is the sensor's travel,
+    metres)."""
+    from broccoli_jax.evaluate.tracking import detector_counts, frame_truth, tracking_summary
+    from broccoli_jax.plot.tracks import save_track_map_png
+
+    frames, meas, tc, seconds = demo_tracking(clouds, preset, seed=seed)
     truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
     det = detector_counts(meas, truths)
     s = tracking_summary(frames, truths, min_hits=tc.min_hits, travel_m=travel_m,

@@ -34,7 +34,8 @@ from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
 __all__ = ["run_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
-           "frames_program", "CandidateSet", "candidate_set", "score_candidates_set"]
+           "frames_program", "CandidateSet", "candidate_set", "score_candidates_set",
+           "scores_record"]
 
 
 def run_detector(cloud, model, config):
@@ -284,6 +285,17 @@ def _score_and_match(model, features, valid, iou):
     score = svm_score(model, features)
     tp = jax.vmap(match_greedy)(iou, score, valid)
     return score, tp
+
+
+def scores_record(cset: CandidateSet, score) -> DetectionRecord:
+    """Matches any classifier's scores f[F, K] of a CandidateSet's candidates (invalid
+    rows are ignored, whatever their score) as ``score_candidates_set`` matches the
+    SVM's: a DetectionRecord (no mIoU: its semantic counts are zero)."""
+    score = np.asarray(score, np.float32)
+    tp = np.asarray(jax.vmap(match_greedy)(cset.iou, score, cset.valid))
+    keep = cset.valid & ~cset.ignored
+    return DetectionRecord(score=score[keep], tp=np.transpose(tp, (1, 0, 2))[:, keep],
+                           n_gt=int(cset.n_gt.sum()), semantic=np.zeros((2, 2), np.int64))
 
 
 def score_candidates_set(cset: CandidateSet, model: SVMModel) -> DetectionRecord:
