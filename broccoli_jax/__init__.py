@@ -10,23 +10,29 @@ from broccoli_jax._version import __version__
 from broccoli_jax.classify import SVMModel, fit_svm, load_model, save_model
 from broccoli_jax.cnn import (
     CNNConfig,
+    CNNDetector,
     CNNDetectorConfig,
     CNNModel,
     TrainConfig,
+    as_detector,
     cnn_detect,
+    default_detector,
     load_cnn,
+    load_detector,
     save_cnn,
     train_cnn,
 )
 from broccoli_jax.describe import chi_square, vfh
 from broccoli_jax.detect import (
     Detections,
+    Detector,
     DetectorConfig,
     default_model,
     detect,
     detector_config_for,
     train_detector,
 )
+from broccoli_jax.evaluate.compiles import count_compiles
 from broccoli_jax.evaluate.detection import evaluate_frames, run_detector
 from broccoli_jax.evaluate.metrics import summary
 from broccoli_jax.geometry import normals, quadratic_filter
@@ -59,7 +65,8 @@ from broccoli_jax.track import (
 from broccoli_jax.types import KINECT_V2, Cloud, Intrinsics
 
 __all__ = [
-    "DetectorConfig", "Detections", "InstanceScheme", "MOSD", "SVMModel", "default_model",
+    "Detector", "CNNDetector", "as_detector", "default_detector", "load_detector",
+    "count_compiles", "DetectorConfig", "Detections", "InstanceScheme", "MOSD", "SVMModel", "default_model",
     "detect", "detector_config_for", "evaluate_frames", "fit_svm", "load_model", "save_model",
     "summary", "train_detector", "run_detector",
     "CNNConfig", "CNNDetectorConfig", "CNNModel", "TrainConfig", "cnn_detect", "load_cnn",

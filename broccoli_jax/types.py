@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-__all__ = ["Cloud", "Intrinsics", "KINECT_V2"]
+__all__ = ["Cloud", "Intrinsics", "KINECT_V2", "Meta", "config_dataclass", "is_concrete", "static"]
 
 
 @struct.dataclass
@@ -92,3 +93,81 @@ class Intrinsics:
 # Kinect v2 depth camera (general published figures, not from the thesis): 512 x 424,
 # about 70.6 x 60 degrees field of view.
 KINECT_V2 = Intrinsics(fx=365.0, fy=365.0, cx=256.0, cy=212.0, width=512, height=424)
+
+
+# --- Configs and model metadata as pytrees -------------------------------------------
+#
+# A config is a frozen dataclass and a pytree: the fields marked ``static()`` set a
+# shape or a code path and sit in the tree's structure (jit compiles once per value);
+# every other field is a leaf, traced under ``jit``, so editing it with
+# ``dataclasses.replace`` or sweeping it under ``jax.vmap`` compiles nothing new. A
+# ``None`` leaf ("off") is an empty subtree: switching it on or off changes the
+# structure, a code path, and compiles once per state.
+
+
+def static(default=dataclasses.MISSING, **kwargs):
+    """A config field that sets a shape or a code path: part of the jit cache key."""
+    return dataclasses.field(default=default, metadata={"static": True}, **kwargs)
+
+
+def is_concrete(x) -> bool:
+    """True when ``x`` is a plain number (not a tracer or an array), so a config's
+    ``__post_init__`` can check its range; a traced value is checked by no one."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+def config_dataclass(cls):
+    """Makes ``cls`` a frozen dataclass registered as a pytree (module notes above).
+
+    Unflattening bypasses ``__init__``, so ``__post_init__`` checks run on the values a
+    user writes, never on the tracers JAX puts in the leaves."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    data = tuple(f.name for f in fields if not f.metadata.get("static"))
+    meta = tuple(f.name for f in fields if f.metadata.get("static"))
+
+    def flatten_with_keys(obj):
+        children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data]
+        return children, tuple(getattr(obj, n) for n in meta)
+
+    def unflatten(aux, children):
+        obj = object.__new__(cls)
+        for n, v in zip(meta, aux, strict=True):
+            object.__setattr__(obj, n, v)
+        for n, v in zip(data, children, strict=True):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(
+        cls, flatten_with_keys, unflatten,
+        flatten_func=lambda obj: ([getattr(obj, n) for n in data],
+                                  tuple(getattr(obj, n) for n in meta)))
+    cls.static_fields = meta
+    cls.traced_fields = data
+    return cls
+
+
+class Meta:
+    """Metadata riding on a model pytree (training figures, provenance, its config) that
+    stays out of the jit cache key: every ``Meta`` compares equal and hashes alike, so
+    two models whose arrays have the same shapes share one compiled program. Compiled
+    code must not read it (a cached trace would see the first model's); read it outside
+    ``jit``, as the detectors' wrappers do.
+    """
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: str = "{}"):
+        object.__setattr__(self, "text", text if isinstance(text, str) else text.text)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("Meta is immutable")
+
+    def __eq__(self, other):
+        return isinstance(other, Meta)
+
+    def __hash__(self):
+        return hash(Meta)
+
+    def __repr__(self):
+        return f"Meta({len(self.text)} characters)"

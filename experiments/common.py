@@ -78,18 +78,6 @@ def _without_later(settings: dict, later: dict) -> dict:
     return {k: v for k, v in settings.items() if not (k in later and v == later[k])}
 
 
-def _prefilter(frames, radius):
-    """The sphere filter applied before the compiled segmentation (eagerly: the radius
-    is an operand there, not a constant baked into the program), so one compiled
-    segmentation serves every preset."""
-    from broccoli_jax.geometry import sphere_filter
-    from broccoli_jax.types import Cloud
-
-    for c in frames:
-        xyz = c.xyz if radius is None else np.asarray(sphere_filter(c.xyz, radius))
-        yield Cloud(xyz=xyz, rgb=c.rgb, label=c.label)
-
-
 def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None = None,
                    progress: bool = True):
     """CandidateSet of ``frames`` segmented with ``config`` (cached on disk by content)."""
@@ -108,8 +96,7 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
             cset = CandidateSet.load(path)
             if cset.bbox is not None:  # sets cached before boxes were kept are redone
                 return cset
-    cset = candidate_set(_prefilter(frames, config.filter_radius),
-                         config=config.replace(filter_radius=None), scheme=scheme,
+    cset = candidate_set(frames, config=config, scheme=scheme,
                          min_gt_points=MIN_GT_POINTS, progress=progress, total=len(frames),
                          desc=f"segment {name} ({config.method})")
     if path is not None:

@@ -19,6 +19,7 @@ import optax
 from flax import struct
 
 from broccoli_jax.classify.svm import ModelError, read_model_file, write_model_file
+from broccoli_jax.types import Meta
 
 __all__ = ["MLPModel", "fit_mlp", "mlp_logit", "mlp_score", "save_mlp", "load_mlp",
            "MLP_FORMAT"]
@@ -45,13 +46,30 @@ class MLPModel:
     mean: jnp.ndarray
     scale: jnp.ndarray
     hidden: tuple[int, ...] = struct.field(pytree_node=False)
-    info: str = struct.field(pytree_node=False, default="{}")
+    info: Meta = struct.field(pytree_node=False, default=Meta())
+
+    def __post_init__(self):
+        # Metadata as a Meta, outside the jit cache key (``types.Meta``).
+        object.__setattr__(self, "info", Meta(self.info))
 
     @property
     def meta(self) -> dict:
         import json
 
-        return json.loads(self.info)
+        return json.loads(self.info.text)
+
+    @property
+    def n_features(self) -> int:
+        return int(self.mean.shape[-1])
+
+    # The segment classifier's protocol, as ``SVMModel``'s.
+    def decision(self, x):
+        """f32[..., D] features -> f32[...] logits."""
+        return mlp_logit(self, x)
+
+    def calibrated(self, decision):
+        """Logits -> probabilities of a head."""
+        return jax.nn.sigmoid(decision)
 
 
 def mlp_logit(model: MLPModel, x):

@@ -18,6 +18,7 @@ import numpy as np
 from flax import struct
 
 from broccoli_jax.io.atomic import atomic_write
+from broccoli_jax.types import Meta
 
 __all__ = ["SVMModel", "ModelError", "fit_svm", "decision_function", "platt_score", "svm_score",
            "save_model", "load_model", "read_model_file", "write_model_file", "MODEL_FORMAT",
@@ -56,15 +57,29 @@ class SVMModel:
     intercept: jnp.ndarray
     gamma: jnp.ndarray
     platt: jnp.ndarray
-    info: str = struct.field(pytree_node=False, default="{}")
+    info: Meta = struct.field(pytree_node=False, default=Meta())
+
+    def __post_init__(self):
+        # Metadata as a Meta, outside the jit cache key (``types.Meta``).
+        object.__setattr__(self, "info", Meta(self.info))
 
     @property
     def meta(self) -> dict:
-        return json.loads(self.info)
+        return json.loads(self.info.text)
 
     @property
     def n_features(self) -> int:
         return int(self.support.shape[1])
+
+    # The segment classifier's protocol (``MLPModel`` has the same): the detector
+    # scores candidates through these, whichever head it holds.
+    def decision(self, x):
+        """f32[..., F] features -> f32[...] raw decision values (> 0: broccoli)."""
+        return decision_function(self, x)
+
+    def calibrated(self, decision):
+        """Decision values -> calibrated probabilities in [0, 1] (Platt)."""
+        return platt_score(self, decision)
 
 
 SUPPORT_BLOCK = 256  # support vectors are padded (dual 0) to a multiple of this

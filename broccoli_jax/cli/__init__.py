@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import statistics
@@ -132,33 +133,22 @@ def cmd_demo(args) -> int:
 
 def demo_tracking(clouds, preset, *, seed: int):
     """The demo's tracking of ``clouds`` (frames of the synth Preset ``preset``): the
-    default OES model on every frame, then the particle filter in one compiled scan
-    keyed by ``seed``. Returns (TrackFrame [F, T, ...] on the host, the detector's
-    measurements [F, ...], the TrackerConfig, seconds the scan took with its
-    compilation). ``scripts/count_breakdown.py --demo`` traces the same run."""
+    default OES detector, its filter set for the preset, on every frame, then the
+    particle filter in one compiled scan keyed by ``seed`` (``track.track_sequence``).
+    Returns (TrackFrame [F, T, ...] on the host, the detector's measurements [F, ...],
+    the TrackerConfig, seconds the run took with its compilation)."""
     import jax
 
-    from broccoli_jax.detect import default_model, detector_config_for
-    from broccoli_jax.track import (
-        TrackerConfig,
-        detect_and_observe,
-        field_velocity_px,
-        run_sequence,
-        stack_frames,
-        tracker_init,
-    )
+    from broccoli_jax.cnn.detector import default_detector
+    from broccoli_jax.detect import detector_config_for
+    from broccoli_jax.track import TrackerConfig, field_velocity_px, track_sequence
 
-    model, _ = default_model("oes")
-    config = detector_config_for(preset, method="oes")
-    pairs = [jax.device_get(detect_and_observe(c.xyz, model, config)) for c in clouds]
-    obs = stack_frames([o for o, _ in pairs])
-    meas = stack_frames([m for _, m in pairs])
+    detector = dataclasses.replace(default_detector("oes"),
+                                   config=detector_config_for(preset, method="oes"))
     tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
     t0 = time.perf_counter()
-    _, frames = jax.block_until_ready(run_sequence(jax.random.key(seed), tracker_init(tc), obs,
-                                                   meas, config=tc))
-    seconds = time.perf_counter() - t0
-    return jax.device_get(frames), meas, tc, seconds
+    frames, meas = track_sequence(jax.random.key(seed), clouds, detector, tc)
+    return frames, meas, tc, time.perf_counter() - t0
 
 
 def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
@@ -287,6 +277,8 @@ def _bench_frames(args) -> list[tuple[str, object]]:
 
 def cmd_bench(args) -> int:
     """Medians of warm, compiled runs of every stage; optional rendering and PCD I/O."""
+    if args.compile:
+        return _bench_compile(args)
     import jax
     import jax.numpy as jnp
 
@@ -332,6 +324,28 @@ def cmd_bench(args) -> int:
     if args.io:
         print()
         print(_table(_bench_io(args), title="PCD I/O, one 512x424 frame, median of 5"))
+    return 0
+
+
+def _bench_compile(args) -> int:
+    """``bench --compile``: what one detect call costs first, warm, after editing a
+    traced value and with a newly fitted model (``evaluate.timing.compile_times``), in
+    this process, before any other timing has compiled the detector."""
+    from broccoli_jax.evaluate.timing import compile_times
+
+    rows = []
+    for name, xyz in _bench_frames(args):
+        t = compile_times(xyz)
+        rows.append({"frame": name, **{k: round(v, 3) if isinstance(v, float) else v
+                                       for k, v in t.items()}})
+    print(f"detect (oes, shipped model), seconds per call and traces ({_machine()}, "
+          f"{time.strftime('%Y-%m-%d')})")
+    print(_table([{"call": k, **{r["frame"]: r[k] for r in rows}} for k in rows[0]
+                  if k != "frame"]))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"compile": rows}, indent=1))
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -469,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--render-frames", type=int, default=300)
     s.add_argument("--render-repeats", type=int, default=3)
     s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
+    s.add_argument("--compile", action="store_true", help="instead: the seconds and traces of "
+                   "a first detect call, a warm one, one after editing the score threshold or "
+                   "the filter radius, and one with a newly fitted model")
     s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn", "track"],
                    choices=("oes", "fec", "eac", "orgs", "cnn", "track", "shape"),
                    help="detectors to time (cnn: width 8, random weights), the tracker, and "

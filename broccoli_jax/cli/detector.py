@@ -4,6 +4,7 @@ users' own PCD files and folders."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -51,40 +52,27 @@ def _features_note(config, sep: str) -> str:
         if getattr(config, "features", "vfh") == "vfh+shape" else ""
 
 
-def _model_format(path) -> str | None:
-    """The ``format`` a model file's metadata names (None when it has none we can read;
-    the loaders then say what is wrong with it)."""
-    from broccoli_jax.classify import ModelError, read_model_file
+def _detector(args):
+    """(the detector ``--model`` holds, or the shipped one, with the command's option
+    overrides; a text naming where it came from)."""
+    from broccoli_jax.classify import ModelError
+    from broccoli_jax.cnn.detector import default_detector, load_detector
 
-    try:
-        return read_model_file(path)[1].get("format")
-    except ModelError:
-        return None
-
-
-def _model_and_config(args):
-    from broccoli_jax.classify import ModelError, load_model
-    from broccoli_jax.cnn.infer import CNN_FORMAT, load_cnn
-    from broccoli_jax.detect import DetectorConfig, default_model
-
-    fmt = None if args.model is None else _model_format(args.model)
-    if args.method == "cnn" or (args.method is None and fmt == CNN_FORMAT):
-        if args.model is None:
+    if args.model is None:
+        if args.method == "cnn":
             raise ModelError("--method cnn needs --model: train one with `broccoli-jax train "
                              "--method cnn FRAMES --out MODEL`")
-        model = load_cnn(args.model)
-        return model, _overrides(model.config, args), str(args.model)
-    if fmt == CNN_FORMAT:
-        raise ModelError(f"{args.model}: a CNN model; use it with --method cnn, not "
-                         f"--method {args.method}")
-    if args.model is None:
-        model, config = default_model(args.method or "oes")
-        source = f"default {model.meta['method']} model"
+        detector = default_detector(args.method or "oes")
+        source = f"default {detector.method} model"
     else:
-        model = load_model(args.model, method=args.method)
-        config = DetectorConfig.from_dict(model.meta["detector_config"])
+        detector = load_detector(args.model)
         source = str(args.model)
-    return model, _overrides(config, args), source
+        if args.method is not None and args.method != detector.method:
+            kind = "a CNN model" if detector.method == "cnn" else \
+                f"a model trained on {detector.method!r} segments"
+            raise ModelError(f"{args.model}: {kind}; use it with --method {detector.method}, "
+                             f"not --method {args.method}")
+    return dataclasses.replace(detector, config=_overrides(detector.config, args)), source
 
 
 class _Frames:
@@ -214,9 +202,8 @@ def cmd_detect(args) -> int:
     import jax
     from tqdm.auto import tqdm
 
-    from broccoli_jax.evaluate.detection import run_detector
-
-    model, config, source = _model_and_config(args)
+    detector, source = _detector(args)
+    config = detector.config
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{out}: exists and is not a folder")
@@ -226,7 +213,7 @@ def cmd_detect(args) -> int:
     for path, cloud in tqdm(frames, total=len(frames.paths), desc=f"detect ({_method_name(config)})",
                             unit="frame", disable=args.quiet):
         t0 = time.perf_counter()
-        det = jax.device_get(run_detector(cloud, model, config))
+        det = jax.device_get(detector.detect(cloud))
         t_det.append(time.perf_counter() - t0)
         rows, labels = detection_rows(path.stem, det)
         with atomic_write(out / f"{path.stem}.labels.npy") as f:
@@ -247,9 +234,10 @@ def cmd_evaluate(args) -> int:
     from broccoli_jax.evaluate.detection import evaluate_frames
     from broccoli_jax.evaluate.metrics import summary
 
-    model, config, source = _model_and_config(args)
+    detector, source = _detector(args)
+    config = detector.config
     frames = _Frames(args.input)
-    rec = evaluate_frames(frames.clouds(), model, config=config, scheme=_scheme(args),
+    rec = evaluate_frames(frames.clouds(), detector, scheme=_scheme(args),
                           batch=args.batch, min_gt_points=args.min_gt_points,
                           progress=not args.quiet, total=len(frames.paths))
     s = summary(rec, score_threshold=config.score_threshold)

@@ -33,7 +33,7 @@ def cmd_track(args) -> int:
     import jax
     from tqdm.auto import tqdm
 
-    from broccoli_jax.cli.detector import _Frames, _model_and_config
+    from broccoli_jax.cli.detector import _detector, _Frames
     from broccoli_jax.evaluate.tracking import (
         box_counts,
         counted_tracks,
@@ -45,7 +45,8 @@ def cmd_track(args) -> int:
 
     if args.merge_radius is not None and not args.merge_radius >= 0:
         raise ValueError(f"--merge-radius must be >= 0 metres, got {args.merge_radius}")
-    model, det_config, source = _model_and_config(args)
+    detector, source = _detector(args)
+    det_config = detector.config
     config = TrackerConfig(capacity=args.capacity, particles=args.particles,
                            velocity=tuple(args.velocity),
                            **({} if args.report_score is None else {"report_score": args.report_score}))
@@ -75,8 +76,7 @@ def cmd_track(args) -> int:
 
     rows, outs = [], []
     t0 = time.perf_counter()
-    stream = track_frames(jax.random.key(args.seed), clouds(), model,
-                          detector_config=det_config, config=config,
+    stream = track_frames(jax.random.key(args.seed), clouds(), detector, config=config,
                           detect_every=args.detect_every)
     for frame, meas in tqdm(stream, total=len(frames.paths), desc="track", unit="frame",
                             disable=args.quiet):

@@ -2,6 +2,13 @@
 augmentation, training (optax, resumable checkpoints) and instances."""
 
 from broccoli_jax.cnn.augment import augment, rotate, translate
+from broccoli_jax.cnn.detector import (
+    CNNDetector,
+    as_detector,
+    default_detector,
+    load_detector,
+    run_detector,
+)
 from broccoli_jax.cnn.infer import (
     CNNDetectorConfig,
     CNNModel,
@@ -34,4 +41,5 @@ __all__ = ["augment", "rotate", "translate", "CNNDetectorConfig", "CNNModel", "c
            "instances", "load_cnn", "probabilities", "save_cnn", "CNNConfig", "SegNet",
            "cnn_input", "fold_batch_norm", "max_pool_with_indices", "max_unpool", "CheckpointError",
            "TrainConfig", "TrainingData", "class_weights", "prepare", "split_indices",
-           "train_cnn", "turn_180"]
+           "train_cnn", "turn_180", "CNNDetector", "as_detector", "default_detector",
+           "load_detector", "run_detector"]

@@ -22,7 +22,6 @@ tracker and every command treat both detectors alike.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from broccoli_jax.detect.pipeline import Detections, _xyz, filtered_surface, vfh
 from broccoli_jax.detect.size import segment_sizes
 from broccoli_jax.segment.propagate import label_components
 from broccoli_jax.segment.table import segment_table
+from broccoli_jax.types import Meta, config_dataclass, static
 
 __all__ = ["CNNDetectorConfig", "CNNModel", "probabilities", "cnn_detect", "instances", "turn_180",
            "save_cnn", "load_cnn", "CNN_FORMAT", "CNN_VERSION"]
@@ -46,9 +46,14 @@ CNN_FORMAT = "broccoli-jax/cnn"
 CNN_VERSION = 1
 
 
-@dataclasses.dataclass(frozen=True)
+@config_dataclass
 class CNNDetectorConfig:
-    """How the CNN detector runs (static; lengths in metres).
+    """How the CNN detector runs (lengths in metres).
+
+    Static (a shape or a code path): the architecture, ``normals_method``,
+    ``smoothing_size``, ``min_points``, ``capacity``, ``tta``, ``hull_directions`` and
+    whether ``filter_radius`` and ``support_plane`` are ``None``; every other value is
+    traced, as in ``DetectorConfig``.
 
     Attributes:
       cnn: the network's architecture.
@@ -66,18 +71,18 @@ class CNNDetectorConfig:
       hull_directions, viewpoint: as the feature-based detector's.
     """
 
-    cnn: CNNConfig = CNNConfig()
+    cnn: CNNConfig = static(CNNConfig())
     filter_radius: float | None = None
     support_plane: float | None = None
-    normals_method: str = "covariance"
+    normals_method: str = static("covariance")
     max_depth_change_factor: float = 0.02
-    smoothing_size: float = 10.0
+    smoothing_size: float = static(10.0)
     probability_threshold: float = 0.5
-    min_points: int = 200
-    capacity: int = 96
+    min_points: int = static(200)
+    capacity: int = static(96)
     score_threshold: float = 0.5
-    tta: bool = False
-    hull_directions: int = 64
+    tta: bool = static(False)
+    hull_directions: int = static(64)
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     method = "cnn"
@@ -101,25 +106,34 @@ class CNNDetectorConfig:
 
 @struct.dataclass
 class CNNModel:
-    """Trained CNN weights. ``params`` is flax's parameter tree; ``info`` static JSON
-    metadata (detector config, training record), read as ``meta``."""
+    """Trained CNN weights.
+
+    Attributes:
+      params: flax's parameter tree.
+      log_prior: f32[2] ``log w_c`` of the class weights the model was trained with (0
+        if none), subtracted from the logits; filled from ``info`` when not given.
+      info: JSON metadata (detector config, training record), read as ``meta``; it
+        stays out of the jit cache key (``types.Meta``).
+    """
 
     params: dict
-    info: str = struct.field(pytree_node=False, default="{}")
+    log_prior: jnp.ndarray | None = None
+    info: Meta = struct.field(pytree_node=False, default=Meta())
+
+    def __post_init__(self):
+        object.__setattr__(self, "info", Meta(self.info))
+        if self.log_prior is None:
+            w = self.meta.get("class_weights")
+            object.__setattr__(self, "log_prior", np.log(np.asarray(w, np.float32)) if w
+                               else np.zeros(2, np.float32))
 
     @property
     def meta(self) -> dict:
-        return json.loads(self.info)
+        return json.loads(self.info.text)
 
     @property
     def config(self) -> CNNDetectorConfig:
         return CNNDetectorConfig.from_dict(self.meta["detector_config"])
-
-    @property
-    def log_prior(self) -> tuple[float, ...]:
-        """``log w_c`` of the class weights the model was trained with (0 if none)."""
-        w = self.meta.get("class_weights")
-        return tuple(float(np.log(v)) for v in w) if w else (0.0, 0.0)
 
 
 def surface_input(xyz, *, config: CNNDetectorConfig):
@@ -160,10 +174,13 @@ def broccoli_probability(model: CNNModel, x, *, config: CNNDetectorConfig):
     return 0.5 * (prob(x) + jnp.flip(prob(turn_180(x)), (-2, -1)))
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
 def probabilities(model: CNNModel, xyz, *, config: CNNDetectorConfig | None = None):
     """Broccoli probability f32[H, W] of one frame (0 where there is no point)."""
-    config = model.config if config is None else config
+    return _probabilities(model, xyz, model.config if config is None else config)
+
+
+@jax.jit
+def _probabilities(model: CNNModel, xyz, config: CNNDetectorConfig):
     xyz, _, x = surface_input(_xyz(xyz), config=config)
     return jnp.where(jnp.isfinite(xyz).all(-1), broccoli_probability(model, x, config=config),
                      0.0)
@@ -192,7 +209,6 @@ def instances(prob, xyz, nrm, *, config: CNNDetectorConfig) -> Detections:
         bbox_px=seg.bbox_px, features=feats, dropped=seg.dropped)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
 def cnn_detect(cloud, model: CNNModel, config: CNNDetectorConfig | None = None) -> Detections:
     """Finds broccoli heads in one organised frame with the CNN.
 
@@ -200,11 +216,18 @@ def cnn_detect(cloud, model: CNNModel, config: CNNDetectorConfig | None = None) 
       cloud: a Cloud or f32[H, W, 3] xyz in metres (NaN = no return). Batch with
         ``jax.vmap(cnn_detect, in_axes=(0, None, None))``.
       model: a trained CNNModel (``load_cnn``).
-      config: static; default the model's own.
+      config: default the model's own (read from its metadata here, outside the
+        compiled program); its values are traced, as ``DetectorConfig``'s.
     Returns:
       Detections with capacity ``config.capacity``; ``score`` is the mean probability.
     """
-    config = model.config if config is None else config
+    return cnn_detect_unchecked(cloud, model, model.config if config is None else config)
+
+
+@jax.jit
+def cnn_detect_unchecked(cloud, model: CNNModel, config: CNNDetectorConfig) -> Detections:
+    """``cnn_detect`` with the config given (compiled programs do not read a model's
+    metadata)."""
     xyz, nrm, x = surface_input(_xyz(cloud), config=config)
     prob = jnp.where(jnp.isfinite(xyz).all(-1), broccoli_probability(model, x, config=config),
                      0.0)

@@ -21,11 +21,11 @@ never holds a normalisation layer and inference costs what it did.
 
 from __future__ import annotations
 
-import dataclasses
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from broccoli_jax.types import config_dataclass, static
 
 __all__ = ["CNNConfig", "SegNet", "max_pool_with_indices", "max_unpool", "cnn_input",
            "pad_to_multiple", "apply_padded", "fold_batch_norm", "BN_EPSILON"]
@@ -38,7 +38,7 @@ BN_EPSILON = 1e-5
 _BN_MOMENTUM = 0.9  # ~40 steps an epoch on a CPU budget: running statistics must keep up
 
 
-@dataclasses.dataclass(frozen=True)
+@config_dataclass
 class CNNConfig:
     """Architecture of the segmentation CNN (static; hashable).
 
@@ -49,9 +49,9 @@ class CNNConfig:
       decoder_convs: 3 x 3 convolutions per decoder level.
     """
 
-    width: int = 64
-    encoder_convs: tuple[int, ...] = (2, 2, 3, 3, 3)
-    decoder_convs: int = 2
+    width: int = static(64)
+    encoder_convs: tuple[int, ...] = static((2, 2, 3, 3, 3))
+    decoder_convs: int = static(2)
 
     def __post_init__(self):
         if self.width < 1:

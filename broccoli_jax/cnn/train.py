@@ -34,6 +34,7 @@ A readable copy of the metadata is written beside it (``checkpoint.json``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Sequence
@@ -144,18 +145,20 @@ class TrainingData:
         return len(self.names)
 
 
+@functools.partial(jax.jit, static_argnames=("scheme",))
+def _prepare_one(xyz, label, config, *, scheme):
+    xyz, nrm, _ = surface_input(xyz, config=config)
+    inst = jnp.where(jnp.isfinite(xyz).all(-1), instance_map(label, scheme=scheme)[0], 0)
+    return xyz, nrm, inst.astype(jnp.int32)
+
+
 def prepare(frames: Sequence[Cloud], *, config: CNNDetectorConfig = CNNDetectorConfig(),
             scheme: InstanceScheme = InstanceScheme(), names: Sequence[str] | None = None,
             ) -> TrainingData:
     """Filter and normals of every frame (compiled once), and its head ids."""
 
-    @jax.jit
-    def one(xyz, label):
-        xyz, nrm, _ = surface_input(xyz, config=config)
-        inst = jnp.where(jnp.isfinite(xyz).all(-1), instance_map(label, scheme=scheme)[0], 0)
-        return xyz, nrm, inst.astype(jnp.int32)
-
-    out = [jax.device_get(one(jnp.asarray(c.xyz), jnp.asarray(c.label))) for c in frames]
+    out = [jax.device_get(_prepare_one(jnp.asarray(c.xyz), jnp.asarray(c.label), config,
+                                       scheme=scheme)) for c in frames]
     if not out:
         raise ValueError("no frames to train on")
     if len({o[0].shape for o in out}) != 1:
@@ -269,20 +272,20 @@ def crop_origin(key, inst, *, crop: int, head_crops: float = 0.0):
     return jnp.where(use, hr, r), jnp.where(use, hc, c)
 
 
-def _batch_input(key, xyz, nrm, inst, *, config: CNNDetectorConfig, tc: TrainConfig):
+def _batch_input(key, xyz, nrm, inst, *, augmented: bool, crop: int | None, head_crops: float):
     """Augmented (and cropped) network inputs of a batch: x, head ids, valid."""
     keys = jax.random.split(key, xyz.shape[0])
 
     def one(k, xyz, nrm, inst):
         k_aug, k_crop = jax.random.split(k)
-        if tc.augment:
+        if augmented:
             # Head ids travel with the grid as a label does (nearest neighbour).
             xyz, nrm, inst = augment(k_aug, xyz, nrm, inst)
         x = cnn_input(xyz, nrm)
         valid = jnp.isfinite(xyz).all(-1)
-        if tc.crop is not None:
-            r, c = crop_origin(k_crop, inst, crop=tc.crop, head_crops=tc.head_crops)
-            ch, cw = min(tc.crop, inst.shape[0]), min(tc.crop, inst.shape[1])
+        if crop is not None:
+            r, c = crop_origin(k_crop, inst, crop=crop, head_crops=head_crops)
+            ch, cw = min(crop, inst.shape[0]), min(crop, inst.shape[1])
             x = jax.lax.dynamic_slice(x, (r, c, 0), (ch, cw, 6))
             inst = jax.lax.dynamic_slice(inst, (r, c), (ch, cw))
             valid = jax.lax.dynamic_slice(valid, (r, c), (ch, cw))
@@ -291,42 +294,49 @@ def _batch_input(key, xyz, nrm, inst, *, config: CNNDetectorConfig, tc: TrainCon
     return jax.vmap(one)(keys, xyz, nrm, inst)
 
 
-def _make_steps(config: CNNDetectorConfig, tc: TrainConfig, optimizer):
-    cnn = config.cnn
-
-    @jax.jit
-    def train_step(params, stats, opt_state, key, xyz, nrm, inst, weights, heads):
-        x, t, valid = _batch_input(key, xyz, nrm, inst, config=config, tc=tc)
-        if stats is None:
-            loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, heads, cnn)
-        else:
-            (loss, stats), grads = jax.value_and_grad(_bn_loss, has_aux=True)(
-                params, stats, x, t, valid, weights, heads, cnn)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), stats, opt_state, loss
-
-    @jax.jit
-    def eval_step(params, xyz, nrm, inst, weights, heads):
-        x = cnn_input(xyz, nrm)
-        valid = jnp.isfinite(xyz).all(-1)
-        loss = _loss(params, x, inst, valid, weights, heads, cnn)
-        # The detector's mask: probability >= 0.5 once the class weights are undone
-        # (XLA computes the network once for both).
-        pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(weights), -1) == 1
-        truth = inst > 0
-        inter = jnp.sum(pred & truth & valid)
-        union = jnp.sum((pred | truth) & valid)
-        return loss, inter, union
-
-    return train_step, eval_step
+def _optimizer(learning_rate):
+    """Adam with its learning rate in the optimiser's state: the schedule's value is
+    set each step (``train_cnn``), so one compiled step serves every schedule."""
+    return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
 
 
-def _evaluate(eval_step, params, data: TrainingData, weights, heads, batch: int):
+@functools.partial(jax.jit, static_argnames=("cnn", "augmented", "crop", "head_crops"))
+def _train_step(params, stats, opt_state, key, xyz, nrm, inst, weights, heads, lr, *,
+                cnn, augmented, crop, head_crops):
+    """One Adam step at learning rate ``lr`` (traced); compiled once per architecture,
+    augmentation and crop, whatever the run."""
+    x, t, valid = _batch_input(key, xyz, nrm, inst, augmented=augmented, crop=crop,
+                               head_crops=head_crops)
+    if stats is None:
+        loss, grads = jax.value_and_grad(_loss)(params, x, t, valid, weights, heads, cnn)
+    else:
+        (loss, stats), grads = jax.value_and_grad(_bn_loss, has_aux=True)(
+            params, stats, x, t, valid, weights, heads, cnn)
+    opt_state.hyperparams["learning_rate"] = jnp.asarray(lr, jnp.float32)
+    updates, opt_state = _optimizer(lr).update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), stats, opt_state, loss
+
+
+@functools.partial(jax.jit, static_argnames=("cnn",))
+def _eval_step(params, xyz, nrm, inst, weights, heads, *, cnn):
+    x = cnn_input(xyz, nrm)
+    valid = jnp.isfinite(xyz).all(-1)
+    loss = _loss(params, x, inst, valid, weights, heads, cnn)
+    # The detector's mask: probability >= 0.5 once the class weights are undone
+    # (XLA computes the network once for both).
+    pred = jnp.argmax(logits(params, x, cnn=cnn) - jnp.log(weights), -1) == 1
+    truth = inst > 0
+    inter = jnp.sum(pred & truth & valid)
+    union = jnp.sum((pred | truth) & valid)
+    return loss, inter, union
+
+
+def _evaluate(params, data: TrainingData, weights, heads, batch: int, *, cnn):
     losses, inter, union = [], 0, 0
     for i in range(0, len(data), batch):
         sl = slice(i, i + batch)
-        loss, a, b = eval_step(params, data.xyz[sl], data.normals[sl], data.instance[sl],
-                               weights, heads[sl])
+        loss, a, b = _eval_step(params, data.xyz[sl], data.normals[sl], data.instance[sl],
+                                weights, heads[sl], cnn=cnn)
         losses.append(float(loss) * len(data.names[sl]))
         inter, union = inter + int(a), union + int(b)
     return sum(losses) / len(data), inter / max(union, 1)
@@ -451,7 +461,9 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     weights = class_weights(train)
     heads_train = head_weights(train, power=tc.instance_balance)
     heads_val = head_weights(val, power=tc.instance_balance, reference=train)
-    optimizer = optax.adam(learning_rate_schedule(tc, len(train)))
+    schedule = learning_rate_schedule(tc, len(train))
+    steps_per_epoch = max(1, -(-len(train) // tc.batch_size))
+    optimizer = _optimizer(tc.learning_rate)
     run = _run_meta(key, config, tc, train, val, weights, source)
     key, k_init = jax.random.split(key)
     init = SegNet(config.cnn, batch_norm=tc.batch_norm).init(k_init, jnp.zeros((1, 16, 16, 6)))
@@ -469,7 +481,6 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     if ckpt is not None and ckpt.exists():
         state, old = _load_checkpoint(ckpt, state, run, tc)
         history = old.get("history", history)
-    train_step, eval_step = _make_steps(config, tc, optimizer)
     w = jnp.asarray(weights)
     bar = None
     if progress:
@@ -493,12 +504,14 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
         stats = state.get("batch_stats")
         for s, i in enumerate(range(0, len(order), tc.batch_size)):
             idx = np.sort(order[i:i + tc.batch_size])
-            params, stats, opt_state, loss = train_step(
+            lr = float(schedule(int(state["epoch"]) * steps_per_epoch + s))
+            params, stats, opt_state, loss = _train_step(
                 params, stats, opt_state, jax.random.fold_in(k_steps, s), train.xyz[idx],
-                train.normals[idx], train.instance[idx], w, heads_train[idx])
+                train.normals[idx], train.instance[idx], w, heads_train[idx], lr,
+                cnn=config.cnn, augmented=tc.augment, crop=tc.crop, head_crops=tc.head_crops)
             losses.append(float(loss))
         plain = _plain(params, stats)
-        val_loss, val_iou = _evaluate(eval_step, plain, val, w, heads_val, tc.batch_size)
+        val_loss, val_iou = _evaluate(plain, val, w, heads_val, tc.batch_size, cnn=config.cnn)
         better = val_loss < float(state["best_val"])
         state = {"params": params, "opt_state": opt_state,
                  "best_params": plain if better else state["best_params"],

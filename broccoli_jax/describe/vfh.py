@@ -87,8 +87,7 @@ def soft_bins(x, bins: int, temperature: float):
     return jax.nn.softmax(-0.5 * z * z, axis=-1)
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "pcl_regression", "pcl_viewpoint",
-                                             "temperature"))
+@functools.partial(jax.jit, static_argnames=("capacity", "pcl_regression", "pcl_viewpoint"))
 def vfh(xyz, normals, label, *, capacity: int, viewpoint=(0.0, 0.0, 0.0),
         pcl_regression: bool = False, pcl_viewpoint: bool = True,
         temperature: float | None = None):
@@ -189,7 +188,7 @@ def _histogram(centroid, mean_normal, incr_f, incr_v, p0, n0, use, seg, rows, at
     return jnp.concatenate(blocks[:3] + [jnp.zeros((rows, 45), jnp.float32), blocks[3]], -1)
 
 
-@functools.partial(jax.jit, static_argnames=("pcl_regression", "pcl_viewpoint", "temperature"))
+@functools.partial(jax.jit, static_argnames=("pcl_regression", "pcl_viewpoint"))
 def vfh_points(xyz, normals, mask, *, viewpoint=(0.0, 0.0, 0.0), pcl_regression: bool = False,
                pcl_viewpoint: bool = True, temperature: float | None = None):
     """VFH signatures of many small point sets of equal size at once (e.g. the windows of

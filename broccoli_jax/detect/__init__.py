@@ -7,6 +7,7 @@ from broccoli_jax.detect.config import (
     DetectorConfig,
     detector_config_for,
 )
+from broccoli_jax.detect.detector import Detector
 from broccoli_jax.detect.pipeline import (
     FEATURE_LAYOUT,
     FEATURES,
@@ -14,6 +15,7 @@ from broccoli_jax.detect.pipeline import (
     Detections,
     candidates,
     detect,
+    detect_unchecked,
     feature_count,
     feature_layout,
     score_candidates,
@@ -30,7 +32,8 @@ from broccoli_jax.detect.training import (
 
 __all__ = [
     "DEFAULT_MODELS", "FEATURES", "FEATURE_LAYOUT", "FEATURE_SETS", "METHOD_DEFAULTS",
-    "Candidates", "DetectorConfig", "Detections", "candidates", "default_model", "detect",
+    "Candidates", "Detector", "DetectorConfig", "Detections", "candidates", "default_model", "detect",
+    "detect_unchecked",
     "detector_config_for", "feature_count", "feature_layout", "fibonacci_directions",
     "score_candidates", "segment_samples", "segment_sizes", "train_detector", "training_set",
     "vfh_features",

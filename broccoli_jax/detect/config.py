@@ -1,10 +1,12 @@
-"""Detector configuration: one frozen, hashable dataclass passed as a static argument."""
+"""Detector configuration: a frozen dataclass and a pytree (``types.config_dataclass``):
+its values are traced, only what sets a shape or a code path is static."""
 
 from __future__ import annotations
 
 import dataclasses
 
 from broccoli_jax.segment.clusterings import METHODS, ClusterConfig
+from broccoli_jax.types import config_dataclass, is_concrete, static
 
 __all__ = ["DetectorConfig", "FEATURE_SETS", "METHOD_DEFAULTS", "detector_config_for"]
 
@@ -24,9 +26,15 @@ METHOD_DEFAULTS = {
 FEATURE_SETS = ("vfh", "vfh+shape")
 
 
-@dataclasses.dataclass(frozen=True)
+@config_dataclass
 class DetectorConfig:
     """Parameters of the chapter-3 detector (lengths in metres).
+
+    Static (a shape or a code path; each value compiles once): ``normals_method``,
+    ``hull_directions``, ``features``, the clustering's method and sizes, and whether
+    ``filter_radius``, ``support_plane`` and ``vfh_temperature`` are ``None``. Every
+    other value is traced: ``dataclasses.replace(config, score_threshold=0.6)`` runs the
+    compiled detector again, and ``jax.vmap`` over a value is one program.
 
     Attributes:
       filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
@@ -54,19 +62,29 @@ class DetectorConfig:
 
     filter_radius: float | None = 0.84
     support_plane: float | None = None
-    normals_method: str = "covariance"
+    normals_method: str = static("covariance")
     max_depth_change_factor: float = 0.02
-    smoothing_size: float = 10.0
+    smoothing_size: float = static(10.0)
     cluster: ClusterConfig = METHOD_DEFAULTS["oes"]
     score_threshold: float = 0.5
-    hull_directions: int = 64
+    hull_directions: int = static(64)
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vfh_temperature: float | None = None
-    features: str = "vfh"
+    features: str = static("vfh")
 
     def __post_init__(self):
         if self.features not in FEATURE_SETS:
             raise ValueError(f"features must be one of {FEATURE_SETS}, got {self.features!r}")
+        for name in ("filter_radius", "support_plane", "max_depth_change_factor", "vfh_temperature"):
+            v = getattr(self, name)
+            if is_concrete(v) and not v > 0:
+                raise ValueError(f"{name} must be > 0, got {v}")
+        if is_concrete(self.score_threshold) and not 0.0 <= self.score_threshold <= 1.0:
+            raise ValueError(f"score_threshold is a score in [0, 1], got {self.score_threshold}")
+        if self.smoothing_size < 3:
+            raise ValueError(f"smoothing_size must be >= 3 pixels, got {self.smoothing_size}")
+        if isinstance(self.viewpoint, list):
+            object.__setattr__(self, "viewpoint", tuple(self.viewpoint))
 
     @property
     def method(self) -> str:

@@ -9,13 +9,11 @@ and what the tracker's appearance model reads (``features``).
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from broccoli_jax.classify.svm import SVMModel, decision_function, platt_score
+from broccoli_jax.classify.svm import ModelError, SVMModel
 from broccoli_jax.describe.shape import SHAPE_FEATURES, SHAPE_LAYOUT, segment_shape
 from broccoli_jax.describe.vfh import BLOCKS, vfh
 from broccoli_jax.detect.config import DetectorConfig
@@ -30,7 +28,8 @@ from broccoli_jax.segment.table import Segments, segment_table
 from broccoli_jax.types import Cloud
 
 __all__ = ["Detections", "Candidates", "filtered_surface", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
-           "feature_count", "feature_layout", "candidates", "detect", "score_candidates"]
+           "feature_count", "feature_layout", "candidates", "check_model", "detect",
+           "detect_unchecked", "score_candidates"]
 
 # The thesis's 263 used VFH bins (f1, f2, f3, viewpoint; the distance block is off),
 # each block divided by 100 so it sums to 1 (PCL fills each block to 100).
@@ -145,10 +144,11 @@ def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidate
 
 def score_candidates(cand: Candidates, model: SVMModel, *,
                      config: DetectorConfig = DetectorConfig()) -> Detections:
-    """Scores the candidates with the SVM and measures their size."""
+    """Scores the candidates with a segment classifier (an SVMModel or an MLPModel:
+    anything with ``decision`` and ``calibrated``) and measures their size."""
     seg = cand.segments
-    dec = decision_function(model, cand.features)
-    score = platt_score(model, dec)
+    dec = model.decision(cand.features)
+    score = model.calibrated(dec)
     valid = seg.valid
     width, hull_d, _ = segment_sizes(cand.xyz, seg.label, seg.centroid,
                                      capacity=config.cluster.capacity,
@@ -161,7 +161,30 @@ def score_candidates(cand: Candidates, model: SVMModel, *,
         bbox_px=seg.bbox_px, features=cand.features, dropped=seg.dropped)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+def check_model(model: SVMModel, config: DetectorConfig) -> None:
+    """Raises ModelError when ``model`` cannot score ``config``'s candidates (another
+    clustering, another feature set). Reads the metadata, so it runs outside ``jit``."""
+    meta_method = model.meta.get("method")
+    if meta_method is not None and meta_method != config.method:
+        raise ModelError(f"the model was trained on {meta_method!r} segments; the config "
+                         f"clusters with {config.method!r}")
+    if model.n_features != feature_count(config):
+        raise ModelError(f"the model takes {model.n_features} features, the detector makes "
+                         f"{feature_count(config)} (features={config.features!r})")
+
+
+@jax.jit
+def detect_unchecked(cloud, model: SVMModel, config: DetectorConfig) -> Detections:
+    """``detect`` without ``check_model``: for compiled programs (batch evaluation,
+    tracking) whose caller checked the model outside them, since a compiled program
+    does not see a model's metadata."""
+    # Under vmap on CPU, the frames in turn (faster there than batched), as
+    # ``evaluate.frames_program`` takes them. Only the candidates: a vmap over a
+    # value the candidates do not read (the score threshold) batches only what reads it.
+    cand = in_turn_on_cpu(lambda cloud, config: candidates(cloud, config=config))(cloud, config)
+    return score_candidates(cand, model, config=config)
+
+
 def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) -> Detections:
     """Finds broccoli heads in one organised frame.
 
@@ -170,22 +193,16 @@ def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) ->
         return). Batch frames with ``jax.vmap(detect, in_axes=(0, None, None))``; on
         CPU the frames are then taken in turn (faster there than batched), on an
         accelerator batched.
-      model: a fitted SVMModel (``load_model`` / ``default_model``).
-      config: static DetectorConfig; its clustering must be the model's.
+      model: a fitted SVMModel (``load_model`` / ``default_model``); its metadata
+        stays out of the compiled program, so a newly fitted model of the same shapes
+        compiles nothing.
+      config: DetectorConfig; its clustering must be the model's. Its values are
+        traced: edit one with ``dataclasses.replace`` and the compiled detector runs
+        again; sweep one with ``jax.vmap(lambda t: detect(cloud, model,
+        config.replace(score_threshold=t)))(thresholds)``, one program.
 
     Returns:
       Detections with capacity ``config.cluster.capacity``.
     """
-    meta_method = model.meta.get("method")
-    if meta_method is not None and meta_method != config.method:
-        raise ValueError(f"the model was trained on {meta_method!r} segments; the config "
-                         f"clusters with {config.method!r}")
-    if model.n_features != feature_count(config):
-        raise ValueError(f"the model takes {model.n_features} features, the detector makes "
-                         f"{feature_count(config)} (features={config.features!r})")
-    # Under vmap on CPU, frames in turn, as ``evaluate.frames_program`` takes them.
-    @in_turn_on_cpu
-    def run(cloud, model):
-        return score_candidates(candidates(cloud, config=config), model, config=config)
-
-    return run(cloud, model)
+    check_model(model, config)
+    return detect_unchecked(cloud, model, config)

@@ -23,7 +23,7 @@ __all__ = ["segment_samples", "training_set", "train_detector", "default_model",
            "DEFAULT_MODELS"]
 
 
-@functools.partial(jax.jit, static_argnames=("config", "scheme"))
+@functools.partial(jax.jit, static_argnames=("scheme",))
 def segment_samples(cloud: Cloud, *, config: DetectorConfig = DetectorConfig(),
                     scheme: InstanceScheme = InstanceScheme()):
     """Features of one labelled frame's candidates and their best IoU with a head.

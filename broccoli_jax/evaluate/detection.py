@@ -21,9 +21,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from broccoli_jax.classify.svm import SVMModel
-from broccoli_jax.cnn.infer import CNNModel, cnn_detect
+from broccoli_jax.cnn.detector import as_detector, check_detector, run_detector, run_detector_unchecked
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.pipeline import candidates, detect
+from broccoli_jax.detect.pipeline import candidates
 from broccoli_jax.evaluate.metrics import (
     DetectionRecord,
     match_greedy,
@@ -33,17 +33,9 @@ from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
-__all__ = ["run_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
+__all__ = ["run_detector", "check_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
            "frames_program", "CandidateSet", "candidate_set", "score_candidates_set",
            "scores_record"]
-
-
-def run_detector(cloud, model, config):
-    """Either detector on one frame: ``detect`` for an SVMModel (config a DetectorConfig),
-    ``cnn_detect`` for a CNNModel (config a CNNDetectorConfig). Both give Detections."""
-    if isinstance(model, CNNModel):
-        return cnn_detect(cloud, model, config)
-    return detect(cloud, model, config)
 
 
 def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = InstanceScheme(),
@@ -54,8 +46,8 @@ def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = Inst
     Returns a dict of arrays: score f32[K], valid bool[K], tp bool[T, K], n_gt i32,
     semantic i32[2, 2], ignored bool[K] (see ``ground_truth_overlap``).
     """
-    det = run_detector(cloud, model, config)
-    k = config.capacity
+    det = model.detect(cloud) if config is None else run_detector_unchecked(cloud, model, config)
+    k = det.valid.shape[0]
     iou, ignored, n_gt, gt = ground_truth_overlap(det.segments, det.valid, cloud.label,
                                                   capacity=k, scheme=scheme,
                                                   min_gt_points=min_gt_points)
@@ -105,9 +97,13 @@ def frames_program(fn, *, shared: int = 0, parallel: int | None = None):
 
 
 @functools.lru_cache(maxsize=8)
-def _batched(config, scheme: InstanceScheme, min_gt_points: int, parallel: int | None):
-    fn = functools.partial(evaluate_frame, config=config, scheme=scheme,
-                           min_gt_points=min_gt_points)
+def _batched(scheme: InstanceScheme, min_gt_points: int, parallel: int | None):
+    # The model and the config are arguments of the program, not part of its cache
+    # key: a new model or an edited value runs the same compiled program.
+    def fn(cloud, detector):
+        return evaluate_frame(cloud, detector, config=None, scheme=scheme,
+                              min_gt_points=min_gt_points)
+
     return frames_program(fn, shared=1, parallel=parallel)
 
 
@@ -148,7 +144,7 @@ def sharded_batches(frames: Iterable[Cloud], *, batch: int, progress: bool = Fal
 
 
 def evaluate_frames(frames: Iterable[Cloud], model, *,
-                    config=DetectorConfig(),
+                    config=None,
                     scheme: InstanceScheme = InstanceScheme(), batch: int = 8,
                     min_gt_points: int = 1, progress: bool = False,
                     total: int | None = None, parallel: int | None = None) -> DetectionRecord:
@@ -157,18 +153,21 @@ def evaluate_frames(frames: Iterable[Cloud], model, *,
 
     Args:
       frames: Clouds of one shape (an iterable: they are batched as they come).
-      model, config: an SVMModel and its DetectorConfig, or a CNNModel and its
-        CNNDetectorConfig (see ``run_detector``).
+      model: a detector (``Detector``, ``CNNDetector``), or a model with its
+        ``config`` (None: the one the model records; ``cnn.as_detector``). The
+        detector is an argument of the compiled program: another model of the same
+        shapes, or an edited value, runs it again without compiling.
       batch: frames per compiled call, rounded up to a multiple of the device count.
       min_gt_points: instances with fewer visible points are not counted.
       parallel: frames vmapped together on each device (``frames_program``; None: all
         of them on an accelerator, one at a time on a CPU).
     """
-    fn = _batched(config, scheme, min_gt_points, parallel)
+    detector = as_detector(model, config)
+    fn = _batched(scheme, min_gt_points, parallel)
     scores, tps, n_gt, sem = [], [], 0, np.zeros((2, 2), np.int64)
     for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
-                                         desc=f"evaluate ({config.method})"):
-        out = jax.device_get(fn(stacked, model))
+                                         desc=f"evaluate ({detector.method})"):
+        out = jax.device_get(fn(stacked, detector))
         for i in range(real):
             keep = out["valid"][i] & ~out["ignored"][i]
             scores.append(out["score"][i][keep])
@@ -255,10 +254,12 @@ def _frame_candidates(cloud, *, config, scheme, min_gt_points):
 
 
 @functools.lru_cache(maxsize=8)
-def _batched_candidates(config, scheme, min_gt_points, parallel):
-    fn = functools.partial(_frame_candidates, config=config, scheme=scheme,
-                           min_gt_points=min_gt_points)
-    return frames_program(fn, parallel=parallel)
+def _batched_candidates(scheme, min_gt_points, parallel):
+    def fn(cloud, config):
+        return _frame_candidates(cloud, config=config, scheme=scheme,
+                                 min_gt_points=min_gt_points)
+
+    return frames_program(fn, shared=1, parallel=parallel)
 
 
 def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorConfig(),
@@ -267,11 +268,11 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
                   desc: str | None = None, parallel: int | None = None) -> CandidateSet:
     """Segments labelled frames (compiled, in batches sharded over devices; ``parallel``
     as for ``evaluate_frames``)."""
-    fn = _batched_candidates(config, scheme, min_gt_points, parallel)
+    fn = _batched_candidates(scheme, min_gt_points, parallel)
     parts = []
     for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
                                          desc=desc or f"segment ({config.method})"):
-        parts.append([o[:real] for o in jax.device_get(fn(stacked))])
+        parts.append([o[:real] for o in jax.device_get(fn(stacked, config))])
     if not parts:
         raise ValueError("no frames")
     cols = [np.concatenate([p[i] for p in parts]) for i in range(7)]

@@ -42,4 +42,4 @@ def quadratic_filter(xyz, a, v, c):
 
 def sphere_filter(xyz, radius: float):
     """The thesis's sphere: A = I, v = 0, c = -r^2 keeps points within ``radius`` metres."""
-    return quadratic_filter(xyz, jnp.eye(3), jnp.zeros(3), -float(radius) ** 2)
+    return quadratic_filter(xyz, jnp.eye(3), jnp.zeros(3), -jnp.square(jnp.asarray(radius, jnp.float32)))

@@ -97,8 +97,7 @@ def _refit(xyz, finite, normal, offset, threshold):
     return nrm, -jnp.dot(nrm, mean)
 
 
-@functools.partial(jax.jit, static_argnames=("threshold", "hypotheses", "radius", "stride",
-                                             "refinements"))
+@functools.partial(jax.jit, static_argnames=("hypotheses", "radius", "stride", "refinements"))
 def fit_plane(xyz, *, threshold: float = 0.01, hypotheses: int = 256, radius: float = 24.0,
               stride: int = 4, refinements: int = 2) -> Plane:
     """The plane with the most points within ``threshold`` metres of it.
@@ -106,7 +105,7 @@ def fit_plane(xyz, *, threshold: float = 0.01, hypotheses: int = 256, radius: fl
     Args:
       xyz: f32[H, W, 3] points in the sensor frame, metres (NaN = no return). Batch
         with ``jax.vmap``.
-      threshold: inlier distance, metres (Kinect noise at 1 m is a few mm).
+      threshold: inlier distance, metres (Kinect noise at 1 m is a few mm); traced.
       hypotheses: number of pixel triples tried (fixed, not random: module docstring).
       radius: the triples' size in pixels; larger gives better-conditioned hypotheses,
         smaller ones fall on one surface more often.

@@ -325,7 +325,7 @@ def _windows(z, *, max_depth_change_factor: float, smoothing_size: float):
     return ok, kk, y0, x0, y1, x1
 
 
-@functools.partial(jax.jit, static_argnames=("method", "max_depth_change_factor", "smoothing_size"))
+@functools.partial(jax.jit, static_argnames=("method", "smoothing_size"))
 def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0.02,
             smoothing_size: float = 10.0) -> Surface:
     """Normals and curvature of an organised cloud from summed-area tables.
@@ -337,9 +337,9 @@ def normals(xyz, *, method: str = COVARIANCE, max_depth_change_factor: float = 0
         window's covariance; also gives curvature) or ``"average_3d_gradient"``
         (PCL's AVERAGE_3D_GRADIENT: cross product of the window-summed central
         differences along y and x; curvature NaN).
-      max_depth_change_factor: depth-change threshold factor (PCL default 0.02).
+      max_depth_change_factor: depth-change threshold factor (PCL default 0.02); traced.
       smoothing_size: largest window width in pixels (PCL default 10); also the width
-        of the NaN border.
+        of the NaN border. Static: it sets the shape of the derivative's window reads.
 
     Returns:
       Surface with normals f32[H, W, 3] and curvature f32[H, W].

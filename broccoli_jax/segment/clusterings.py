@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +19,7 @@ from broccoli_jax.segment.rules import (
     pair_values,
 )
 from broccoli_jax.segment.table import Segments, segment_table
+from broccoli_jax.types import config_dataclass, is_concrete, static
 
 __all__ = ["ClusterConfig", "METHODS", "absorb_unlabelled", "cluster_labels", "cluster",
            "region_growing_labels"]
@@ -27,30 +27,41 @@ __all__ = ["ClusterConfig", "METHODS", "absorb_unlabelled", "cluster_labels", "c
 METHODS = ("fec", "eac", "orgs", "oes")
 
 
-@dataclasses.dataclass(frozen=True)
+@config_dataclass
 class ClusterConfig:
-    """Clustering parameters (static). Distances in metres, angles in degrees.
+    """Clustering parameters. Distances in metres, angles in degrees.
+
+    ``method``, the size limits, ``capacity`` and ``absorb_passes`` are static (a code
+    path, a shape, a loop count); the distances, the angle and the curvature threshold
+    are traced values, so editing or sweeping them compiles nothing.
 
     The thesis does not print its EAC/ORGS thresholds; ``angle_deg`` and ``curvature``
     default to values that separate domes from leaves on the synthetic fields, and the
     FEC/OES distances to those of ../shared/data's PCL reference runs.
     """
 
-    method: str = "oes"
+    method: str = static("oes")
     fec_distance: float = 0.01
     oes_distance: float = 0.05
     angle_deg: float = 15.0
     curvature: float = 0.05
-    min_size: int = 200
-    max_size: int | None = None
-    capacity: int = 64
-    absorb_passes: int = 0
+    min_size: int = static(200)
+    max_size: int | None = static(None)
+    capacity: int = static(64)
+    absorb_passes: int = static(0)
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.absorb_passes < 0:
             raise ValueError(f"absorb_passes must be >= 0, got {self.absorb_passes}")
+        for name in ("fec_distance", "oes_distance", "angle_deg", "curvature"):
+            v = getattr(self, name)
+            if is_concrete(v) and not v > 0:
+                raise ValueError(f"{name} must be > 0, got {v}")
+
+    def replace(self, **changes) -> ClusterConfig:
+        return dataclasses.replace(self, **changes)
 
 
 def absorb_unlabelled(label, xyz, *, threshold: float, passes: int):
@@ -126,7 +137,7 @@ def cluster_labels(xyz, normals=None, curvature=None, edges=None, *, config: Clu
     return label
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@jax.jit
 def cluster(xyz, normals=None, curvature=None, edges=None, *,
             config: ClusterConfig = ClusterConfig()) -> Segments:
     """Clusters an organised cloud and tabulates the clusters within the size limits.

@@ -1,15 +1,29 @@
-"""The tracker's parameters (thesis §5.5-5.6), one frozen, hashable dataclass."""
+"""The tracker's parameters (thesis §5.5-5.6): a frozen dataclass and a pytree whose
+values are traced (``types.config_dataclass``)."""
 
 from __future__ import annotations
 
 import dataclasses
 
+from broccoli_jax.types import config_dataclass, is_concrete, static
+
 __all__ = ["TrackerConfig", "field_velocity_px"]
 
 
-@dataclasses.dataclass(frozen=True)
+def _number(v):
+    """A plain float where ``v`` is one (a JSON list entry, a numpy scalar); a traced
+    value as it is."""
+    return float(v) if is_concrete(v) else v
+
+
+@config_dataclass
 class TrackerConfig:
-    """Static configuration of the detect-and-track filter (Algorithm 5.1).
+    """Configuration of the detect-and-track filter (Algorithm 5.1).
+
+    Static (a shape or a code path): ``capacity``, ``particles``, ``samples``,
+    ``window_batch``, ``estimate``, ``motion``, the counts ``max_misses``, ``min_hits``,
+    ``min_window_points`` and ``reid_frames``. Every other value is traced: editing it
+    or sweeping it with ``jax.vmap`` compiles nothing new.
 
     Units are image pixels (rows, columns) and frames: the thesis moves particles in
     the organised cloud's index space (eqs. 5.6-5.9).
@@ -95,28 +109,28 @@ class TrackerConfig:
         position does most of the work and this only rejects windows unlike a head.
     """
 
-    capacity: int = 32
-    particles: int = 100
+    capacity: int = static(32)
+    particles: int = static(100)
     velocity: tuple[float, float] = (0.0, 0.0)
     position_noise: float = 3.0
     velocity_noise: float = 1.0
     velocity_gain: float = 0.5
     field_gain: float = 0.5
     gate: float = 1.0
-    max_misses: int = 2
-    min_hits: int = 2
+    max_misses: int = static(2)
+    min_hits: int = static(2)
     report_score: float = 0.65
     birth_iou: float = 0.3
     likelihood_power: float = 5.0
-    estimate: str = "mean"
-    samples: int = 12
-    min_window_points: int = 20
+    estimate: str = static("mean")
+    samples: int = static(12)
+    min_window_points: int = static(20)
     min_visible: float = 0.5
     min_box: float = 8.0
-    window_batch: int | None = 1600
+    window_batch: int | None = static(1600)
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    motion: str = "2d"
-    reid_frames: int = 0
+    motion: str = static("2d")
+    reid_frames: int = static(0)
     reid_gate: float = 1.5
     reid_max_chi2: float = 3.0
 
@@ -130,7 +144,7 @@ class TrackerConfig:
             raise ValueError(f"samples must be >= 2, got {self.samples}")
         if self.max_misses < 0 or self.min_hits < 1:
             raise ValueError("max_misses must be >= 0 and min_hits >= 1")
-        if not 0.0 <= self.report_score <= 1.0:
+        if is_concrete(self.report_score) and not 0.0 <= self.report_score <= 1.0:
             raise ValueError(f"report_score is a score in [0, 1], got {self.report_score}")
         if self.motion not in ("2d", "3d"):
             raise ValueError(f"motion must be '2d' or '3d', got {self.motion!r}")
@@ -140,8 +154,12 @@ class TrackerConfig:
             raise ValueError(f"estimate must be 'best' or 'mean', got {self.estimate!r}")
         if len(self.velocity) != 2:
             raise ValueError(f"velocity is (rows, cols) px/frame, got {self.velocity}")
-        object.__setattr__(self, "velocity", tuple(float(v) for v in self.velocity))
-        object.__setattr__(self, "viewpoint", tuple(float(v) for v in self.viewpoint))
+        for name in ("position_noise", "velocity_noise"):
+            v = getattr(self, name)
+            if is_concrete(v) and not v >= 0:
+                raise ValueError(f"{name} is a standard deviation (>= 0), got {v}")
+        object.__setattr__(self, "velocity", tuple(_number(v) for v in self.velocity))
+        object.__setattr__(self, "viewpoint", tuple(_number(v) for v in self.viewpoint))
 
     def replace(self, **changes) -> TrackerConfig:
         return dataclasses.replace(self, **changes)

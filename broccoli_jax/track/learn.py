@@ -74,7 +74,7 @@ def prediction_loss(predicted, predicted_valid, truth_box, truth_valid, *, min_i
     return jnp.sum(jnp.where(predicted_valid, per_track, 0.0)) / jnp.maximum(n, 1)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "min_iou", "remat"))
+@functools.partial(jax.jit, static_argnames=("remat",))
 def sequence_loss(key, params: TrackerParams, obs: Observation, meas: Measurements, truth_box,
                   truth_valid, *, config: TrackerConfig, min_iou: float = 0.1,
                   remat: bool = True):

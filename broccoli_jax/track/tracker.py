@@ -304,7 +304,7 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     return new, frame
 
 
-@functools.partial(jax.jit, static_argnames=("config", "remat"))
+@functools.partial(jax.jit, static_argnames=("remat",))
 def run_sequence(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
                  config: TrackerConfig = TrackerConfig(), params: TrackerParams | None = None,
                  remat: bool = False) -> tuple[Tracks, TrackFrame]:

@@ -230,8 +230,7 @@ def test_batch_norm_trains_and_its_model_is_the_plain_network(data):
     best = rec["best_epoch"]
     w = class_weights(data[0])
     heads = T.head_weights(data[1], power=0.0)
-    _, eval_step = T._make_steps(TINY, TrainConfig(**tc), None)
-    val_loss, _ = T._evaluate(eval_step, model.params, data[1], w, heads, 3)
+    val_loss, _ = T._evaluate(model.params, data[1], w, heads, 3, cnn=TINY.cnn)
     np.testing.assert_allclose(val_loss, h["val_loss"][best - 1], rtol=1e-4)
 
 
@@ -321,7 +320,8 @@ def test_head_crops_put_a_head_in_every_training_crop(data):
 
     def heads_in_crops(tc):
         _, inst, valid = T._batch_input(jax.random.key(3), d.xyz, d.normals, d.instance,
-                                        config=TINY, tc=tc)
+                                        augmented=tc.augment, crop=tc.crop,
+                                        head_crops=tc.head_crops)
         assert inst.shape[1:] == (16, 16) and valid.shape == inst.shape
         return np.asarray((inst > 0).sum((1, 2)))
 

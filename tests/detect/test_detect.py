@@ -14,6 +14,7 @@ from broccoli_jax.detect import (
     candidates,
     default_model,
     detect,
+    detect_unchecked,
     segment_samples,
     training_set,
 )
@@ -62,7 +63,7 @@ def test_vmap_equals_frame_by_frame_and_compiles_once(uk1_frames, small_model, o
     @jax.jit
     @chex.assert_max_traces(n=1)
     def run(xyz, model):
-        return detect.__wrapped__(xyz, model, oes_config)
+        return detect_unchecked.__wrapped__(xyz, model, oes_config)
 
     one = [jax.device_get(run(uk1_frames[i].xyz, small_model)) for i in (6, 7)]
     one.append(jax.device_get(run(uk1_frames[8].xyz, small_model)))  # no retrace

@@ -1,0 +1,142 @@
+"""Where the detectors meet: ``CNNDetector`` (the chapter-4 network as a detector with
+the protocol of ``detect.detector``), one loader for every model file, and the
+adaptor from (model, config) pairs to detectors."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+from flax import struct
+
+from broccoli_jax.classify.mlp import MLP_FORMAT, MLPModel, load_mlp
+from broccoli_jax.classify.svm import MODEL_FORMAT, ModelError, SVMModel, load_model, read_model_file
+from broccoli_jax.cnn.infer import (
+    CNN_FORMAT,
+    CNNDetectorConfig,
+    CNNModel,
+    broccoli_probability,
+    cnn_detect_unchecked,
+    instances,
+    load_cnn,
+    surface_input,
+)
+from broccoli_jax.detect.config import DetectorConfig
+from broccoli_jax.detect.detector import Detector
+from broccoli_jax.detect.pipeline import Detections
+from broccoli_jax.detect.training import default_model
+
+__all__ = ["CNNDetector", "as_detector", "load_detector", "default_detector", "run_detector",
+           "check_detector", "run_detector_unchecked"]
+
+
+@jax.jit
+def _cnn_detect_and_observe(cloud, model, config):
+    xyz, nrm, x = surface_input(cloud, config=config)
+    prob = jax.numpy.where(jax.numpy.isfinite(xyz).all(-1),
+                           broccoli_probability(model, x, config=config), 0.0)
+    return instances(prob, xyz, nrm, config=config), xyz, nrm
+
+
+@jax.jit
+def _cnn_observe(cloud, config):
+    xyz, nrm, _ = surface_input(cloud, config=config)
+    return xyz, nrm
+
+
+@struct.dataclass
+class CNNDetector:
+    """The learned detector (thesis ch. 4): a ``CNNModel`` and its ``CNNDetectorConfig``,
+    with ``detect.Detector``'s methods."""
+
+    model: CNNModel
+    config: CNNDetectorConfig = CNNDetectorConfig()
+
+    @property
+    def method(self) -> str:
+        return "cnn"
+
+    @property
+    def capacity(self) -> int:
+        return self.config.capacity
+
+    @property
+    def meta(self) -> dict:
+        return self.model.meta
+
+    def check(self) -> CNNDetector:
+        return self
+
+    def with_config(self, **changes) -> CNNDetector:
+        return dataclasses.replace(self, config=self.config.replace(**changes))
+
+    def detect(self, cloud) -> Detections:
+        return cnn_detect_unchecked(cloud, self.model, self.config)
+
+    def detect_and_observe(self, cloud):
+        return _cnn_detect_and_observe(cloud, self.model, self.config)
+
+    def observe(self, cloud):
+        return _cnn_observe(cloud, self.config)
+
+
+_DETECTORS = {SVMModel: Detector, MLPModel: Detector, CNNModel: CNNDetector}
+_CONFIGS = {SVMModel: DetectorConfig, MLPModel: DetectorConfig, CNNModel: CNNDetectorConfig}
+
+
+def as_detector(model, config=None):
+    """A detector from a detector (returned as it is, ``config`` must then be None) or a
+    model and its config (None: the config the model records, else the defaults),
+    checked."""
+    if hasattr(model, "detect_and_observe"):
+        if config is not None:
+            raise ValueError("pass a detector alone, or a model and its config")
+        return model.check()
+    kind = _DETECTORS.get(type(model))
+    if kind is None:
+        raise TypeError(f"not a detector or a model: {type(model).__name__}")
+    if config is None:
+        config = _trained_config(model)
+    return kind(model=model, config=config).check()
+
+
+def _trained_config(model):
+    d = model.meta.get("detector_config")
+    return _CONFIGS[type(model)]() if d is None else _CONFIGS[type(model)].from_dict(d)
+
+
+_LOADERS = {MODEL_FORMAT: load_model, MLP_FORMAT: load_mlp, CNN_FORMAT: load_cnn}
+
+
+def load_detector(path):
+    """The detector a model file holds (SVM, MLP head or CNN), with the config it was
+    trained with. Raises ModelError naming the file when it is not a model of ours."""
+    path = Path(path)
+    _, meta = read_model_file(path)
+    loader = _LOADERS.get(meta.get("format"))
+    if loader is None:
+        raise ModelError(f"{path}: not a broccoli-jax model (format {meta.get('format')!r})")
+    return as_detector(loader(path))
+
+
+def default_detector(method: str = "oes") -> Detector:
+    """The shipped detector for ``method`` (``detect.default_model``) as one object."""
+    model, config = default_model(method)
+    return Detector(model=model, config=config).check()
+
+
+def run_detector(cloud, model, config=None):
+    """Any detector on one frame (a detector, or a model and its config): Detections."""
+    return as_detector(model, config).detect(cloud)
+
+
+def check_detector(model, config=None) -> None:
+    """Raises ModelError, outside any compiled program, when ``model`` cannot run with
+    ``config`` (compiled programs do not see a model's metadata)."""
+    as_detector(model, config)
+
+
+def run_detector_unchecked(cloud, model, config):
+    """``run_detector`` inside a compiled program whose caller ran ``check_detector``."""
+    return _DETECTORS[type(model)](model=model, config=config).detect(cloud)

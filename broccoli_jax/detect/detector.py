@@ -1,0 +1,95 @@
+"""The detector protocol, and the chapter-3 detector as one pytree.
+
+A detector is a pytree holding its model's arrays and its config (``types.Meta`` keeps
+the model's metadata out of the jit cache key, ``types.config_dataclass`` the config's
+values traced), with:
+
+- ``detect(cloud) -> Detections``, compiled once per shape and static setting;
+- ``detect_and_observe(cloud) -> (Detections, xyz, normals)``: the detections and the
+  filtered points and normals the tracker's observation model reads;
+- ``observe(cloud) -> (xyz, normals)``: those two alone (frames between detections);
+- ``check()``: raises ``ModelError`` when the model cannot run with the config;
+- ``with_config(**changes)``: the same model with its config edited;
+- ``method``, ``capacity`` (rows K of Detections) and ``meta``.
+
+``Detector`` (an SVM or MLP head on VFH features) is here; ``cnn.CNNDetector`` has the
+same methods. Tracking, evaluation and the command line take either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+from flax import struct
+
+from broccoli_jax.classify.svm import SVMModel
+from broccoli_jax.detect.config import DetectorConfig
+from broccoli_jax.detect.pipeline import (
+    Detections,
+    candidates,
+    check_model,
+    detect_unchecked,
+    filtered_surface,
+    score_candidates,
+)
+
+__all__ = ["Detector"]
+
+
+@jax.jit
+def _detect_and_observe(cloud, model, config):
+    cand = candidates(cloud, config=config)
+    return score_candidates(cand, model, config=config), cand.xyz, cand.normals
+
+
+@jax.jit
+def _observe(cloud, config):
+    xyz, surf = filtered_surface(cloud, config=config)
+    return xyz, surf.normals
+
+
+@struct.dataclass
+class Detector:
+    """The chapter-3 detector (thesis Fig. 3.4): a segment classifier (``SVMModel``, or
+    ``classify.MLPModel``) and the ``DetectorConfig`` it was trained with.
+
+    ``Detector(model, config).detect(cloud)`` equals ``detect(cloud, model, config)``.
+    """
+
+    model: SVMModel
+    config: DetectorConfig = DetectorConfig()
+
+    @property
+    def method(self) -> str:
+        return self.config.method
+
+    @property
+    def capacity(self) -> int:
+        return self.config.capacity
+
+    @property
+    def meta(self) -> dict:
+        return self.model.meta
+
+    def check(self) -> Detector:
+        """Raises ModelError when the model cannot score this config's candidates."""
+        check_model(self.model, self.config)
+        return self
+
+    def with_config(self, **changes) -> Detector:
+        """The same model with ``config.replace(**changes)`` (``replace`` is flax's:
+        it sets the model or the config whole)."""
+        return dataclasses.replace(self, config=self.config.replace(**changes))
+
+    def detect(self, cloud) -> Detections:
+        """Detections of one organised frame (a Cloud or f32[H, W, 3], metres)."""
+        return detect_unchecked(cloud, self.model, self.config)
+
+    def detect_and_observe(self, cloud):
+        """(Detections, filtered xyz f32[H, W, 3], normals f32[H, W, 3])."""
+        return _detect_and_observe(cloud, self.model, self.config)
+
+    def observe(self, cloud):
+        """(filtered xyz f32[H, W, 3], normals f32[H, W, 3]) without detecting."""
+        return _observe(cloud, self.config)
