@@ -1,10 +1,11 @@
-# Quick start: `make demo` and `make test` (each installs .venv on first use).
+# Quick start: `make demo`, `make test` (the fast tier) and `make check` (everything);
+# each installs .venv on first use.
 VENV   := .venv
 STAMP  := $(VENV)/.installed
 BIN    := $(VENV)/bin
 OUT    ?= results/demo
 
-.PHONY: demo test lint bench experiments install clean
+.PHONY: demo test check lint bench experiments install clean
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	@bash scripts/bootstrap.sh
@@ -14,7 +15,13 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/broccoli-jax demo --out $(OUT)
 
+# The fast tier: units, properties, PCL agreement, the CLI and API on tiny frames.
 test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+# Everything: the fast tier, the experiments' small settings, the notebooks, the
+# README's tours run as written. What CI runs.
+check: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)

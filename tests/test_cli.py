@@ -300,3 +300,54 @@ def test_track_errors(labelled_folder, tmp_path, capsys):
                  "--merge-radius", "-1"]) == 2
     assert "--merge-radius must be >= 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_demo_and_synth_never_delete_a_users_files(tmp_path, capsys):
+    demo = tmp_path / "demo"
+    (demo / "frames").mkdir(parents=True)
+    (demo / "frames" / "notes.txt").write_text("mine")
+    assert main(["demo", "--out", str(demo), "--frames", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "this tool did not write (frames)" in err and "Traceback" not in err
+    assert (demo / "frames" / "notes.txt").read_text() == "mine"
+    field = tmp_path / "field"
+    assert main(["synth", "--frames", "1", "--out", str(field), "--quiet"]) == 0
+    assert main(["synth", "--frames", "1", "--out", str(field), "--quiet"]) == 2
+    assert "earlier run" in capsys.readouterr().err
+    (field / "keep").mkdir()
+    (field / "keep" / "a.txt").write_text("mine")
+    assert main(["synth", "--frames", "2", "--out", str(field), "--overwrite", "--quiet"]) == 0
+    assert (field / "keep" / "a.txt").read_text() == "mine"
+    assert len(list(field.glob("*.pcd"))) == 2
+    assert oct(field.stat().st_mode & 0o777) != oct(0o700)  # the umask's mode, not mkdtemp's
+
+
+def test_detect_out_holds_one_whole_run(tmp_path, test_data, capsys):
+    from broccoli_jax import Cloud, write_pcd
+
+    full = read_pcd(test_data / "mosd" / "test30.pcd")
+
+    def crop(path, r0):
+        return write_pcd(path, Cloud.from_xyz(np.asarray(full.xyz)[r0:r0 + 96, 240:368]))
+
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir()
+    second.mkdir()
+    crop(first / "a.pcd", 200), crop(first / "b.pcd", 100), crop(second / "c.pcd", 150)
+    out = tmp_path / "det"
+    assert main(["detect", str(first), "--out", str(out), "--quiet"]) == 0
+    assert {p.name for p in out.iterdir() if not p.name.startswith(".")} == {
+        "a.labels.npy", "b.labels.npy", "detections.jsonl"}
+    (out / "notes.txt").write_text("mine")
+    assert main(["detect", str(second), "--out", str(out), "--quiet"]) == 2
+    assert "did not write (notes.txt)" in capsys.readouterr().err
+    assert main(["detect", str(second), "--out", str(out), "--quiet", "--overwrite"]) == 0
+    assert "replaced the 3 files of an earlier run" in capsys.readouterr().out
+    assert {p.name for p in out.iterdir() if not p.name.startswith(".")} == {
+        "c.labels.npy", "detections.jsonl", "notes.txt"}
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.pcd").write_text("not a point cloud\n")
+    assert main(["detect", str(bad), "--out", str(tmp_path / "none"), "--quiet"]) == 2
+    assert "no frame could be read" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()

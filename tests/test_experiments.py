@@ -16,6 +16,9 @@ import common  # noqa: E402
 import table_3_2  # noqa: E402
 import table_3_3  # noqa: E402
 
+# The check tier (``make check``): each runs an experiment at its small setting.
+pytestmark = pytest.mark.slow
+
 
 def _percent_cells(md: str) -> list[float]:
     return [float(x) for x in re.findall(r"\| (\d+\.\d) ", md)]

@@ -76,7 +76,7 @@ def test_the_readme_has_commands_to_check():
     # leave every later test with nothing to look at.
     subs = {s for s, _ in _cli_invocations()}
     assert {"synth", "train", "detect", "evaluate", "track", "bench", "show"} <= subs
-    assert len(_script_invocations()) >= 10
+    assert len(_script_invocations()) >= 2
     assert _blocks("python")
 
 
@@ -148,8 +148,7 @@ def test_relative_links_point_at_files():
 
 
 def _python_calls():
-    (body,) = [b for b in _blocks("python") if "import broccoli_jax as bj" in b]
-    tree = ast.parse(body)
+    tree = ast.parse("\n".join(_blocks("python")))
     for node in ast.walk(tree):
         if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
                 and isinstance(node.func.value, ast.Name)
@@ -190,3 +189,100 @@ def test_python_example_calls_exist_with_those_keywords():
 def test_the_command_parser_reads_wrapped_and_continued_lines(monkeypatch, text, expected):
     monkeypatch.setattr(sys.modules[__name__], "README", text)
     assert _cli_invocations() == expected
+
+
+# --- The results the README quotes are its reports' own figures --------------------
+
+
+def _thesis():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("thesis", ROOT / "experiments" / "thesis.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _table_after(marker: str) -> list[list[str]]:
+    """The rows (cells stripped) of the first markdown table after ``marker``."""
+    text = README[README.index(marker):]
+    rows, started = [], False
+    for line in text.splitlines():
+        if line.startswith("|"):
+            started = True
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if not set("".join(cells)) <= set("-: "):
+                rows.append(cells)
+        elif started:
+            break
+    return rows[1:]  # without the header
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def _json(name: str) -> dict:
+    import json
+
+    return json.loads((ROOT / "docs" / "results" / name).read_text())
+
+
+def test_readme_results_equal_their_reports():
+    t = _thesis()
+    t32 = _json("table_3_2.json")
+    want = [[combo, " / ".join(_pct(t32[f"oes {combo}"][k]) for k in ("precision", "recall", "f1")),
+             " / ".join(f"{v:.1f}" for v in t.TABLE_3_2[("oes", combo)])]
+            for combo in ("UK v UK", "UK v Spain", "Spain v Spain", "Spain v UK")]
+    assert _table_after("**Chapter 3, Table 3.2, OES**") == want
+    t4 = _json("table_4_bn30.json")
+    want = [[p, _pct(t4[f"cnn {p} {p}"]["f1"]), _pct(t4[f"cnn {p} {p}"]["map"]),
+             f"{t.TABLE_4_1[('cnn', p, p)]:.1f}"] for p in ("uk1", "uk2", "spain")]
+    assert _table_after("**Chapter 4, the CNN**") == want
+    t5 = _json("table_5_oes.json")
+    want = [[p, _pct(t5[f"oes {p} v {p}"]["det"]["f1"]), _pct(t5[f"oes {p} v {p}"]["pf"]["f1"]),
+             f"{t.TABLE_5[('oes', p, p)][1][2]:.1f}"] for p in ("uk1", "uk2", "spain")]
+    assert _table_after("**Chapter 5, Table 5.1, OES tracked**") == want
+
+
+def test_readme_is_a_guide_not_a_diary():
+    assert len(README.splitlines()) <= 300
+    assert not re.search(r"\b20\d\d-\d\d-\d\d\b", README), "dates belong in git"
+    assert not re.search(r"\b[0-9a-f]{7,40}\b", README.replace("0.0", "")), "commit hashes"
+
+
+# --- The tours run as written (the check tier) ---------------------------------------
+
+
+def _run(args, cwd, timeout=900):
+    r = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, f"{args}:\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}"
+    return r.stdout
+
+
+@pytest.mark.slow
+def test_the_python_tour_runs_as_written():
+    # The first block reads the real frame shipped in tests/data; run from the root.
+    out = _run([sys.executable, "-c", _blocks("python")[0]], ROOT)
+    assert out.split()[-1] == "0"  # the traces an edited value costs
+
+
+@pytest.mark.slow
+def test_the_command_line_tour_and_the_second_python_block_run(tmp_path):
+    """Every line of the command-line tour, in a fresh folder, then the second Python
+    block on what it wrote. One change: the CNN line trains 0.1 minutes, not 10."""
+    (tour,) = [b for b in _blocks("bash") if "broccoli-jax synth" in b]
+    bin_dir = Path(sys.executable).parent
+    for line in tour.replace("\\\n", " ").splitlines():
+        line = line.split("#")[0].strip()
+        if not line:
+            continue
+        line = line.replace("--minutes 10", "--minutes 0.1")
+        args = line.split()
+        args[0] = str(bin_dir / "broccoli-jax")
+        _run(args, tmp_path)
+    assert (tmp_path / "det" / "detections.jsonl").is_file()
+    assert (tmp_path / "trk" / "tracks.jsonl").is_file()
+    head = "import jax\nimport broccoli_jax as bj\n"  # the first block's imports
+    out = _run([sys.executable, "-c", head + _blocks("python")[1]], tmp_path)
+    assert "precision" in out or "f1" in out

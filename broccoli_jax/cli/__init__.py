@@ -28,9 +28,11 @@ def _frame_stats(cloud) -> dict:
 
 
 def cmd_synth(args) -> int:
+    from broccoli_jax.io.outputs import check_output_folder
     from broccoli_jax.synth import get_preset, write_sequence
 
     preset = get_preset(args.preset)
+    check_output_folder(args.out, overwrite=args.overwrite, replace_own=False)
     t0 = time.perf_counter()
     out = write_sequence(args.out, args.seed, preset, frames=args.frames, data=args.data,
                          overwrite=args.overwrite, progress=not args.quiet)
@@ -72,17 +74,33 @@ def cmd_show(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Renders a short field, writes and re-reads it, summarises it, draws a frame."""
-    from broccoli_jax.io import iter_frames
-    from broccoli_jax.plot import save_frame_png
-    from broccoli_jax.synth import get_preset, write_sequence
+    """Renders a short field, writes and re-reads it, summarises it, draws a frame. The
+    outputs go to ``--out`` as one run (``io.outputs.OutputFolder``): an earlier demo's
+    files there are replaced, a user's own files kept, and an interrupt leaves none."""
+    from broccoli_jax.io.outputs import OutputFolder
+    from broccoli_jax.synth import get_preset
 
     out = Path(args.out)
     preset = get_preset(args.preset)
     print(f"broccoli-jax demo: {args.frames} frames of the synthetic '{preset.name}' field "
           f"({preset.variety}, {preset.fps} fps, {preset.overlap:.0%} overlap), seed {args.seed}")
+    folder = OutputFolder(out, flag=None)
+    with folder as work:
+        _demo_run(args, preset, work, out)
+    if folder.replaced:
+        print(f"replaced the {len(folder.replaced)} outputs of an earlier demo in {out}")
+    return 0
+
+
+def _demo_run(args, preset, work: Path, out: Path) -> None:
+    """The demo's body: it writes into ``work`` and names the files by ``out``, where
+    they will be once it finishes."""
+    from broccoli_jax.io import iter_frames
+    from broccoli_jax.plot import save_frame_png
+    from broccoli_jax.synth import write_sequence
+
     t0 = time.perf_counter()
-    seq = write_sequence(out / "frames", args.seed, preset, frames=args.frames, overwrite=True,
+    seq = write_sequence(work / "frames", args.seed, preset, frames=args.frames,
                          progress=not args.quiet)
     t_render = time.perf_counter() - t0
     rows, clouds = [], []
@@ -94,7 +112,7 @@ def cmd_demo(args) -> int:
     t_detect, dets, scores = _demo_detect(clouds, rows, preset.name)
     print()
     step = max(1, len(rows) // 8)
-    print(_table(rows[::step], title=f"one frame in {step}, read back from {seq}"))
+    print(_table(rows[::step], title=f"one frame in {step}, read back from {out / 'frames'}"))
     meta = json.loads((seq / "scene.json").read_text())
     seen = sorted({int(i) for c in clouds for i in np.unique(np.asarray(c.label)) if i > 0})
     print()
@@ -108,27 +126,26 @@ def cmd_demo(args) -> int:
     print(f"\n{len(seen)} distinct heads seen (ids {seen[:12]}{' ...' if len(seen) > 12 else ''}) "
           f"of {len(meta['heads'])} in the field")
     best = int(np.argmax([r["head px"] for r in rows]))
-    png = save_frame_png(clouds[best], out / "frame.png",
+    png = save_frame_png(clouds[best], work / "frame.png",
                          title=f"synthetic {preset.name}, {rows[best]['frame']}")
-    print(f"picture of the frame with most head pixels: {png}")
+    print(f"picture of the frame with most head pixels: {out / Path(png).name}")
     from broccoli_jax.plot import save_stages_png
 
-    png = save_stages_png(clouds[best], out / "stages.png",
+    png = save_stages_png(clouds[best], work / "stages.png",
                           title=f"chapter-3 stages, synthetic {preset.name}, {rows[best]['frame']}")
-    print(f"its normals, curvature, edges and four clusterings: {png}")
+    print(f"its normals, curvature, edges and four clusterings: {out / Path(png).name}")
     from broccoli_jax.plot import save_detections_png
 
-    png = save_detections_png(clouds[best], dets[best], out / "detections.png",
+    png = save_detections_png(clouds[best], dets[best], work / "detections.png",
                               label=clouds[best].label,
                               title=f"default OES detector, {rows[best]['frame']} (green: on a "
                                     "head, red: off, yellow: missed head points)")
-    print(f"its detections: {png}")
+    print(f"its detections: {out / Path(png).name}")
     print(f"\ndefault OES model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
           f"score 0.5): precision {scores['precision']:.3f}, recall {scores['recall']:.3f}, "
           f"F1 {scores['f1']:.3f}, AP@0.5 {scores['ap50']:.3f} over {scores['n_gt']} heads")
-    _demo_track(clouds, preset, out, seed=args.seed,
+    _demo_track(clouds, preset, work, out, seed=args.seed,
                 travel_m=np.asarray(meta["camera_y_m"][:len(clouds)], np.float64))
-    return 0
 
 
 def demo_tracking(clouds, preset, *, seed: int):
@@ -151,7 +168,7 @@ def demo_tracking(clouds, preset, *, seed: int):
     return frames, meas, tc, time.perf_counter() - t0
 
 
-def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
+def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m) -> None:
     """Tracks the demo's frames (``demo_tracking``) and prints detector-alone against
     tracked figures, MOTA/IDF1, the head count of the tracks and that of the field map
     (tracks merged by place along the row; ``travel_m`` f[F] is the sensor's travel,
@@ -178,10 +195,10 @@ def _demo_track(clouds, preset, out: Path, *, seed: int, travel_m) -> None:
     rows = [{"frame": str(f), "track_id": int(frames.id[f, k]), "bbox": frames.box[f, k].tolist(),
              "velocity": frames.velocity[f, k].tolist()}
             for f in range(len(clouds)) for k in np.flatnonzero(frames.reported[f])]
-    png = save_track_map_png(rows, out / "tracks.png", frames=[str(f) for f in range(len(clouds))],
+    png = save_track_map_png(rows, work / "tracks.png", frames=[str(f) for f in range(len(clouds))],
                              min_frames=tc.min_hits, title=f"{c['tracks']} heads tracked, "
                              f"{c['heads']} in the frames")
-    print(f"map of the tracked heads along the row: {png}")
+    print(f"map of the tracked heads along the row: {out / Path(png).name}")
 
 
 def _demo_detect(clouds, rows, preset):
@@ -446,7 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--data", default="binary_compressed",
                    choices=("ascii", "binary", "binary_compressed"))
-    s.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    s.add_argument("--overwrite", action="store_true", help="replace an earlier synth run in "
+                   "--out (only its own files: others there are kept)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_synth)
 
@@ -510,9 +528,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (PCDError, DepthError, FileNotFoundError, FileExistsError, NotADirectoryError,
-            ValueError) as err:
+            PermissionError, ValueError) as err:
         print(f"broccoli-jax {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Outputs go to their folders whole or not at all (io.outputs), so an interrupt
+        # leaves nothing half-written.
+        print(f"broccoli-jax {args.command}: interrupted; nothing written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 
 from broccoli_jax.cli._format import _table
-from broccoli_jax.io.atomic import atomic_write
 
 __all__ = ["add_commands"]
 
@@ -202,31 +201,37 @@ def cmd_detect(args) -> int:
     import jax
     from tqdm.auto import tqdm
 
+    from broccoli_jax.io.outputs import OutputFolder, check_output_folder
+
+    out = Path(args.out)
+    check_output_folder(out, overwrite=args.overwrite)  # before the work, not after it
     detector, source = _detector(args)
     config = detector.config
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"{out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
     frames = _Frames(args.input)
-    lines, n_det, t_det = [], 0, []
-    for path, cloud in tqdm(frames, total=len(frames.paths), desc=f"detect ({_method_name(config)})",
-                            unit="frame", disable=args.quiet):
-        t0 = time.perf_counter()
-        det = jax.device_get(detector.detect(cloud))
-        t_det.append(time.perf_counter() - t0)
-        rows, labels = detection_rows(path.stem, det)
-        with atomic_write(out / f"{path.stem}.labels.npy") as f:
-            np.save(f, labels)
-        lines.extend(json.dumps(r) for r in rows)
-        n_det += len(rows)
-    text = "".join(line + "\n" for line in lines).encode()
-    with atomic_write(out / "detections.jsonl") as f:
-        f.write(text)
+    lines, n_det, t_det, n_read = [], 0, [], 0
+    folder = OutputFolder(out, overwrite=args.overwrite)
+    with folder as work:
+        for path, cloud in tqdm(frames, total=len(frames.paths),
+                                desc=f"detect ({_method_name(config)})", unit="frame",
+                                disable=args.quiet):
+            t0 = time.perf_counter()
+            det = jax.device_get(detector.detect(cloud))
+            t_det.append(time.perf_counter() - t0)
+            rows, labels = detection_rows(path.stem, det)
+            np.save(work / f"{path.stem}.labels.npy", labels)
+            lines.extend(json.dumps(r) for r in rows)
+            n_det += len(rows)
+            n_read += 1
+        if not n_read:
+            raise ValueError(f"{args.input}: no frame could be read ({frames.summary()}); "
+                             "nothing written")
+        (work / "detections.jsonl").write_text("".join(line + "\n" for line in lines))
     warm = f", {1e3 * float(np.median(t_det[1:])):.0f} ms per frame after the first" \
         if len(t_det) > 1 else ""
     print(f"{n_det} detections in {frames.summary()} ({source}, {_method_name(config)}{warm})")
     print(f"wrote {out / 'detections.jsonl'} and one <frame>.labels.npy per frame")
+    if folder.replaced:
+        print(f"replaced the {len(folder.replaced)} files of an earlier run in {out}")
     return 0
 
 
@@ -338,7 +343,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     s = sub.add_parser("detect", help="find broccoli heads in a PCD file or folder")
     s.add_argument("input", help="a PCD file or a folder of them (frames in name order)")
-    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--out", required=True, help="output folder: it receives the run whole "
+                   "when it finishes; an earlier run's files there are replaced")
+    s.add_argument("--overwrite", action="store_true", help="write into an --out that holds "
+                   "files this tool did not write (they are kept)")
     _common(s, model=True)
     s.set_defaults(func=cmd_detect)
 

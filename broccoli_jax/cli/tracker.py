@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from broccoli_jax.cli._format import _table
-from broccoli_jax.io.atomic import atomic_write
 
 __all__ = ["add_track_command"]
 
@@ -30,6 +29,22 @@ def _rows(stem: str, frame) -> list[dict]:
 
 
 def cmd_track(args) -> int:
+    """The run goes to ``--out`` whole when it finishes (``io.outputs.OutputFolder``): no
+    earlier run's field map beside a new run's tracks, nothing on an interrupt."""
+    from broccoli_jax.io.outputs import OutputFolder, check_output_folder
+
+    out = Path(args.out)
+    check_output_folder(out, overwrite=args.overwrite)
+    folder = OutputFolder(out, overwrite=args.overwrite)
+    with folder as work:
+        code = _track_run(args, work, out)
+    if folder.replaced:
+        print(f"replaced the {len(folder.replaced)} files of an earlier run in {out}")
+    return code
+
+
+def _track_run(args, work: Path, out: Path) -> int:
+    """``cmd_track``'s body: it writes into ``work`` and names files by ``out``."""
     import jax
     from tqdm.auto import tqdm
 
@@ -50,9 +65,6 @@ def cmd_track(args) -> int:
     config = TrackerConfig(capacity=args.capacity, particles=args.particles,
                            velocity=tuple(args.velocity),
                            **({} if args.report_score is None else {"report_score": args.report_score}))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"{out}: exists and is not a folder")
     frames = _Frames(args.input)
     if not frames.paths:
         raise FileNotFoundError(f"{args.input}: no .pcd frames")
@@ -86,12 +98,10 @@ def cmd_track(args) -> int:
     seconds = time.perf_counter() - t0
     if not outs:
         raise ValueError(f"{args.input}: no readable frames ({frames.summary()})")
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out / "tracks.jsonl") as f:
-        f.write("".join(json.dumps(r) + "\n" for r in rows).encode())
+    (work / "tracks.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     stacked = stack_frames(outs, device=False)
     counted = {int(k) for k in counted_tracks(stacked, min_hits=config.min_hits)}
-    png = save_track_map_png([r for r in rows if r["track_id"] in counted], out / "tracks.png",
+    png = save_track_map_png([r for r in rows if r["track_id"] in counted], work / "tracks.png",
                              frames=stems, title=f"{len(counted)} heads tracked "
                              f"({len(stems)} frames)")
     print(f"tracked {len(stems)} frames ({frames.summary()}) with {source} "
@@ -100,7 +110,7 @@ def cmd_track(args) -> int:
           f"including compilation")
     print(f"{len(counted)} heads counted (tracks reported on at least {config.min_hits} "
           "frames)")
-    print(f"wrote {out / 'tracks.jsonl'} ({len(rows)} lines) and {png}")
+    print(f"wrote {out / 'tracks.jsonl'} ({len(rows)} lines) and {out / Path(png).name}")
     travel = _travel(args, frames, stems)
     if travel is None:
         print("no field map: give --travel M (metres per frame), or a scene.json with "
@@ -120,14 +130,14 @@ def cmd_track(args) -> int:
         heads = merge_heads(harvest_table([r for r in rows if r["track_id"] in counted],
                                           frames=stems, travel_m=travel, min_frames=1,
                                           tilt_deg=tilt), radius=radius)
-        csv_path = write_field_map_csv(out / "field_map.csv", heads)
+        csv_path = write_field_map_csv(work / "field_map.csv", heads)
         y = yield_counts(heads)
-        map_png = save_field_map_png(heads, out / "field_map.png",
+        map_png = save_field_map_png(heads, work / "field_map.png",
                                      title=f"{len(heads)} heads along the row")
         print(f"{len(heads)} heads in the field map ({len(counted)} tracks; tracks within "
               f"{radius:g} m of each other along the row are one head)")
         print("yield per grade: " + ", ".join(f"{k} {v}" for k, v in y.items()))
-        print(f"wrote {csv_path} and {map_png}")
+        print(f"wrote {out / Path(csv_path).name} and {out / Path(map_png).name}")
     if any(clouds_meta):
         s = tracking_summary(stacked, truths, min_hits=config.min_hits)
         d = box_counts(det_boxes, truths)
@@ -175,7 +185,10 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("track", help="detect and track heads along a folder of frames")
     s.add_argument("input", help="a folder of organised PCD frames (time = name order)")
     s.add_argument("--out", required=True, help="output folder (tracks.jsonl, tracks.png, "
-                   "field_map.csv, field_map.png)")
+                   "field_map.csv, field_map.png), written whole when the run finishes; an "
+                   "earlier run's files there are replaced")
+    s.add_argument("--overwrite", action="store_true", help="write into an --out that holds "
+                   "files this tool did not write (they are kept)")
     s.add_argument("--particles", type=int, default=100, help="per track (thesis: 100)")
     s.add_argument("--detect-every", type=int, default=1,
                    help="run the detector every K-th frame; the filter predicts between")

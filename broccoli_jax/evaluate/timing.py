@@ -173,23 +173,20 @@ def tracker_times(obs, meas, *, config, repeats: int = 5, warmup: int = 2,
 def compile_times(xyz, *, method: str = "oes") -> dict:
     """Seconds of one ``detect`` call on frame ``xyz`` with the shipped model: the
     first (tracing and compiling), a warm one, one with an edited score threshold, one
-    with an edited filter radius and one with a newly fitted model of the same shapes,
+    with an edited filter radius and one with another model of the same shapes,
     each with the traces JAX counted (``count_compiles``). Edits of traced values and
     new models should cost a warm call and trace nothing."""
     import dataclasses
+    import json
 
-    import numpy as np
-
-    from broccoli_jax.classify.svm import fit_svm
     from broccoli_jax.detect import default_model, detect
     from broccoli_jax.evaluate.compiles import count_compiles
 
     model, config = default_model(method)
-    rng = np.random.default_rng(0)
-    f = model.n_features
-    x = np.concatenate([rng.random((40, f)), rng.random((40, f)) + 0.3]).astype(np.float32)
-    other = fit_svm(x / x.sum(1, keepdims=True) * 4, np.repeat([0, 1], 40),
-                    meta={"method": method})
+    # Another model of the same shapes: other values, other metadata (as a refit on
+    # the same number of support vectors gives).
+    other = dataclasses.replace(model, dual=model.dual[::-1], info=json.dumps(
+        {**model.meta, "trained_on": "another field"}))
     calls = {"first": (model, config), "warm": (model, config),
              "edited_threshold": (model, dataclasses.replace(config, score_threshold=0.6)),
              "edited_radius": (model, dataclasses.replace(config, filter_radius=0.8)),

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -94,29 +91,22 @@ def write_sequence(out, key, preset, *, frames: int | None = None,
 
     The folder holds ``frame_000000.pcd …`` (fields x y z rgb label) and
     ``scene.json`` (see ``scene_metadata``). It is built under a temporary name and
-    renamed into place when complete, so an interrupted run leaves nothing behind.
+    moved into place when complete (``io.outputs.OutputFolder``), so an interrupted
+    run leaves nothing behind.
 
-    Raises FileExistsError when ``out`` exists and is not empty, unless ``overwrite``.
+    Raises FileExistsError when ``out`` exists and is not empty, unless ``overwrite``;
+    even then only the files an earlier ``write_sequence`` wrote there are replaced,
+    and a user's other files are kept.
     """
+    from broccoli_jax.io.outputs import OutputFolder
     from broccoli_jax.io.pcd import write_pcd
 
     out = Path(out)
     preset = _preset(preset)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise FileExistsError(f"{out}: exists and is not empty (pass overwrite=True / "
-                              "--overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with OutputFolder(out, overwrite=overwrite, replace_own=False) as tmp:
         field = make_field(key, preset, frames=frames)
         for i, cloud in enumerate(iter_sequence(key, preset, field=field, progress=progress)):
             write_pcd(tmp / frame_name(i), cloud, data=data)
         meta = scene_metadata(field, key_repr=repr(key))
         (tmp / SCENE_FILE).write_text(json.dumps(meta, indent=1))
-        if out.exists():
-            shutil.rmtree(out) if out.is_dir() else out.unlink()
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
