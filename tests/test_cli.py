@@ -351,3 +351,12 @@ def test_detect_out_holds_one_whole_run(tmp_path, test_data, capsys):
     assert main(["detect", str(bad), "--out", str(tmp_path / "none"), "--quiet"]) == 2
     assert "no frame could be read" in capsys.readouterr().err
     assert not (tmp_path / "none").exists()
+
+
+def test_train_checks_its_out_before_training_and_version(tmp_path, capsys):
+    assert main(["train", str(tmp_path), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "a folder; --out names the model file" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and "broccoli-jax " in capsys.readouterr().out

@@ -273,6 +273,7 @@ def test_the_command_line_tour_and_the_second_python_block_run(tmp_path):
     block on what it wrote. One change: the CNN line trains 0.1 minutes, not 10."""
     (tour,) = [b for b in _blocks("bash") if "broccoli-jax synth" in b]
     bin_dir = Path(sys.executable).parent
+    (tmp_path / "tests").symlink_to(ROOT / "tests")  # the real frame the tour reads
     for line in tour.replace("\\\n", " ").splitlines():
         line = line.split("#")[0].strip()
         if not line:

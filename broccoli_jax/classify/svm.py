@@ -209,14 +209,29 @@ def read_model_file(path) -> tuple[dict, dict]:
       ModelError: naming the file, when it is missing, not an ``.npz`` or has no
         readable metadata.
     """
+    import zipfile
+
     path = Path(path)
+    if path.is_dir():
+        raise ModelError(f"{path}: a folder, not a model file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such model file") from None
+    except OSError as e:
+        raise ModelError(f"{path}: cannot be read ({e.strerror})") from None
+    if not head:
+        raise ModelError(f"{path}: an empty file, not a model")
+    if head != b"PK\x03\x04":  # a model is an .npz, a zip archive
+        raise ModelError(f"{path}: not a broccoli-jax model file (models are .npz files "
+                         f"written by `broccoli-jax train` or save_model)")
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ModelError(f"{path}: no such model file") from None
-    except (ValueError, OSError) as e:
-        raise ModelError(f"{path}: not a broccoli-jax model file ({e})") from None
+    except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as e:
+        raise ModelError(f"{path}: a truncated or damaged model file "
+                         f"({type(e).__name__}); train or copy it again") from None
     if "meta_json" not in data:
         raise ModelError(f"{path}: not a broccoli-jax model file (no metadata)")
     try:

@@ -276,7 +276,7 @@ def _bench_io(args) -> list[dict]:
 
 def _bench_frames(args) -> list[tuple[str, object]]:
     """(name, xyz) of the frames to time: the given files, else a synthetic 512x424
-    frame and the real 640x480 mOSD frame shipped with the tests."""
+    uk1 frame."""
     from broccoli_jax.io import read_pcd
     from broccoli_jax.synth import get_preset, iter_sequence
 
@@ -286,9 +286,6 @@ def _bench_frames(args) -> list[tuple[str, object]]:
                 for n, f in zip(names, args.frames, strict=True)]
     out = [("synthetic uk1 512x424", next(iter_sequence(args.seed, get_preset("uk1"),
                                                          frames=1)).xyz)]
-    real = Path(__file__).resolve().parents[2] / "tests" / "data" / "mosd" / "test30.pcd"
-    if real.is_file():
-        out.append(("mOSD test30 640x480", read_pcd(real).xyz))
     return out
 
 
@@ -453,7 +450,10 @@ def _bench_track(xyz, *, repeats: int) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from broccoli_jax._version import __version__
+
     p = argparse.ArgumentParser(prog="broccoli-jax", description=__doc__)
+    p.add_argument("--version", action="version", version=f"broccoli-jax {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a synthetic field sequence to a folder of PCDs")
@@ -491,7 +491,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="time the stages (medians of warm, compiled runs)")
     s.add_argument("frames", nargs="*", help="organised PCD files (default: a synthetic "
-                   "512x424 frame and the real mOSD frame in tests/data)")
+                   "512x424 uk1 frame; a checkout's tests/data/mosd/test30.pcd is a real 640x480 one)")
     s.add_argument("--json", default=None, help="write {frame size: {stage: ms (median over the frames of "
                    "that size), 'frames': {frame: {stage: ms}}}} here")
     s.add_argument("--repeats", type=int, default=7)
@@ -528,7 +528,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (PCDError, DepthError, FileNotFoundError, FileExistsError, NotADirectoryError,
-            PermissionError, ValueError) as err:
+            IsADirectoryError, PermissionError, ValueError) as err:
         print(f"broccoli-jax {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

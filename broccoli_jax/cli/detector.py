@@ -101,7 +101,23 @@ class _Frames:
                 f"{len(self.skipped)} unreadable and skipped")
 
 
+def _check_model_out(path) -> None:
+    """A model's --out must be a file path in a writable folder: checked before training."""
+    import os
+
+    out = Path(path)
+    if out.is_dir():
+        raise IsADirectoryError(f"{out}: a folder; --out names the model file (e.g. "
+                                f"{out / 'model.npz'})")
+    base = out.parent if str(out.parent) else Path(".")
+    while not base.exists():
+        base = base.parent
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise PermissionError(f"{base}: not writable; choose another --out")
+
+
 def cmd_train(args) -> int:
+    _check_model_out(args.out)
     if args.method == "cnn":
         return cmd_train_cnn(args)
     from broccoli_jax.classify import save_model

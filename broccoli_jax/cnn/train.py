@@ -15,7 +15,7 @@ places that share of the training crops on a head pixel drawn at random (nnU-Net
 foreground oversampling), so more of each step's pixels are heads. The class weights'
 correction at inference stays as it is: placing crops changes which patches the
 network sees, not the labels of a patch (a covariate shift, not a label shift);
-dividing the odds by the crops' excess of broccoli as well (tried at commit ac79d77)
+dividing the odds by the crops' excess of broccoli as well
 cut spain's F1 from 0.79 to 0.36.
 
 Batch normalisation (``TrainConfig.batch_norm``, not in the thesis): the network is

@@ -100,13 +100,57 @@ class Detections:
     features: jnp.ndarray
     dropped: jnp.ndarray
 
+    def __repr__(self) -> str:
+        shape = tuple(getattr(self.valid, "shape", ()))
+        try:
+            n = f"{int(self.positive.sum())} detections of {int(self.valid.sum())} candidates"
+        except Exception:  # traced: no values to count
+            n = "traced"
+        return f"Detections({n}; capacity {shape[-1] if shape else '?'}, batch {shape[:-1]})"
+
+    def rows(self) -> list[dict]:
+        """The detections of one frame as rows (numpy, units as the fields')."""
+        import numpy as np
+
+        d = jax.device_get(self)
+        return [{"row": int(k), "score": float(d.score[k]),
+                 "centroid_m": [float(v) for v in d.centroid[k]],
+                 "diameter_bbox_m": float(d.diameter_bbox[k]),
+                 "diameter_hull_m": float(d.diameter_hull[k]), "points": int(d.size[k]),
+                 "bbox_px": [int(v) for v in d.bbox_px[k]]}
+                for k in np.flatnonzero(np.asarray(d.positive))]
+
 
 def _xyz(cloud):
     xyz = cloud.xyz if isinstance(cloud, Cloud) else cloud
     xyz = jnp.asarray(xyz, jnp.float32)
     if xyz.ndim != 3 or xyz.shape[-1] != 3:
         raise ValueError(f"expected an organised cloud f32[H, W, 3], got shape {xyz.shape}")
+    if min(xyz.shape[:2]) < 2:
+        raise ValueError(f"an unorganised cloud ({xyz.shape[0]} x {xyz.shape[1]}): the "
+                         "detector works on the sensor's organised H x W grid")
     return xyz
+
+
+def check_cloud(cloud) -> None:
+    """Warns, outside any compiled program, about a frame the detector cannot use as it
+    is: no valid point, or depths that look like millimetres (median above 20 m)."""
+    import warnings
+
+    import numpy as np
+
+    xyz = cloud.xyz if isinstance(cloud, Cloud) else cloud
+    if isinstance(xyz, jax.core.Tracer):
+        return
+    z = np.asarray(xyz)[..., 2]
+    if z.ndim != 2:
+        return
+    finite = np.isfinite(z)
+    if not finite.any():
+        warnings.warn("the frame has no valid point (every depth is NaN)", stacklevel=3)
+    elif np.median(np.abs(z[finite])) > 20.0:
+        warnings.warn(f"the frame's median depth is {np.median(np.abs(z[finite])):.0f}: "
+                      "millimetres? the detector takes metres (divide by 1000)", stacklevel=3)
 
 
 def filtered_surface(cloud, *, config):
@@ -205,4 +249,5 @@ def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) ->
       Detections with capacity ``config.cluster.capacity``.
     """
     check_model(model, config)
+    check_cloud(cloud)
     return detect_unchecked(cloud, model, config)

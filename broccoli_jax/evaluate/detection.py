@@ -70,10 +70,8 @@ def frames_program(fn, *, shared: int = 0, parallel: int | None = None):
     at a time under ``jax.vmap`` and the groups in turn (``lax.map``).
 
     ``parallel=None`` vmaps all of a device's frames at once on an accelerator and takes
-    them one at a time on a CPU. There, on this project's 2-core machine (2026-12-18,
-    ``broccoli-jax bench FRAME --methods oes --batch 4``), the OES detector ran 5.4
-    frames/s under ``vmap`` and 8.3 in turn on a 512 x 424 synthetic frame (alone: 124
-    ms, 8.1 frames/s), 3.6 and 5.5 on the 640 x 480 mOSD frame. Batched, its gathers
+    them one at a time on a CPU, where the frames in turn run faster than batched
+    (``broccoli-jax bench FRAME --methods oes --batch 4``; docs/performance.md). Batched, its gathers
     carry a batch index per element, its scatters build index pairs in a concatenation
     XLA's CPU backend evaluates element by element, and its while loops run every frame
     until the slowest is done. The results are the frames' own, up to float rounding:

@@ -89,10 +89,9 @@ def dot3(a, b):
     """``sum(a * b, -1)`` over a last axis of length 3, as three multiply-adds.
 
     XLA's CPU backend hands a reduction over a short axis to a library kernel (the
-    ``ynn_fusion`` of its profiles): on a 640 x 480 grid a norm over x y z took 2.5 ms
-    there, and the quadratic filter, an einsum before, took 2.1-5.3 ms against 0.5-1.0
-    written out (``scripts/profile_ops.py`` and ``broccoli-jax bench``, 2026-12-17). The elementwise form
-    also fuses with what surrounds it.
+    ``ynn_fusion`` of its profiles, ``scripts/profile_ops.py``), several times slower than
+    the multiply-adds written out; the elementwise form also fuses with what surrounds
+    it.
     """
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 

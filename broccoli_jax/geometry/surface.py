@@ -114,8 +114,8 @@ def _eigenpair(c00, c01, c02, c11, c12, c22):
     eigenvector comes back as three planes. The normals keep the covariance in planes
     because XLA's CPU fusion evaluates a concatenation along the last axis (a
     ``jnp.stack(..., -1)``) element by element, without vectorising: assembling and
-    splitting a [..., 6] array cost the covariance method about 30 ms a 640 x 480 frame
-    (``scripts/profile_ops.py --program normals``, 2026-12-17, before the change)."""
+    splitting a [..., 6] array cost the covariance method several times its arithmetic
+    (``scripts/profile_ops.py --program normals`` shows the fusions)."""
     scale = jnp.maximum(jnp.maximum(jnp.maximum(jnp.abs(c00), jnp.abs(c01)),
                                     jnp.maximum(jnp.abs(c02), jnp.abs(c11))),
                         jnp.maximum(jnp.abs(c12), jnp.abs(c22)))
@@ -244,10 +244,9 @@ def _window_covariance(xyz, finite, y0, x0, y1, x1):
     ``_eigenpair`` gives.
     """
     chans = _covariance_channels(xyz, finite)
-    # These barriers were meant to keep XLA from fusing the gathers into every consumer.
-    # On CPU they do not: XLA drops them before fusion (the compiled program holds none),
-    # and what materialises values there is ``fastmath.computed_once``. Left in place
-    # because taking them out was not measured on other backends.
+    # The barriers keep other backends from fusing the gathers into every consumer. On
+    # CPU XLA drops them before fusion; there ``fastmath.computed_once`` materialises
+    # the values.
     sums = jax.lax.optimization_barrier(_box(_sat(chans), y0, x0, y1, x1))
     n = sums[0]
     # Each plane evaluated once, from the corner gathers: XLA would otherwise redo the

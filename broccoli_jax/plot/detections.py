@@ -56,9 +56,6 @@ def show_detections(cloud, det, *, title: str | None = None, ax=None, label=None
 
 
 def save_detections_png(cloud, det, path, *, title: str | None = None, label=None) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     fig = show_detections(cloud, det, title=title, label=label)

@@ -67,9 +67,6 @@ def show_frame(cloud: Cloud, *, title: str | None = None, axes=None, depth_range
 
 def save_png(draw, path, *, dpi: int) -> Path:
     """Writes the figure ``draw()`` returns to ``path`` (PNG, off-screen) and closes it."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     path = Path(path)

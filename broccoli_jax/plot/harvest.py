@@ -42,9 +42,6 @@ def plot_field_map(records, *, ax=None, title: str | None = None):
 
 def save_field_map_png(records, path, *, title: str | None = None) -> Path:
     """Writes ``plot_field_map`` to a PNG (atomically)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     from broccoli_jax.io.atomic import atomic_write

@@ -56,9 +56,6 @@ def plot_track_map(rows: list[dict], *, frames: list[str], min_frames: int = 1, 
 def save_track_map_png(rows: list[dict], path, *, frames: list[str], min_frames: int = 1,
                        title: str | None = None) -> Path:
     """Writes ``plot_track_map`` to a PNG (atomically)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     from broccoli_jax.io.atomic import atomic_write

@@ -69,9 +69,9 @@ def _depth_edges(z, depth_discontinuity, max_search_neighbors):
     # of them find a point within a few steps: walk a compacted list of them (the whole
     # grid when there are too many) for the first steps, then a shorter list of the
     # points still walking. Walking all of them the full max_search_neighbors - 1 steps
-    # took the edges 55-71 ms on a 512 x 424 field frame against 25 after (2026-12-20),
-    # for the few hundred points that never find one. (Under vmap a switch runs every
-    # branch: the lists add little beside the grid's walk.)
+    # cost the edges twice their time, for the few hundred points that never find one.
+    # (Under vmap a switch runs every branch: the lists add little beside the grid's
+    # walk.)
     def walk(r0, c0, dx, dy, active, corr, first, last):
         def step(state):
             s, corr, active = state
@@ -210,9 +210,9 @@ def organized_edges(xyz, normals=None, *, depth_discontinuity: float = 0.02,
     args = (jnp.asarray(xyz, jnp.float32),)
     if normals is not None:
         args += (jnp.asarray(normals, jnp.float32),)
-    # Under vmap on CPU, frames in turn, as ``evaluate.frames_program`` takes them: four
-    # copies of the uk1 frame took 499-929 ms batched (2026-12-20, this machine; 14-34 ms
-    # one frame), the walk's and the hysteresis's switches running every branch.
+    # Under vmap on CPU, frames in turn, as ``evaluate.frames_program`` takes them:
+    # batched, the walk's and the hysteresis's switches run every branch and their
+    # loops until the slowest frame ends, many times one frame's time.
     labels = in_turn_on_cpu(labels)
     # Evaluated once: the clusterings read the labels at several offsets and in every
     # level of their prefix scans, and XLA would recompute them in each.

@@ -56,8 +56,7 @@ class TrackerConfig:
         piece scoring just above 0.5) is tracked but not reported. 0 reports every
         track, the thesis's rule; measurements without scores count as 1. The default,
         0.65, gave the largest mean F1 gain over the detector alone of the values
-        0.5-0.8 tried on the development fields (seed 1000;
-        ``scripts/report_score_sweep.py``).
+        0.5-0.8 tried on the development fields (seed 1000).
       birth_iou: a detection no track took starts a new track only if its box overlaps
         every alive track's estimate by less than this IoU (no double tracks of a head).
       likelihood_power: beta in w = (1 / (1 + chi^2))^beta; 1 is the thesis's eq. 5.10.
@@ -77,15 +76,12 @@ class TrackerConfig:
       window_batch: how many particle windows the observation model reads at a time
         (``lax.map`` over batches of about this many; None reads every track's
         particles at once, and so does a step of at most this many windows). Batches
-        whose intermediates stay in the CPU's cache made steps of 3,200 windows and
-        more 1.8-2.8x faster here (``experiments/tracker_speed.py``), and they bound
-        memory for large T x P. 1,600 and 1,024 timed within about 1 ms on every
-        larger step (``scripts/window_batch_sweep.py``, 2026-12-18); 1,600 leaves
-        16 x 100 (Table 5's and the demo's slots) in one batch, the program its
-        published results were made with. XLA can compile the batched windows' VFH a
-        little differently (a point moved to the next bin, most likely), and over long
-        sequences tracks can part from those of None (Table 5.1 for OES at 1,024: F1
-        moved by at most 0.65 points).
+        whose intermediates stay in the CPU's cache make large steps faster
+        (``experiments/tracker_speed.py``, docs/performance.md) and bound memory for
+        large T x P; 1,600 leaves 16 x 100 (Table 5's and the demo's slots) in one
+        batch. XLA can compile the batched windows' VFH a little differently (a point
+        moved to the next bin), so over long sequences tracks can part from those of
+        None.
       viewpoint: sensor position for the VFH viewpoint component, metres.
       motion: "2d", the thesis's model in index space (eqs. 5.6-5.9), or "3d", which
         adds each track's depth (past the thesis, which dropped z): a track keeps its
@@ -173,7 +169,7 @@ class TrackerConfig:
         for k in ("velocity", "viewpoint"):
             if k in d:
                 d[k] = tuple(d[k])
-        if "chunk" in d:  # configs written before 2026-12-18 counted a batch in tracks
+        if "chunk" in d:  # older configs counted a batch in tracks
             chunk = d.pop("chunk")
             d.setdefault("window_batch", None if chunk is None
                          else chunk * d.get("particles", cls.particles))

@@ -41,14 +41,14 @@ def _read(grids, box, samples):
     for samples off the frame.
 
     The grids are read side by side, as rows of 3 x len(grids) values, by one gather:
-    a gather each for xyz and normals took 0.7-1.0 ms more of a tracker step's 6.8-8.1
-    (2026-12-18, the bench's step on a uk1 frame and on mOSD test30). Off-frame samples
+    a gather each for xyz and normals costs a tenth more of a tracker step (the bench's
+    ``track_step_8x100``). Off-frame samples
     read a NaN row appended to the flattened grids, so whether a sample counts is
     decided by the gather alone. A mask computed from the boxes instead is cheap
     arithmetic that XLA's fusion copies into every consumer of the window; on the
     tracker's 115,200 samples a step that doubled the cost of their VFH. The gather's
-    own NaN fill (``mode="fill"``) is such a mask too: a step took 15.6-17.1 ms with it
-    against 10.4 (2026-12-18).
+    own NaN fill (``mode="fill"``) is such a mask too, and made a step half as fast
+    again.
     """
     return _read_side(_side(grids), grids[0].shape[:2], box, samples)
 

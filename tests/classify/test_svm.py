@@ -110,3 +110,25 @@ def test_bad_model_files_are_refused_by_name(tmp_path):
     np.savez(old, **data)
     with pytest.raises(ModelError, match="version 99"):
         load_model(old)
+
+
+def test_unusable_model_files_are_named_without_unpickling_advice(tmp_path):
+    import numpy as np
+
+    from broccoli_jax.classify.svm import ModelError, read_model_file, write_model_file
+
+    good = write_model_file(tmp_path / "m.npz", {"a": np.zeros(3)}, {"format": "x"})
+    cases = {"empty.npz": b"", "text.npz": b"C 0.5\ngamma 1\n",
+             "cut.npz": good.read_bytes()[: len(good.read_bytes()) // 2]}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+    expect = {"empty.npz": "an empty file", "text.npz": "not a broccoli-jax model file",
+              "cut.npz": "truncated or damaged"}
+    for name, text in expect.items():
+        with pytest.raises(ModelError) as e:
+            read_model_file(tmp_path / name)
+        msg = str(e.value)
+        assert name in msg and text in msg and "pickle" not in msg, msg
+    with pytest.raises(ModelError, match="a folder, not a model file"):
+        read_model_file(tmp_path)
+    assert read_model_file(good)[1] == {"format": "x"}

@@ -137,3 +137,24 @@ def test_shape_features_extend_the_vfh_rows(uk1_frames, small_model, oes_config)
         detect(cloud, small_model, config)
     with pytest.raises(ValueError, match="features must be one of"):
         oes_config.replace(features="rgb")
+
+
+def test_unorganised_and_millimetre_clouds_are_refused_or_warned(uk1_frames, small_model,
+                                                                 oes_config):
+    xyz = np.asarray(uk1_frames[0].xyz)
+    with pytest.raises(ValueError, match="unorganised cloud"):
+        detect(xyz.reshape(1, -1, 3), small_model, oes_config)
+    with pytest.warns(UserWarning, match="millimetres"):
+        detect(xyz * 1000.0, small_model, oes_config)
+    with pytest.warns(UserWarning, match="no valid point"):
+        detect(np.full_like(xyz, np.nan), small_model, oes_config)
+
+
+def test_detections_print_short_and_list_as_rows(uk1_frames, small_model, oes_config):
+    det = detect(uk1_frames[8], small_model, oes_config)
+    text = repr(det)
+    assert len(text) < 120 and f"{int(det.positive.sum())} detections" in text
+    rows = det.rows()
+    assert len(rows) == int(det.positive.sum())
+    assert [r["row"] for r in rows] == list(np.flatnonzero(np.asarray(det.positive)))
+    assert all(0 <= r["score"] <= 1 and r["points"] >= 200 for r in rows)

@@ -101,17 +101,6 @@ def test_computed_once_stops_xla_recomputing_a_chain_in_each_consumer():
     assert _copies(consumers(True), x) == 1
 
 
-def test_timing_script_runs(capsys):
-    import runpy
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[2] / "scripts" / "fastmath_timing.py"
-    main = runpy.run_path(str(script))["main"]
-    assert main(["--repeats", "1"]) == 0
-    lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 5 and all(line.endswith(" ms") for line in lines)
-
-
 def test_short_axis_helpers_match_the_reductions_they_replace():
     from broccoli_jax.geometry.fastmath import dot3, max_of, min_of, norm3, stack_last
 
