@@ -360,3 +360,36 @@ def test_train_checks_its_out_before_training_and_version(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["--version"])
     assert e.value.code == 0 and "broccoli-jax " in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["detect", "x", "--out", "y", "--threshold", "2"], "--threshold: must be in [0, 1], got 2"),
+    (["detect", "x", "--out", "y", "--filter-radius", "-1"], "--filter-radius: must be >= 0"),
+    (["evaluate", "x", "--batch", "0"], "--batch: must be >= 1, got 0"),
+    (["bench", "--repeats", "0"], "--repeats: must be >= 1, got 0"),
+    (["track", "x", "--out", "y", "--particles", "ten"], "--particles: 'ten' is not a number"),
+])
+def test_option_ranges_are_checked_as_the_line_is_read(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_frames_without_labels_are_named_by_evaluate_and_train(tmp_path, test_data, capsys):
+    import json
+
+    from broccoli_jax import Cloud, write_pcd
+
+    full = read_pcd(test_data / "mosd" / "test30.pcd")
+    folder = tmp_path / "plain"
+    folder.mkdir()
+    for i, r0 in enumerate((100, 200)):
+        write_pcd(folder / f"f{i}.PCD", Cloud.from_xyz(np.asarray(full.xyz)[r0:r0 + 96, 240:368]))
+    (folder / "bad.pcd").write_text("nonsense")
+    out = tmp_path / "e.json"
+    assert main(["evaluate", str(folder), "--quiet", "--json", str(out)]) == 0
+    assert "carries instance labels" in capsys.readouterr().err
+    s = json.loads(out.read_text())
+    assert s["frames"] == 2 and len(s["skipped"]) == 1 and "masks" in s["matching"]
+    assert main(["train", str(folder), "--out", str(tmp_path / "m.npz"), "--quiet"]) == 2
+    assert "train needs labelled frames" in capsys.readouterr().err

@@ -13,7 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from broccoli_jax.cli._format import _fmt, _machine, _table  # noqa: F401
+from broccoli_jax.cli._format import (  # noqa: F401
+    _fmt,
+    _machine,
+    _table,
+    nonnegative,
+    positive_int,
+)
 
 __all__ = ["main", "demo_tracking"]
 
@@ -458,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("synth", help="render a synthetic field sequence to a folder of PCDs")
     s.add_argument("--preset", default="uk1", help="uk1, uk2 or spain (default uk1)")
-    s.add_argument("--frames", type=int, default=None, help="frames (default: the preset's 300)")
+    s.add_argument("--frames", type=positive_int, default=None, help="frames (default: the preset's 300)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--data", default="binary_compressed",
@@ -474,9 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--title", default=None)
     s.add_argument("--stages", action="store_true",
                    help="draw normals, curvature, edges and the four clusterings instead")
-    s.add_argument("--filter-radius", type=float, default=None,
+    s.add_argument("--filter-radius", type=nonnegative, default=None,
                    help="sphere filter first: drop the points farther than this (metres)")
-    s.add_argument("--support-plane", type=float, default=None, metavar="MARGIN",
+    s.add_argument("--support-plane", type=nonnegative, default=None, metavar="MARGIN",
                    help="then drop the dominant plane (a table): the points within MARGIN "
                    "metres above it and all beyond it (not in the thesis)")
     s.set_defaults(func=cmd_show)
@@ -484,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("demo", help="the quick-start demo on the embedded synthetic data")
     s.add_argument("--out", default="results/demo")
     s.add_argument("--preset", default="uk1")
-    s.add_argument("--frames", type=int, default=24)
+    s.add_argument("--frames", type=positive_int, default=24)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)
@@ -494,12 +500,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "512x424 uk1 frame; a checkout's tests/data/mosd/test30.pcd is a real 640x480 one)")
     s.add_argument("--json", default=None, help="write {frame size: {stage: ms (median over the frames of "
                    "that size), 'frames': {frame: {stage: ms}}}} here")
-    s.add_argument("--repeats", type=int, default=7)
-    s.add_argument("--batch", type=int, default=4, help="frames per vmap batch")
+    s.add_argument("--repeats", type=positive_int, default=7)
+    s.add_argument("--batch", type=positive_int, default=4, help="frames per vmap batch")
     s.add_argument("--render", action="store_true", help="also time whole synthetic presets")
     s.add_argument("--presets", nargs="+", default=["uk1", "uk2", "spain"])
-    s.add_argument("--render-frames", type=int, default=300)
-    s.add_argument("--render-repeats", type=int, default=3)
+    s.add_argument("--render-frames", type=positive_int, default=300)
+    s.add_argument("--render-repeats", type=positive_int, default=3)
     s.add_argument("--io", action="store_true", help="also time PCD writing and reading")
     s.add_argument("--compile", action="store_true", help="instead: the seconds and traces of "
                    "a first detect call, a warm one, one after editing the score threshold or "

@@ -1,10 +1,13 @@
-"""Plain-text tables and machine descriptions for the command's output."""
+"""Plain-text tables and machine descriptions for the command's output, and option
+types that check their ranges."""
 
 from __future__ import annotations
 
+import argparse
 import platform
 
-__all__ = ["_table", "_fmt", "_machine"]
+__all__ = ["_table", "_fmt", "_machine", "positive_int", "nonneg_int", "positive", "nonnegative",
+           "probability", "fraction"]
 
 
 def _table(rows: list[dict], *, title: str | None = None) -> str:
@@ -36,3 +39,29 @@ def _machine() -> str:
     import os
 
     return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+# Option types that check ranges as the command line is read, so a wrong value fails
+# at once, in argparse's words ("argument --batch: must be >= 1, got 0").
+
+
+def _number(kind, ok, want: str):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text}")
+        return v
+
+    parse.__name__ = want
+    return parse
+
+
+positive_int = _number(int, lambda v: v >= 1, ">= 1")
+nonneg_int = _number(int, lambda v: v >= 0, ">= 0")
+positive = _number(float, lambda v: v > 0, "> 0")
+nonnegative = _number(float, lambda v: v >= 0, ">= 0 (0 = off)")
+probability = _number(float, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+fraction = _number(float, lambda v: 0.0 < v < 1.0, "in (0, 1)")

@@ -12,7 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from broccoli_jax.cli._format import _table
+from broccoli_jax.cli._format import (
+    _table,
+    fraction,
+    nonneg_int,
+    nonnegative,
+    positive,
+    positive_int,
+    probability,
+)
 
 __all__ = ["add_commands"]
 
@@ -82,23 +90,35 @@ class _Frames:
 
         self.paths = list_inputs(inputs)
         self.skipped: list[str] = []
+        self.read = 0  # frames read so far
+        self.labelled = 0  # of them, frames with a labelled instance
 
     def _skip(self, err) -> None:
+        from tqdm.auto import tqdm
+
         self.skipped.append(str(err))
-        print(f"skipping {err}", file=sys.stderr)
+        tqdm.write(f"skipping {err}", file=sys.stderr)  # on its own line, not the bar's
 
     def __iter__(self):
         from broccoli_jax.io import iter_inputs
 
-        yield from iter_inputs(self.paths, on_error=self._skip)
+        for path, cloud in iter_inputs(self.paths, on_error=self._skip):
+            self.read += 1
+            self.labelled += bool(np.asarray(cloud.label).any())
+            yield path, cloud
+
+    def warn_unlabelled(self, what: str) -> None:
+        """A warning on stderr when no frame read carries labels (what ``what`` needs)."""
+        if self.read and not self.labelled:
+            print(f"warning: none of the {self.read} frames read carries instance labels "
+                  f"(a label field with ids > 0): {what}", file=sys.stderr)
 
     def clouds(self):
         for _, cloud in self:
             yield cloud
 
     def summary(self) -> str:
-        return (f"{len(self.paths) - len(self.skipped)} frames read, "
-                f"{len(self.skipped)} unreadable and skipped")
+        return f"{self.read} frames read, {len(self.skipped)} unreadable and skipped"
 
 
 def _check_model_out(path) -> None:
@@ -127,10 +147,17 @@ def cmd_train(args) -> int:
     config = config.replace(features=args.features)
     frames = _Frames(args.inputs)
     t0 = time.perf_counter()
-    model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
-                           grid_search=args.grid_search, C=args.C, gamma=args.gamma,
-                           positive_iou=args.positive_iou, progress=not args.quiet,
-                           source=" ".join(str(p) for p in args.inputs))
+    try:
+        model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
+                               grid_search=args.grid_search, C=args.C, gamma=args.gamma,
+                               positive_iou=args.positive_iou, progress=not args.quiet,
+                               source=" ".join(str(p) for p in args.inputs))
+    except ValueError as e:
+        if frames.read and not frames.labelled:
+            raise ValueError(f"none of the {frames.read} frames read carries instance "
+                             "labels (a label field with ids > 0): train needs labelled "
+                             "frames") from None
+        raise ValueError(f"training failed: {e}") from None
     path = save_model(args.out, model)
     m = model.meta
     print(f"trained a {config.method} model{_features_note(config, ' with ')} on "
@@ -261,6 +288,8 @@ def cmd_evaluate(args) -> int:
     rec = evaluate_frames(frames.clouds(), detector, scheme=_scheme(args),
                           batch=args.batch, min_gt_points=args.min_gt_points,
                           progress=not args.quiet, total=len(frames.paths))
+    frames.warn_unlabelled("every detection counts as a false positive and recall has "
+                           "no heads to find")
     s = summary(rec, score_threshold=config.score_threshold)
     print(f"{source} ({_method_name(config)}) on {frames.summary()}; {s['n_gt']} ground-truth "
           f"instances of >= {args.min_gt_points} points")
@@ -268,8 +297,9 @@ def cmd_evaluate(args) -> int:
                    "mAP@[.5:.95]": s["map"], "mIoU": s["miou"],
                    "detections": s["n_detections"]}]))
     if args.json:
-        s.update({"model": source, "method": config.method, "frames": len(frames.paths),
-                  "skipped": frames.skipped})
+        s.update({"model": source, "method": config.method, "frames": frames.read,
+                  "skipped": frames.skipped,
+                  "matching": "segment masks at IoU >= 0.5 (0.50:0.95 for mAP)"})
         Path(args.json).write_text(json.dumps(s, indent=2))
         print(f"wrote {args.json}")
     return 0
@@ -279,17 +309,17 @@ def _common(s, *, model: bool):
     s.add_argument("--method", choices=("fec", "eac", "orgs", "oes", "cnn"), default=None,
                    help="clustering, or cnn for the learned detector (default: the "
                    "model's; oes for train)")
-    s.add_argument("--filter-radius", type=float, default=None,
+    s.add_argument("--filter-radius", type=nonnegative, default=None,
                    help="sphere filter radius in metres (0 = off; default: the model's, "
                    "0.84 for train)")
-    s.add_argument("--support-plane", type=float, default=None, metavar="MARGIN",
+    s.add_argument("--support-plane", type=nonnegative, default=None, metavar="MARGIN",
                    help="fit the frame's dominant plane (a table) and drop the points "
                    "within MARGIN metres above it and all beyond it (0 = off; default: "
                    "the model's, off for train; not in the thesis)")
     if model:
         s.add_argument("--model", default=None,
                        help="model file from `train` (default: the shipped model)")
-        s.add_argument("--threshold", type=float, default=None,
+        s.add_argument("--threshold", type=probability, default=None,
                        help="score threshold for a detection (default: the model's, 0.5)")
         s.add_argument("--tta", action="store_true",
                        help="--method cnn: average the probabilities of each frame and of it "
@@ -298,9 +328,9 @@ def _common(s, *, model: bool):
 
 
 def _labels(s):
-    s.add_argument("--first-instance-label", type=int, default=1,
+    s.add_argument("--first-instance-label", type=positive_int, default=1,
                    help="label values >= N are instances (mOSD: 20); default 1")
-    s.add_argument("--instance-divisor", type=int, default=1,
+    s.add_argument("--instance-divisor", type=positive_int, default=1,
                    help="instance = label // D (mOSD: 10 merges an object's parts)")
 
 
@@ -310,22 +340,22 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--out", required=True, help="model file to write (.npz)")
     s.add_argument("--grid-search", action="store_true",
                    help="pick C and gamma by 5-fold grid search around the thesis's values")
-    s.add_argument("--C", type=float, default=0.57665)
-    s.add_argument("--gamma", type=float, default=0.410847)
-    s.add_argument("--positive-iou", type=float, default=0.5,
+    s.add_argument("--C", type=positive, default=0.57665)
+    s.add_argument("--gamma", type=positive, default=0.410847)
+    s.add_argument("--positive-iou", type=probability, default=0.5,
                    help="a segment is broccoli when it overlaps a head by this IoU")
     s.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh",
                    help="what the SVM reads per segment: the thesis's 263 VFH bins, or "
                    "those and 6 size/shape numbers (past the thesis); default vfh")
     g = s.add_argument_group("--method cnn")
-    g.add_argument("--epochs", type=int, default=400, help="most epochs (default 400)")
-    g.add_argument("--width", type=int, default=8,
+    g.add_argument("--epochs", type=positive_int, default=400, help="most epochs (default 400)")
+    g.add_argument("--width", type=positive_int, default=8,
                    help="channels of the first block: 8 trains on a CPU, 64 is the "
                    "thesis's VGG16 size (default 8)")
-    g.add_argument("--lr", type=float, default=1e-4,
+    g.add_argument("--lr", type=positive, default=1e-4,
                    help="Adam's initial learning rate, x 0.7 every --decay-every epochs "
                    "(thesis 1e-4)")
-    g.add_argument("--decay-every", type=int, default=200,
+    g.add_argument("--decay-every", type=positive_int, default=200,
                    help="epochs between the x 0.7 steps of the learning rate (thesis 200; "
                    "a 30-minute CPU run is ~50 epochs)")
     g.add_argument("--instance-balance", type=float, default=0.0, metavar="A",
@@ -335,24 +365,24 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--batch-norm", action="store_true",
                    help="train with a BatchNorm after each convolution (SegNet's; not in "
                    "the thesis's VGG16), folded into the weights of the model written")
-    g.add_argument("--batch-size", type=int, default=4)
-    g.add_argument("--crop", type=int, default=0,
+    g.add_argument("--batch-size", type=positive_int, default=4)
+    g.add_argument("--crop", type=nonneg_int, default=0,
                    help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "
                    "frames)")
-    g.add_argument("--head-crops", type=float, default=0.0, metavar="P",
+    g.add_argument("--head-crops", type=probability, default=0.0, metavar="P",
                    help="place this share of the --crop windows on a head pixel drawn at "
                    "random (for fields whose heads are few pixels; default 0: uniform)")
-    g.add_argument("--patience", type=int, default=20,
+    g.add_argument("--patience", type=positive_int, default=20,
                    help="stop after this many epochs without a lower validation loss")
-    g.add_argument("--minutes", type=float, default=None, help="wall-time budget")
-    g.add_argument("--test-fraction", type=float, default=0.25,
+    g.add_argument("--minutes", type=positive, default=None, help="wall-time budget")
+    g.add_argument("--test-fraction", type=fraction, default=0.25,
                    help="frames held out for the test figures (thesis 0.25)")
     g.add_argument("--checkpoint", default=None,
                    help="checkpoint folder (default: OUT.ckpt); a rerun resumes from it, "
                    "and with more --epochs or --minutes extends the run (fewer are refused)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--eval-batch", type=int, default=4)
-    g.add_argument("--min-gt-points", type=int, default=200)
+    g.add_argument("--eval-batch", type=positive_int, default=4)
+    g.add_argument("--min-gt-points", type=nonneg_int, default=200)
     _common(s, model=False)
     _labels(s)
     s.set_defaults(func=cmd_train)
@@ -369,8 +399,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("evaluate", help="P, R, F1, AP and mAP on labelled PCD frames")
     s.add_argument("input", nargs="+", help="labelled PCD files or folders of them")
     s.add_argument("--json", default=None, help="also write the figures here")
-    s.add_argument("--batch", type=int, default=8, help="frames per compiled batch")
-    s.add_argument("--min-gt-points", type=int, default=200,
+    s.add_argument("--batch", type=positive_int, default=8, help="frames per compiled batch")
+    s.add_argument("--min-gt-points", type=nonneg_int, default=200,
                    help="ground-truth instances with fewer visible points are not counted "
                    "(default 200, the smallest cluster the detector keeps)")
     _common(s, model=True)

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from broccoli_jax.cli._format import _table
+from broccoli_jax.cli._format import (
+    _table,
+    nonneg_int,
+    nonnegative,
+    positive,
+    positive_int,
+    probability,
+)
 
 __all__ = ["add_track_command"]
 
@@ -189,23 +196,23 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
                    "earlier run's files there are replaced")
     s.add_argument("--overwrite", action="store_true", help="write into an --out that holds "
                    "files this tool did not write (they are kept)")
-    s.add_argument("--particles", type=int, default=100, help="per track (thesis: 100)")
-    s.add_argument("--detect-every", type=int, default=1,
+    s.add_argument("--particles", type=positive_int, default=100, help="per track (thesis: 100)")
+    s.add_argument("--detect-every", type=positive_int, default=1,
                    help="run the detector every K-th frame; the filter predicts between")
-    s.add_argument("--capacity", type=int, default=32, help="most tracks at once")
-    s.add_argument("--report-score", type=float, default=None, metavar="S",
+    s.add_argument("--capacity", type=positive_int, default=32, help="most tracks at once")
+    s.add_argument("--report-score", type=probability, default=None, metavar="S",
                    help="a track is reported once a detection scoring at least S has "
                    "confirmed it (default: TrackerConfig's; 0 reports every track, the "
                    "thesis's rule)")
     s.add_argument("--velocity", type=float, nargs=2, default=(0.0, 0.0),
                    metavar=("ROWS", "COLS"),
                    help="px/frame the field moves before it is learned (default 0 0)")
-    s.add_argument("--min-gt-points", type=int, default=200,
+    s.add_argument("--min-gt-points", type=nonneg_int, default=200,
                    help="labelled heads smaller than this are not scored")
-    s.add_argument("--travel", type=float, default=None, metavar="M",
+    s.add_argument("--travel", type=positive, default=None, metavar="M",
                    help="the sensor's travel per frame in metres, for the field map "
                    "(default: scene.json's camera track when the folder has one)")
-    s.add_argument("--merge-radius", type=float, default=None, metavar="M",
+    s.add_argument("--merge-radius", type=nonnegative, default=None, metavar="M",
                    help="counted tracks whose places along the row lie within M metres "
                    "are one head of the field map (default: track.harvest.MERGE_RADIUS, "
                    "0.1; 0 keeps one head per track)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import re
 import warnings
 from collections.abc import Iterator
@@ -22,7 +23,8 @@ def _natural_key(path: Path):
 
 
 def list_frames(folder, *, pattern: str = "*.pcd") -> list[Path]:
-    """The frame files in ``folder``, in natural order (frame2 before frame10).
+    """The frame files in ``folder``, in natural order (frame2 before frame10); the
+    pattern's case is ignored (``*.pcd`` finds ``FRAME.PCD`` too).
 
     Raises FileNotFoundError (naming the folder) when it is missing, not a folder,
     or holds no file matching ``pattern``.
@@ -32,7 +34,9 @@ def list_frames(folder, *, pattern: str = "*.pcd") -> list[Path]:
         raise FileNotFoundError(f"{folder}: no such folder")
     if not folder.is_dir():
         raise NotADirectoryError(f"{folder}: not a folder of frames")
-    frames = sorted((p for p in folder.glob(pattern) if p.is_file()), key=_natural_key)
+    frames = sorted((p for p in folder.iterdir()
+                     if p.is_file() and fnmatch.fnmatch(p.name.lower(), pattern.lower())),
+                    key=_natural_key)
     if not frames:
         raise FileNotFoundError(f"{folder}: no frames matching {pattern!r}")
     return frames
