@@ -393,3 +393,13 @@ def test_frames_without_labels_are_named_by_evaluate_and_train(tmp_path, test_da
     assert s["frames"] == 2 and len(s["skipped"]) == 1 and "masks" in s["matching"]
     assert main(["train", str(folder), "--out", str(tmp_path / "m.npz"), "--quiet"]) == 2
     assert "train needs labelled frames" in capsys.readouterr().err
+
+
+def test_show_adds_png_and_names_the_file_it_wrote(tmp_path, test_data, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    frame = str(test_data / "mosd" / "test30.pcd")
+    assert main(["show", frame, "--out", "pic"]) == 0
+    assert (tmp_path / "pic.png").is_file() and capsys.readouterr().out.strip().endswith("pic.png")
+    assert main(["show", frame]) == 0  # default: the current folder, not beside the data
+    assert (tmp_path / "test30.png").is_file()
+    assert not (test_data / "mosd" / "test30.png").exists()

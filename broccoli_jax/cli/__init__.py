@@ -50,11 +50,22 @@ def cmd_synth(args) -> int:
 
 
 def cmd_show(args) -> int:
+    import os
+
     from broccoli_jax.io import read_pcd
     from broccoli_jax.plot import save_frame_png
 
     cloud = read_pcd(args.frame, require_organized=True)
-    out = Path(args.out) if args.out else Path(args.frame).with_suffix(".png")
+    # Default: the current folder, not beside the data (which may be read-only, or a
+    # recording the user keeps clean).
+    out = Path(args.out) if args.out else Path(Path(args.frame).stem + ".png")
+    if out.suffix.lower() != ".png":
+        out = out.with_name(out.name + ".png")
+    if out.is_dir():
+        raise IsADirectoryError(f"{out}: a folder; --out names the PNG file")
+    folder = out.parent if str(out.parent) else Path(".")
+    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"{folder}: not writable; give --out another PNG path")
     if args.filter_radius or args.support_plane:
         from broccoli_jax.geometry import remove_support_plane, sphere_filter
 
@@ -70,6 +81,8 @@ def cmd_show(args) -> int:
     if args.stages:
         from broccoli_jax.plot import save_stages_png
 
+        print("computing the normals, edges and four clusterings (the first run compiles "
+              "them: a minute or two on a CPU)...", file=sys.stderr)
         save_stages_png(cloud, out, title=args.title or Path(args.frame).name)
     else:
         save_frame_png(cloud, out, title=args.title or Path(args.frame).name)
@@ -297,6 +310,7 @@ def _bench_frames(args) -> list[tuple[str, object]]:
 
 def cmd_bench(args) -> int:
     """Medians of warm, compiled runs of every stage; optional rendering and PCD I/O."""
+    print("compiling and timing every stage (several minutes on a CPU)...", file=sys.stderr)
     if args.compile:
         return _bench_compile(args)
     import jax
@@ -476,7 +490,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("show", help="draw depth, colour and labels of a PCD frame as a PNG")
     s.add_argument("frame", help="an organised .pcd file")
-    s.add_argument("--out", default=None, help="PNG path (default: beside the frame)")
+    s.add_argument("--out", default=None, help="PNG path (default: FRAME.png in the current "
+                   "folder; .png is added when missing)")
     s.add_argument("--title", default=None)
     s.add_argument("--stages", action="store_true",
                    help="draw normals, curvature, edges and the four clusterings instead")

@@ -285,6 +285,9 @@ def cmd_evaluate(args) -> int:
     detector, source = _detector(args)
     config = detector.config
     frames = _Frames(args.input)
+    if not args.quiet:
+        print(f"evaluating {len(frames.paths)} frames (the first batch compiles the "
+              "detector: tens of seconds on a CPU)", file=sys.stderr)
     rec = evaluate_frames(frames.clouds(), detector, scheme=_scheme(args),
                           batch=args.batch, min_gt_points=args.min_gt_points,
                           progress=not args.quiet, total=len(frames.paths))
