@@ -403,3 +403,29 @@ def test_show_adds_png_and_names_the_file_it_wrote(tmp_path, test_data, capsys, 
     assert main(["show", frame]) == 0  # default: the current folder, not beside the data
     assert (tmp_path / "test30.png").is_file()
     assert not (test_data / "mosd" / "test30.png").exists()
+
+
+@pytest.mark.parametrize("after_s", [0.5, 4.0, 9.0])  # importing, tracing, compiling
+def test_ctrl_c_ends_a_command_within_a_second_with_nothing_written(tmp_path, test_data,
+                                                                    after_s):
+    import signal
+    import time
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("broccoli-jax")
+    if not exe.exists():
+        pytest.skip("not running from the project's .venv")
+    out = tmp_path / "det"
+    p = subprocess.Popen([str(exe), "detect", str(test_data / "mosd" / "test30.pcd"), "--out",
+                          str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    time.sleep(after_s)
+    if p.poll() is not None:
+        pytest.skip(f"the command ended before {after_s} s")
+    t0 = time.perf_counter()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert time.perf_counter() - t0 < 3.0  # one second's grace, and the exit
+    assert err.strip() == "broccoli-jax detect: interrupted; nothing written"
+    assert list(tmp_path.iterdir()) == []  # no output folder, no temporary one

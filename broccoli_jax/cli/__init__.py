@@ -542,21 +542,57 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def _interrupt_events():
+    """(seen, reported) of the console command's watchdog (``broccoli_jax_launch``),
+    or events nobody sets when the command runs from Python."""
+    import threading
+
+    launch = sys.modules.get("broccoli_jax_launch")
+    if launch is None:
+        return threading.Event(), threading.Event()
+    return launch.SIGINT_SEEN, launch.REPORTED
+
+
+def main(argv: list[str] | None = None, *, console: bool = False) -> int:
+    """The command line; ``console`` when it runs as the ``broccoli-jax`` command (its
+    launcher watches for Ctrl-C), not from Python (tests, notebooks)."""
     args = build_parser().parse_args(argv)
     from broccoli_jax.io import DepthError, PCDError
+
+    seen, _ = _interrupt_events()
 
     try:
         return args.func(args)
     except (PCDError, DepthError, FileNotFoundError, FileExistsError, NotADirectoryError,
             IsADirectoryError, PermissionError, ValueError) as err:
+        if seen.is_set():
+            return _interrupted(args.command, console)
         print(f"broccoli-jax {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        # Outputs go to their folders whole or not at all (io.outputs), so an interrupt
-        # leaves nothing half-written.
-        print(f"broccoli-jax {args.command}: interrupted; nothing written", file=sys.stderr)
-        return 130
+        return _interrupted(args.command, console)
+    except Exception:
+        # A Ctrl-C inside an extension's import or a compiled call can surface as another
+        # error (open3d's "initialization failed"): an interrupt all the same.
+        if seen.is_set():
+            return _interrupted(args.command, console)
+        raise
+
+
+def _interrupted(command: str, console: bool) -> int:
+    # Outputs go to their folders whole or not at all (io.outputs), so an interrupt
+    # leaves nothing half-written.
+    print(f"broccoli-jax {command}: interrupted; nothing written", file=sys.stderr)
+    _interrupt_events()[1].set()
+    if console:
+        # Not the interpreter's shutdown: it waits on XLA's compile threads (tens of
+        # seconds) and can crash in them. The outputs were cleaned while unwinding.
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return 130
 
 
 if __name__ == "__main__":

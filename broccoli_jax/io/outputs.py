@@ -68,6 +68,10 @@ def check_output_folder(out, *, overwrite: bool = False, replace_own: bool = Tru
 
 
 class OutputFolder:
+    # The temporary folders of the runs in progress, for an interrupt that cannot wait
+    # for Python to unwind (``cli``'s watchdog removes them before it exits).
+    in_progress: set[Path] = set()
+
     """``with OutputFolder(out) as tmp:`` write the run's files into ``tmp``; on success
     they move into ``out`` (made with the user's umask), replacing the files an earlier
     run of this tool wrote there and keeping every other file; on any error or
@@ -87,10 +91,12 @@ class OutputFolder:
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.partial-",
                                           dir=self.out.parent))
+        OutputFolder.in_progress.add(self._tmp)
         return self._tmp
 
     def __exit__(self, exc_type, exc, tb):
         tmp = self._tmp
+        OutputFolder.in_progress.discard(tmp)
         if exc_type is not None:
             shutil.rmtree(tmp, ignore_errors=True)
             return False
