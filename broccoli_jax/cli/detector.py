@@ -234,8 +234,11 @@ def detection_rows(frame: str, det) -> tuple[list[dict], np.ndarray]:
         rows.append({
             "frame": frame, "id": i, "score": round(float(det.score[k]), 5),
             "centroid": [round(float(v), 5) for v in np.asarray(det.centroid[k])],
-            "diameter_m": round(float(det.diameter_hull[k]), 5),
-            "diameter_bbox_m": round(float(det.diameter_bbox[k]), 5),
+            # One meaning everywhere (tracks.jsonl, field_map.csv): the extent along the
+            # sensor's x, which measured the presets' heads best (docs/results/harvest.md:
+            # 2.1 cm mean error against the hull's 4.2-5.0).
+            "diameter_m": round(float(det.diameter_bbox[k]), 5),
+            "diameter_hull_m": round(float(det.diameter_hull[k]), 5),
             "points": int(det.size[k]), "bbox": [int(v) for v in np.asarray(det.bbox_px[k])]})
     return rows, lut[seg]
 
@@ -295,7 +298,9 @@ def cmd_evaluate(args) -> int:
                            "no heads to find")
     s = summary(rec, score_threshold=config.score_threshold)
     print(f"{source} ({_method_name(config)}) on {frames.summary()}; {s['n_gt']} ground-truth "
-          f"instances of >= {args.min_gt_points} points")
+          f"instances of >= {args.min_gt_points} points; a detection matches an instance "
+          "when their point masks overlap by IoU >= 0.5 (`track` matches image boxes, so "
+          "its figures differ)")
     print(_table([{"P": s["precision"], "R": s["recall"], "F1": s["f1"], "AP@0.5": s["ap50"],
                    "mAP@[.5:.95]": s["map"], "mIoU": s["miou"],
                    "detections": s["n_detections"]}]))

@@ -150,8 +150,9 @@ def _track_run(args, work: Path, out: Path) -> int:
         d = box_counts(det_boxes, truths)
         every = f" (on the {len(range(0, len(stems), args.detect_every))} frames it ran)" \
             if args.detect_every > 1 else ""
-        print(f"\nagainst the frames' labels (heads of >= {args.min_gt_points} points, box "
-              f"IoU >= 0.5):")
+        print(f"\nagainst the frames' labels (heads of >= {args.min_gt_points} points; a track "
+              "matches a head when their image boxes overlap by IoU >= 0.5, where "
+              "`evaluate` matches point masks):")
         print(_table([
             {"": f"detector alone{every}", "P": d.precision, "R": d.recall, "F1": d.f1,
              "MOTA": "", "IDF1": "", "ID switches": ""},

@@ -115,7 +115,7 @@ class Detections:
         d = jax.device_get(self)
         return [{"row": int(k), "score": float(d.score[k]),
                  "centroid_m": [float(v) for v in d.centroid[k]],
-                 "diameter_bbox_m": float(d.diameter_bbox[k]),
+                 "diameter_m": float(d.diameter_bbox[k]),
                  "diameter_hull_m": float(d.diameter_hull[k]), "points": int(d.size[k]),
                  "bbox_px": [int(v) for v in d.bbox_px[k]]}
                 for k in np.flatnonzero(np.asarray(d.positive))]
