@@ -192,8 +192,9 @@ class TrackFrame:
 
 @struct.dataclass
 class TrackerParams:
-    """The tracker's continuous parameters as arrays f32[], so that ``jax.grad`` can fit
-    them (``track.learn``); ``TrackerConfig`` holds the same values as static floats.
+    """The three parameters ``track.learn`` fits, as arrays f32[]: a small pytree for
+    ``jax.grad`` and the optimiser, beside ``TrackerConfig`` (whose values are traced
+    too, but which holds every other setting).
 
     Attributes:
       position_noise: px, std of epsilon (eqs. 5.6/5.8).

@@ -143,8 +143,8 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
 def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
                  config: TrackerConfig = TrackerConfig(),
                  params: TrackerParams | None = None) -> tuple[Tracks, TrackFrame]:
-    """One frame of Algorithm 5.1 for every track at once (pure; jit it with
-    ``config`` static, or use ``run_sequence``).
+    """One frame of Algorithm 5.1 for every track at once (pure; jit it, the config an
+    ordinary argument whose values are traced, or use ``run_sequence``).
 
     Args:
       key: PRNG key, the only randomness.
