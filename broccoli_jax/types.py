@@ -14,7 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-__all__ = ["Cloud", "Intrinsics", "KINECT_V2", "Meta", "config_dataclass", "is_concrete", "static"]
+__all__ = ["Cloud", "Intrinsics", "KINECT_V2", "Meta", "config_dataclass", "is_concrete", "shape_repr",
+           "static"]
 
 
 @struct.dataclass
@@ -32,6 +33,9 @@ class Cloud:
     xyz: jnp.ndarray
     rgb: jnp.ndarray
     label: jnp.ndarray
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
 
     @classmethod
     def from_xyz(cls, xyz, rgb=None, label=None) -> Cloud:
@@ -171,3 +175,18 @@ class Meta:
 
     def __repr__(self):
         return f"Meta({len(self.text)} characters)"
+
+
+def shape_repr(obj) -> str:
+    """``Name(field=f32[H, W, 3], ...)``: a state pytree's fields by dtype and shape,
+    not their values (a frame's arrays print as many thousand numbers)."""
+    parts = []
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if hasattr(v, "shape") and hasattr(v, "dtype"):
+            parts.append(f"{f.name}={np.dtype(v.dtype).str[1:]}{list(v.shape)}")
+        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+            parts.append(f"{f.name}={type(v).__name__}(...)")
+        else:
+            parts.append(f"{f.name}={v!r}")
+    return f"{type(obj).__name__}({', '.join(parts)})"

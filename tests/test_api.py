@@ -68,3 +68,17 @@ def test_kernel_options_are_keyword_only():
         params = list(inspect.signature(fn).parameters.values())
         assert all(p.kind is p.POSITIONAL_OR_KEYWORD for p in params[:n_data]), fn
         assert all(p.kind is p.KEYWORD_ONLY for p in params[n_data:]), fn
+
+
+def test_state_types_print_their_shapes_not_their_values():
+    import numpy as np
+
+    import broccoli_jax as bj
+    from broccoli_jax.track import Measurements, TrackerConfig, tracker_init
+
+    cloud = bj.Cloud.from_xyz(np.zeros((424, 512, 3), np.float32))
+    assert repr(cloud) == "Cloud(xyz=f4[424, 512, 3], rgb=u1[424, 512, 3], label=i4[424, 512])"
+    tracks = repr(tracker_init(TrackerConfig(capacity=4, particles=10)))
+    assert tracks.startswith("Tracks(particles=f4[4, 10, 6], weights=f4[4, 10]")
+    assert len(tracks) < 400
+    assert repr(Measurements.empty(8)).startswith("Measurements(box=f4[8, 4]")

@@ -356,7 +356,7 @@ def test_detect_out_holds_one_whole_run(tmp_path, test_data, capsys):
 def test_train_checks_its_out_before_training_and_version(tmp_path, capsys):
     assert main(["train", str(tmp_path), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "a folder; --out names the model file" in err and "Traceback" not in err
+    assert "a folder; --out names a file" in err and "Traceback" not in err
     with pytest.raises(SystemExit) as e:
         main(["--version"])
     assert e.value.code == 0 and "broccoli-jax " in capsys.readouterr().out
@@ -429,3 +429,9 @@ def test_ctrl_c_ends_a_command_within_a_second_with_nothing_written(tmp_path, te
     assert time.perf_counter() - t0 < 3.0  # one second's grace, and the exit
     assert err.strip() == "broccoli-jax detect: interrupted; nothing written"
     assert list(tmp_path.iterdir()) == []  # no output folder, no temporary one
+
+
+def test_evaluate_checks_its_json_path_first(tmp_path, capsys):
+    assert main(["evaluate", str(tmp_path), "--json", str(tmp_path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "a folder; --json names a file" in err and "Traceback" not in err

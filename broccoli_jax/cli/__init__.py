@@ -469,6 +469,17 @@ def _bench_track(xyz, *, repeats: int) -> dict:
             "track_filter_loop_8x100": t["filter_loop"], "track_loop_ratio": t["loop_ratio"]}
 
 
+class _Help(argparse.HelpFormatter):
+    """Shows each option's default where its help does not already say it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text.lower() or action.default in (None, False, argparse.SUPPRESS)
+                or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from broccoli_jax._version import __version__
 
@@ -539,6 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
     from broccoli_jax.cli.tracker import add_track_command
 
     add_track_command(sub)
+    for command in sub.choices.values():
+        command.formatter_class = _Help
     return p
 
 

@@ -21,6 +21,7 @@ from broccoli_jax.cli._format import (
     positive_int,
     probability,
 )
+from broccoli_jax.io.atomic import atomic_write
 
 __all__ = ["add_commands"]
 
@@ -121,19 +122,20 @@ class _Frames:
         return f"{self.read} frames read, {len(self.skipped)} unreadable and skipped"
 
 
-def _check_model_out(path) -> None:
-    """A model's --out must be a file path in a writable folder: checked before training."""
+def _check_model_out(path, flag: str = "--out") -> None:
+    """An output file (a model's --out, evaluate's --json) must be a file path in a
+    writable folder: checked before the work starts."""
     import os
 
     out = Path(path)
     if out.is_dir():
-        raise IsADirectoryError(f"{out}: a folder; --out names the model file (e.g. "
-                                f"{out / 'model.npz'})")
+        raise IsADirectoryError(f"{out}: a folder; {flag} names a file (e.g. "
+                                f"{out / ('figures.json' if flag == '--json' else 'model.npz')})")
     base = out.parent if str(out.parent) else Path(".")
     while not base.exists():
         base = base.parent
     if not os.access(base, os.W_OK | os.X_OK):
-        raise PermissionError(f"{base}: not writable; choose another --out")
+        raise PermissionError(f"{base}: not writable; choose another {flag}")
 
 
 def cmd_train(args) -> int:
@@ -285,6 +287,8 @@ def cmd_evaluate(args) -> int:
     from broccoli_jax.evaluate.detection import evaluate_frames
     from broccoli_jax.evaluate.metrics import summary
 
+    if args.json:
+        _check_model_out(args.json, "--json")  # a file path in a writable folder, before the work
     detector, source = _detector(args)
     config = detector.config
     frames = _Frames(args.input)
@@ -308,7 +312,8 @@ def cmd_evaluate(args) -> int:
         s.update({"model": source, "method": config.method, "frames": frames.read,
                   "skipped": frames.skipped,
                   "matching": "segment masks at IoU >= 0.5 (0.50:0.95 for mAP)"})
-        Path(args.json).write_text(json.dumps(s, indent=2))
+        with atomic_write(args.json) as f:
+            f.write(json.dumps(s, indent=2).encode())
         print(f"wrote {args.json}")
     return 0
 

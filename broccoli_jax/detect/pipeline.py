@@ -25,7 +25,7 @@ from broccoli_jax.geometry.surface import normals
 from broccoli_jax.segment.clusterings import cluster_labels
 from broccoli_jax.segment.edges import organized_edges
 from broccoli_jax.segment.table import Segments, segment_table
-from broccoli_jax.types import Cloud
+from broccoli_jax.types import Cloud, shape_repr
 
 __all__ = ["Detections", "Candidates", "filtered_surface", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
            "feature_count", "feature_layout", "candidates", "check_model", "detect",
@@ -58,6 +58,10 @@ def vfh_features(signatures):
 class Candidates:
     """What the detector computes before the classifier: per-frame stages and, per
     candidate segment (capacity K), its VFH features."""
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
 
     xyz: jnp.ndarray  # f32[H, W, 3] after the sphere filter
     normals: jnp.ndarray  # f32[H, W, 3]

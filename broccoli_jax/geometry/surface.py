@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from broccoli_jax.geometry.fastmath import atan2, computed_once, cos_sin, stack_last
+from broccoli_jax.types import shape_repr
 
 __all__ = ["Surface", "normals", "depth_change_distance", "smallest_eigenpair", "shift"]
 
@@ -38,6 +39,10 @@ class Surface:
       curvature: f32[..., H, W] surface variation ``l0 / (l0 + l1 + l2)`` of the window
         covariance (COVARIANCE method); NaN for the gradient method, as in PCL.
     """
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
 
     normals: jnp.ndarray
     curvature: jnp.ndarray

@@ -248,9 +248,10 @@ def read_pcd(path, *, require_organized: bool = True) -> Cloud:
     path = Path(path)
     header = read_pcd_header(path)
     if require_organized and not header.organized:
-        raise PCDError(path, f"unorganised cloud (WIDTH {header.width}, HEIGHT 1); an organised "
-                             "H x W grid is needed (pass require_organized=False to read it "
-                             "as 1 x N)")
+        raise PCDError(path, f"unorganised cloud (WIDTH {header.width}, HEIGHT 1): the "
+                             "detectors and the tracker need the sensor's organised H x W "
+                             "grid (record the organised cloud, or write it from the depth "
+                             "image)")
     _check_data_size(path, header)
     with _quiet_open3d() as o3d:
         try:

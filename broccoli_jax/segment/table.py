@@ -6,6 +6,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from broccoli_jax.types import shape_repr
+
 __all__ = ["Segments", "segment_table"]
 
 
@@ -22,6 +24,10 @@ class Segments:
       valid: bool[K] the row holds a segment.
       dropped: i32 segments that passed the size filter but did not fit in K rows.
     """
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
 
     label: jnp.ndarray
     size: jnp.ndarray

@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from broccoli_jax.types import shape_repr
+
 __all__ = ["Tracks", "LostTracks", "Observation", "Measurements", "TrackFrame", "TrackerParams",
            "STATE", "stack_frames"]
 
@@ -32,6 +34,10 @@ class LostTracks:
       score: f32[L] the track's ``Tracks.score`` when it was lost.
       age: i32[L] frames since it was lost. valid: bool[L] the slot holds one.
     """
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
 
     box: jnp.ndarray
     reference: jnp.ndarray
@@ -70,6 +76,10 @@ class Tracks:
         depth_rate: f32[T] metres/frame. Used by ``motion="3d"``.
     """
 
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
+
     particles: jnp.ndarray
     weights: jnp.ndarray
     estimate: jnp.ndarray
@@ -97,6 +107,10 @@ class Observation:
     """What the observation model reads from a frame: f32[H, W, 3] points (metres, NaN
     = no return, after the detector's filter) and unit normals (NaN = undefined)."""
 
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
+
     xyz: jnp.ndarray
     normals: jnp.ndarray
 
@@ -123,6 +137,10 @@ class Measurements:
       score: f32[K] the detector's calibrated score in [0, 1] (``Detections.score``),
         or None: every detection counts as certain (score 1).
     """
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
 
     box: jnp.ndarray
     centroid: jnp.ndarray
@@ -176,6 +194,10 @@ class TrackFrame:
         detection confirmed the track, or the detector gives none).
       score: f32[T] the track's ``Tracks.score`` after this frame (0 in free slots).
     """
+
+    def __repr__(self) -> str:
+        return shape_repr(self)
+
 
     box: jnp.ndarray
     centroid: jnp.ndarray
