@@ -435,3 +435,34 @@ def test_evaluate_checks_its_json_path_first(tmp_path, capsys):
     assert main(["evaluate", str(tmp_path), "--json", str(tmp_path), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "a folder; --json names a file" in err and "Traceback" not in err
+
+
+def test_read_only_outputs_are_refused_before_any_work(tmp_path, test_data, capsys,
+                                                       monkeypatch):
+    import os
+
+    # Root writes anywhere, so the folder's permission is simulated: os.access says no.
+    real = os.access
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    monkeypatch.setattr(os, "access", lambda p, mode: False if str(p).startswith(str(ro))
+                        else real(p, mode))
+    frame = str(test_data / "mosd" / "test30.pcd")
+    for argv in (["detect", frame, "--out", str(ro / "det")],
+                 ["synth", "--frames", "1", "--out", str(ro / "f")],
+                 ["show", frame, "--out", str(ro / "p.png")],
+                 ["evaluate", frame, "--json", str(ro / "e.json")],
+                 ["train", frame, "--out", str(ro / "m.npz")]):
+        assert main(argv + ["--quiet"] if argv[0] != "show" else argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "not writable" in err and "Traceback" not in err, (argv, err)
+    assert list(ro.iterdir()) == []
+
+
+def test_help_shows_the_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["track", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "most tracks at once (default: 32)" in text
+    assert "per track (thesis: 100) (default: 100)" in text
+    assert "(default: None)" not in text

@@ -145,7 +145,9 @@ def _track_run(args, work: Path, out: Path) -> int:
               f"{radius:g} m of each other along the row are one head)")
         print("yield per grade: " + ", ".join(f"{k} {v}" for k, v in y.items()))
         print(f"wrote {out / Path(csv_path).name} and {out / Path(map_png).name}")
-    if any(clouds_meta):
+    if not any(clouds_meta):
+        print("the frames carry no instance labels: the tracks are not scored")
+    else:
         s = tracking_summary(stacked, truths, min_hits=config.min_hits)
         d = box_counts(det_boxes, truths)
         every = f" (on the {len(range(0, len(stems), args.detect_every))} frames it ran)" \

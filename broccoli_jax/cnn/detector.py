@@ -24,7 +24,7 @@ from broccoli_jax.cnn.infer import (
 )
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.detector import Detector
-from broccoli_jax.detect.pipeline import Detections
+from broccoli_jax.detect.pipeline import Detections, check_cloud
 from broccoli_jax.detect.training import default_model
 
 __all__ = ["CNNDetector", "as_detector", "load_detector", "default_detector", "run_detector",
@@ -72,6 +72,7 @@ class CNNDetector:
         return dataclasses.replace(self, config=self.config.replace(**changes))
 
     def detect(self, cloud) -> Detections:
+        check_cloud(cloud)
         return cnn_detect_unchecked(cloud, self.model, self.config)
 
     def detect_and_observe(self, cloud):

@@ -28,6 +28,7 @@ from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import (
     Detections,
     candidates,
+    check_cloud,
     check_model,
     detect_unchecked,
     filtered_surface,
@@ -83,7 +84,9 @@ class Detector:
         return dataclasses.replace(self, config=self.config.replace(**changes))
 
     def detect(self, cloud) -> Detections:
-        """Detections of one organised frame (a Cloud or f32[H, W, 3], metres)."""
+        """Detections of one organised frame (a Cloud or f32[H, W, 3], metres); warns
+        about a frame with no valid point or in millimetres (``check_cloud``)."""
+        check_cloud(cloud)
         return detect_unchecked(cloud, self.model, self.config)
 
     def detect_and_observe(self, cloud):
