@@ -49,19 +49,26 @@ def observations(frames, preset: str, *, progress: bool):
     return stack_frames(obs)
 
 
-def measurements(cset, idx, model):
-    """Measurements [F, K] of the cached candidates of frames ``idx`` scored by model."""
+def measurements(cset, idx, model, *, config=None):
+    """Measurements [F, K] of the cached candidates of frames ``idx`` scored by model,
+    through ``Measurements.from_detections`` (the tracker's one way in) with the
+    detector config's threshold (default: ``DetectorConfig``'s)."""
+    import types
+
     import jax.numpy as jnp
 
-    from broccoli_jax.classify.svm import svm_score
+    from broccoli_jax.detect import DetectorConfig
     from broccoli_jax.track import Measurements
 
-    score = np.asarray(svm_score(model, jnp.asarray(cset.features[idx])))
-    valid = cset.valid[idx] & (score >= 0.5)
-    return Measurements(box=jnp.asarray(cset.bbox[idx], jnp.float32),
-                        centroid=jnp.asarray(cset.centroid[idx], jnp.float32),
-                        valid=jnp.asarray(valid), detected=jnp.ones(len(idx), bool),
-                        score=jnp.asarray(score, jnp.float32))
+    config = DetectorConfig() if config is None else config
+    score = np.asarray(model.calibrated(model.decision(jnp.asarray(cset.features[idx]))))
+    nan = np.full(score.shape, np.nan, np.float32)
+    # The cached candidates carry the Detections fields the tracker reads.
+    det = types.SimpleNamespace(bbox_px=cset.bbox[idx], centroid=cset.centroid[idx],
+                                positive=cset.valid[idx] & (score >= config.score_threshold),
+                                score=score, diameter_bbox=nan, diameter_hull=nan)
+    meas = Measurements.from_detections(det)  # detected: every one of these frames
+    return meas.replace(diameter=None, detected=jnp.ones(len(idx), bool))
 
 
 def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,

@@ -62,7 +62,6 @@ class Candidates:
     def __repr__(self) -> str:
         return shape_repr(self)
 
-
     xyz: jnp.ndarray  # f32[H, W, 3] after the sphere filter
     normals: jnp.ndarray  # f32[H, W, 3]
     curvature: jnp.ndarray  # f32[H, W]

@@ -43,7 +43,6 @@ class Surface:
     def __repr__(self) -> str:
         return shape_repr(self)
 
-
     normals: jnp.ndarray
     curvature: jnp.ndarray
 

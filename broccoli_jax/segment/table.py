@@ -28,7 +28,6 @@ class Segments:
     def __repr__(self) -> str:
         return shape_repr(self)
 
-
     label: jnp.ndarray
     size: jnp.ndarray
     centroid: jnp.ndarray

@@ -38,7 +38,6 @@ class LostTracks:
     def __repr__(self) -> str:
         return shape_repr(self)
 
-
     box: jnp.ndarray
     reference: jnp.ndarray
     id: jnp.ndarray
@@ -79,7 +78,6 @@ class Tracks:
     def __repr__(self) -> str:
         return shape_repr(self)
 
-
     particles: jnp.ndarray
     weights: jnp.ndarray
     estimate: jnp.ndarray
@@ -110,7 +108,6 @@ class Observation:
     def __repr__(self) -> str:
         return shape_repr(self)
 
-
     xyz: jnp.ndarray
     normals: jnp.ndarray
 
@@ -140,7 +137,6 @@ class Measurements:
 
     def __repr__(self) -> str:
         return shape_repr(self)
-
 
     box: jnp.ndarray
     centroid: jnp.ndarray
@@ -197,7 +193,6 @@ class TrackFrame:
 
     def __repr__(self) -> str:
         return shape_repr(self)
-
 
     box: jnp.ndarray
     centroid: jnp.ndarray
