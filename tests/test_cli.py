@@ -130,7 +130,12 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
     out = capsys.readouterr()
     assert "1 unreadable and skipped" in out.out and "frame_000002.pcd" in out.err
     lines = [json.loads(x) for x in (det_dir / "detections.jsonl").read_text().splitlines()]
-    assert {"frame", "id", "score", "centroid", "diameter_m", "points", "bbox"} <= set(lines[0])
+    assert {"frame", "id", "score", "centroid", "diameter_m", "diameter_hull_m", "points",
+            "bbox"} <= set(lines[0])
+    # One meaning for diameter_m everywhere: the x extent, as tracks.jsonl's; the hull
+    # estimate has its own name and runs smaller on these heads.
+    assert "diameter_bbox_m" not in lines[0]
+    assert np.median([x["diameter_hull_m"] / x["diameter_m"] for x in lines]) < 1.0
     labels = sorted(det_dir.glob("*.labels.npy"))
     assert [p.name.split(".")[0] for p in labels] == [f.stem for f in frames if f.stem != "frame_000002"]
     for p in labels:
@@ -280,13 +285,16 @@ def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
     plain = tmp_path / "plain"
     shutil.copytree(labelled_folder, plain)
     (plain / "scene.json").unlink()
-    out2 = tmp_path / "tracks2"
-    assert main(["track", str(plain), "--out", str(out2), "--particles", "20",
+    # Into the first run's folder: it is replaced whole, so no earlier field map stays
+    # beside tracks it was not made from.
+    assert main(["track", str(plain), "--out", str(out), "--particles", "20",
                  "--detect-every", "2", "--quiet"]) == 0
-    rows = [json.loads(x) for x in (out2 / "tracks.jsonl").read_text().splitlines()]
+    rows = [json.loads(x) for x in (out / "tracks.jsonl").read_text().splitlines()]
     assert not any(r["confirmed"] for r in rows if frames.index(r["frame"]) % 2 == 1)
     assert all(r["diameter_m"] is None for r in rows if frames.index(r["frame"]) % 2 == 1)
-    assert "no field map" in capsys.readouterr().out and not (out2 / "field_map.csv").exists()
+    text = capsys.readouterr().out
+    assert "no field map" in text and not (out / "field_map.csv").exists()
+    assert not (out / "field_map.png").exists() and "replaced the 4 files of an earlier run" in text
 
 
 def test_track_errors(labelled_folder, tmp_path, capsys):
@@ -296,9 +304,11 @@ def test_track_errors(labelled_folder, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["track", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()  # nothing half-written
-    assert main(["track", str(labelled_folder), "--out", str(tmp_path / "o"),
-                 "--merge-radius", "-1"]) == 2
-    assert "--merge-radius must be >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["track", str(labelled_folder), "--out", str(tmp_path / "o"),
+              "--merge-radius", "-1"])
+    assert e.value.code == 2
+    assert "--merge-radius: must be >= 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 
@@ -387,8 +397,10 @@ def test_frames_without_labels_are_named_by_evaluate_and_train(tmp_path, test_da
         write_pcd(folder / f"f{i}.PCD", Cloud.from_xyz(np.asarray(full.xyz)[r0:r0 + 96, 240:368]))
     (folder / "bad.pcd").write_text("nonsense")
     out = tmp_path / "e.json"
-    assert main(["evaluate", str(folder), "--quiet", "--json", str(out)]) == 0
-    assert "carries instance labels" in capsys.readouterr().err
+    assert main(["evaluate", str(folder), "--json", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "carries instance labels" in err
+    assert "evaluating 3 frames (the first batch compiles the detector" in err
     s = json.loads(out.read_text())
     assert s["frames"] == 2 and len(s["skipped"]) == 1 and "masks" in s["matching"]
     assert main(["train", str(folder), "--out", str(tmp_path / "m.npz"), "--quiet"]) == 2
