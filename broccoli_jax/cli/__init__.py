@@ -20,6 +20,7 @@ from broccoli_jax.cli._format import (  # noqa: F401
     nonnegative,
     positive_int,
 )
+from broccoli_jax.io.atomic import atomic_write
 
 __all__ = ["main", "demo_tracking"]
 
@@ -349,8 +350,8 @@ def cmd_bench(args) -> int:
           f"a loop over tracks, and their ratio")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=1))
+        with atomic_write(args.json) as f:
+            f.write(json.dumps(report, indent=1).encode())
         print(f"wrote {args.json}")
     if args.render:
         print()
@@ -377,8 +378,8 @@ def _bench_compile(args) -> int:
     print(_table([{"call": k, **{r["frame"]: r[k] for r in rows}} for k in rows[0]
                   if k != "frame"]))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"compile": rows}, indent=1))
+        with atomic_write(args.json) as f:
+            f.write(json.dumps({"compile": rows}, indent=1).encode())
         print(f"wrote {args.json}")
     return 0
 

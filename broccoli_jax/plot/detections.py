@@ -58,10 +58,12 @@ def show_detections(cloud, det, *, title: str | None = None, ax=None, label=None
 def save_detections_png(cloud, det, path, *, title: str | None = None, label=None) -> Path:
     import matplotlib.pyplot as plt
 
+    from broccoli_jax.io.atomic import atomic_write
+
     fig = show_detections(cloud, det, title=title, label=label)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    with atomic_write(path) as f:
+        fig.savefig(f, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 

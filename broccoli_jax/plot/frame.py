@@ -66,13 +66,15 @@ def show_frame(cloud: Cloud, *, title: str | None = None, axes=None, depth_range
 
 
 def save_png(draw, path, *, dpi: int) -> Path:
-    """Writes the figure ``draw()`` returns to ``path`` (PNG, off-screen) and closes it."""
+    """Writes the figure ``draw()`` returns to ``path`` (PNG, atomically) and closes it."""
     import matplotlib.pyplot as plt
 
+    from broccoli_jax.io.atomic import atomic_write
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig = draw()
-    fig.savefig(path, dpi=dpi)
+    with atomic_write(path) as f:
+        fig.savefig(f, format="png", dpi=dpi)
     plt.close(fig)
     return path
 
