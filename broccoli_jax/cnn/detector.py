@@ -4,7 +4,6 @@ adaptor from (model, config) pairs to detectors."""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import jax
@@ -23,7 +22,7 @@ from broccoli_jax.cnn.infer import (
     surface_input,
 )
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.detector import Detector
+from broccoli_jax.detect.detector import Detector, DetectorMixin
 from broccoli_jax.detect.pipeline import Detections, check_cloud
 from broccoli_jax.detect.training import default_model
 
@@ -46,7 +45,7 @@ def _cnn_observe(cloud, config):
 
 
 @struct.dataclass
-class CNNDetector:
+class CNNDetector(DetectorMixin):
     """The learned detector (thesis ch. 4): a ``CNNModel`` and its ``CNNDetectorConfig``,
     with ``detect.Detector``'s methods."""
 
@@ -57,19 +56,8 @@ class CNNDetector:
     def method(self) -> str:
         return "cnn"
 
-    @property
-    def capacity(self) -> int:
-        return self.config.capacity
-
-    @property
-    def meta(self) -> dict:
-        return self.model.meta
-
     def check(self) -> CNNDetector:
         return self
-
-    def with_config(self, **changes) -> CNNDetector:
-        return dataclasses.replace(self, config=self.config.replace(**changes))
 
     def detect(self, cloud) -> Detections:
         check_cloud(cloud)

@@ -35,7 +35,7 @@ from broccoli_jax.detect.pipeline import (
     score_candidates,
 )
 
-__all__ = ["Detector"]
+__all__ = ["Detector", "DetectorMixin"]
 
 
 @jax.jit
@@ -50,8 +50,26 @@ def _observe(cloud, config):
     return xyz, surf.normals
 
 
+class DetectorMixin:
+    """What every detector shares: a ``model`` and a ``config`` field, and these."""
+
+    @property
+    def capacity(self) -> int:
+        """Rows K of its Detections."""
+        return self.config.capacity
+
+    @property
+    def meta(self) -> dict:
+        return self.model.meta
+
+    def with_config(self, **changes):
+        """The same model with ``config.replace(**changes)`` (``replace`` is flax's:
+        it sets the model or the config whole)."""
+        return dataclasses.replace(self, config=self.config.replace(**changes))
+
+
 @struct.dataclass
-class Detector:
+class Detector(DetectorMixin):
     """The chapter-3 detector (thesis Fig. 3.4): a segment classifier (``SVMModel``, or
     ``classify.MLPModel``) and the ``DetectorConfig`` it was trained with.
 
@@ -65,23 +83,10 @@ class Detector:
     def method(self) -> str:
         return self.config.method
 
-    @property
-    def capacity(self) -> int:
-        return self.config.capacity
-
-    @property
-    def meta(self) -> dict:
-        return self.model.meta
-
     def check(self) -> Detector:
         """Raises ModelError when the model cannot score this config's candidates."""
         check_model(self.model, self.config)
         return self
-
-    def with_config(self, **changes) -> Detector:
-        """The same model with ``config.replace(**changes)`` (``replace`` is flax's:
-        it sets the model or the config whole)."""
-        return dataclasses.replace(self, config=self.config.replace(**changes))
 
     def detect(self, cloud) -> Detections:
         """Detections of one organised frame (a Cloud or f32[H, W, 3], metres); warns
