@@ -15,6 +15,8 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from broccoli_jax.track.association import box_iou
+
 __all__ = ["FrameTruth", "frame_truth", "box_iou_np", "match_boxes", "TrackingCounts",
            "box_counts", "detector_counts", "mot_metrics", "count_heads", "counted_tracks", "field_heads",
            "tracking_summary"]
@@ -52,16 +54,11 @@ def frame_truth(label, *, min_gt_points: int = 1) -> FrameTruth:
 
 
 def box_iou_np(a, b):
-    """f32[N, 4] x f32[M, 4] -> f32[N, M] IoU of inclusive pixel boxes."""
+    """f[N, 4] x f[M, 4] -> f64[N, M] IoU of inclusive pixel boxes: ``track.box_iou``
+    in float64 numpy, for matching."""
     a = np.asarray(a, np.float64).reshape(-1, 4)[:, None]
     b = np.asarray(b, np.float64).reshape(-1, 4)[None]
-    inter = (np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]) + 1, 0, None)
-             * np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]) + 1, 0,
-                       None))
-    area_a = (a[..., 2] - a[..., 0] + 1) * (a[..., 3] - a[..., 1] + 1)
-    area_b = (b[..., 2] - b[..., 0] + 1) * (b[..., 3] - b[..., 1] + 1)
-    union = area_a + area_b - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+    return box_iou(a, b, xp=np)
 
 
 def match_boxes(pred, truth: FrameTruth, *, iou: float = 0.5):

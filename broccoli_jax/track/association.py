@@ -14,19 +14,22 @@ def box_centre(box):
     return 0.5 * (box[..., :2] + box[..., 2:])
 
 
-def box_iou(a, b):
-    """IoU of inclusive pixel boxes f32[..., 4] (broadcasting), as pixel areas."""
-    r0 = jnp.maximum(a[..., 0], b[..., 0])
-    c0 = jnp.maximum(a[..., 1], b[..., 1])
-    r1 = jnp.minimum(a[..., 2], b[..., 2])
-    c1 = jnp.minimum(a[..., 3], b[..., 3])
-    inter = jnp.clip(r1 - r0 + 1, 0) * jnp.clip(c1 - c0 + 1, 0)
+def box_iou(a, b, *, xp=jnp):
+    """IoU of inclusive pixel boxes f[..., 4] (broadcasting), as pixel areas; ``xp``
+    the array module (``jnp``, differentiable, or ``numpy`` for exact float64 matching
+    in evaluation: the one box IoU of the library)."""
+    r0 = xp.maximum(a[..., 0], b[..., 0])
+    c0 = xp.maximum(a[..., 1], b[..., 1])
+    r1 = xp.minimum(a[..., 2], b[..., 2])
+    c1 = xp.minimum(a[..., 3], b[..., 3])
+    inter = xp.clip(r1 - r0 + 1, 0, None) * xp.clip(c1 - c0 + 1, 0, None)
 
     def area(x):
-        return jnp.clip(x[..., 2] - x[..., 0] + 1, 0) * jnp.clip(x[..., 3] - x[..., 1] + 1, 0)
+        return (xp.clip(x[..., 2] - x[..., 0] + 1, 0, None)
+                * xp.clip(x[..., 3] - x[..., 1] + 1, 0, None))
 
     union = area(a) + area(b) - inter
-    return jnp.where(union > 0, inter / jnp.where(union > 0, union, 1.0), 0.0)
+    return xp.where(union > 0, inter / xp.where(union > 0, union, 1.0), 0.0)
 
 
 def greedy_assign(cost, allowed):
