@@ -140,11 +140,136 @@ def _predict(key, tracks: Tracks, obs: Observation, config: TrackerConfig,
     return parts, resampled_weights(wn, idx), estimate
 
 
+def _confirm(tracks: Tracks, obs: Observation, meas: Measurements, parts, estimate, config):
+    """Step 6b-ii: each track confirmed by the detection nearest to its estimate
+    (gated by ``config.gate``), its particles moved onto the detection's box.
+
+    Returns a dict of the step's values (``tracker_step`` reads them)."""
+    alive = tracks.alive
+    det_ok = meas.valid & meas.detected
+    det_score = (jnp.ones(meas.box.shape[0], jnp.float32) if meas.score is None
+                 else jnp.where(det_ok, meas.score, 0.0))
+    det_c = box_centre(meas.box)
+    dist = jnp.linalg.norm(box_centre(estimate)[:, None] - det_c[None], axis=-1)
+    scale = jnp.sqrt(jnp.clip(meas.box[:, 2] - meas.box[:, 0] + 1, 1)
+                     * jnp.clip(meas.box[:, 3] - meas.box[:, 1] + 1, 1))
+    allowed = alive[:, None] & det_ok[None] & (dist <= config.gate * scale[None])
+    assign = greedy_assign(dist, allowed)
+    assoc = assign >= 0
+    j = jnp.maximum(assign, 0)
+    det_box = meas.box[j]
+    det_feat, _ = window_features(obs.xyz, obs.normals, meas.box, samples=config.samples,
+                                  viewpoint=config.viewpoint)
+    innovation = box_centre(det_box) - box_centre(estimate)
+    moved = parts.at[..., :4].add((det_box - estimate)[:, None])
+    moved = moved.at[..., 4:].add(config.velocity_gain * innovation[:, None])
+    return dict(
+        det_ok=det_ok, det_score=det_score, det_c=det_c, scale=scale, assign=assign,
+        assoc=assoc, j=j, det_feat=det_feat,
+        parts=jnp.where(assoc[:, None, None], moved, parts),
+        estimate=jnp.where(assoc[:, None], det_box, estimate),
+        reference=jnp.where(assoc[:, None], det_feat[j], tracks.reference),
+        misses=jnp.where(assoc, 0, tracks.misses + (alive & meas.detected).astype(jnp.int32)),
+        hits=tracks.hits + assoc.astype(jnp.int32),
+        score=jnp.where(assoc, jnp.maximum(tracks.score, det_score[j]), tracks.score))
+
+
+def _field_velocity(tracks: Tracks, parts, assoc, config):
+    """The field's motion, learned from the tracks just confirmed, for new tracks."""
+    vel = parts[..., 4:].mean(1)
+    n_assoc = assoc.sum()
+    mean_vel = jnp.sum(jnp.where(assoc[:, None], vel, 0.0), 0) / jnp.maximum(n_assoc, 1)
+    return jnp.where(n_assoc > 0, tracks.field_velocity
+                     + config.field_gain * (mean_vel - tracks.field_velocity),
+                     tracks.field_velocity)
+
+
+def _survivors(tracks: Tracks, estimate, assoc, misses, hits, region, config):
+    """Step 6b-iv: (keep, inside): tracks lost for more than O_top detection frames,
+    tentative tracks at their first miss, and tracks near or beyond the border of the
+    frame's data are deleted. A track the detector did not confirm is deleted as soon
+    as its box crosses that border: off the data, the window sees less of the head
+    than the reference did and the weights would hold the particles back inside."""
+    visible = _area(_clip(estimate, region)) / jnp.maximum(_area(estimate), 1.0)
+    inside = (visible >= config.min_visible) & (assoc | (visible >= 1.0))
+    keep = (tracks.alive & inside & (misses <= config.max_misses)
+            & ~((hits < config.min_hits) & (misses > 0)))
+    return keep, inside
+
+
+def _births(meas: Measurements, estimate, keep, c: dict, config):
+    """Step 6b-iii: (birth bool[K], src i32[T]): a new track for each detection no
+    track took that overlaps no surviving track, and the slot it goes to."""
+    taken = jnp.zeros(meas.box.shape[0] + 1, bool).at[jnp.where(c["assoc"], c["assign"], -1)
+                                                      ].set(True)[:-1]
+    overlap = jnp.where(keep[:, None], box_iou(estimate[:, None], meas.box[None]), 0.0)
+    birth = c["det_ok"] & ~taken & (overlap.max(0) < config.birth_iou)
+    src, _ = _slots(birth, ~keep)
+    return birth, src
+
+
+def _revivals(tracks: Tracks, birth, born, s, c: dict, region, config):
+    """Re-identification (past the thesis): a birth near a lost track's predicted box
+    that looks like it revives that track (its id and hits) instead of starting a new
+    one. Returns (revived bool[T], lost slot r i32[T], l_box, l_age, l_ok)."""
+    lost = tracks.lost
+    t = config.capacity
+    if config.reid_frames <= 0:
+        return jnp.zeros(t, bool), jnp.zeros(t, jnp.int32), None, None, None
+    l_box = lost.box + jnp.tile(tracks.field_velocity, 2)
+    l_age = lost.age + 1
+    l_vis = _area(_clip(l_box, region)) / jnp.maximum(_area(l_box), 1.0)
+    l_ok = lost.valid & (l_age <= config.reid_frames) & (l_vis >= config.min_visible)
+    d_l = jnp.linalg.norm(c["det_c"][:, None] - box_centre(l_box)[None], axis=-1)  # [K, L]
+    chi = chi_square(c["det_feat"][:, None], lost.reference[None])
+    ok_l = (birth[:, None] & l_ok[None] & (d_l <= config.reid_gate * c["scale"][:, None])
+            & (chi <= config.reid_max_chi2))
+    match = greedy_assign(d_l, ok_l)  # [K] lost slot per detection, -1 none
+    m = jnp.where(born, match[s], -1)  # [T] per new slot
+    revived = m >= 0
+    r = jnp.maximum(m, 0)
+    used = jnp.zeros(l_ok.shape[0] + 1, bool).at[jnp.where(revived, m, -1)].set(True)[:-1]
+    return revived, r, l_box, l_age, l_ok & ~used
+
+
+def _lose(tracks: Tracks, keep, inside, estimate_old, reference_old, l_box, l_age, l_ok,
+          config) -> LostTracks:
+    """Confirmed tracks deleted for their misses (not at the border) become lost."""
+    lost = tracks.lost
+    gone = tracks.alive & ~keep & inside & (tracks.hits >= config.min_hits)
+    lsrc, _ = _slots(gone, ~l_ok)
+    into = lsrc >= 0
+    g = jnp.maximum(lsrc, 0)
+    pick = functools.partial(jnp.where, into[:, None])
+    return LostTracks(box=pick(estimate_old[g], l_box),
+                      reference=pick(reference_old[g], lost.reference),
+                      id=jnp.where(into, tracks.id[g], lost.id),
+                      hits=jnp.where(into, tracks.hits[g], lost.hits),
+                      score=jnp.where(into, tracks.score[g], lost.score),
+                      age=jnp.where(into, 0, l_age), valid=l_ok | into)
+
+
+def _depth(tracks: Tracks, centroid, born, alive_new, config):
+    """The 3D model's depth and depth rate: measured where the track's points are, the
+    rate smoothed like the velocity; the prediction stands where nothing was measured."""
+    z_pred = tracks.depth + tracks.depth_rate
+    z_meas = centroid[:, 2]
+    seen = jnp.isfinite(z_meas)
+    step = jnp.where(seen & jnp.isfinite(tracks.depth), z_meas - tracks.depth, tracks.depth_rate)
+    depth_rate = jnp.where(born, 0.0, tracks.depth_rate
+                           + config.velocity_gain * (step - tracks.depth_rate))
+    depth = jnp.where(seen, z_meas, jnp.where(born, jnp.nan, z_pred))  # not a slot's past
+    depth_rate = jnp.where(alive_new, depth_rate, 0.0)
+    return jnp.where(alive_new, depth, jnp.nan), depth_rate
+
+
 def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
                  config: TrackerConfig = TrackerConfig(),
                  params: TrackerParams | None = None) -> tuple[Tracks, TrackFrame]:
     """One frame of Algorithm 5.1 for every track at once (pure; jit it, the config an
-    ordinary argument whose values are traced, or use ``run_sequence``).
+    ordinary argument whose values are traced, or use ``run_sequence``). The steps, in
+    the thesis's order: predict (6a: motion, observation, estimate, resampling),
+    confirm (6b-ii), delete (6b-iv), give birth (6b-iii) or revive (past the thesis).
 
     Args:
       key: PRNG key, the only randomness.
@@ -165,87 +290,26 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     parts, wn, estimate = _predict(key, tracks, obs, config, params)
     predicted = estimate
 
-    # 6b-ii: confirm each track by the detection nearest to its best particle (gated).
-    det_ok = meas.valid & meas.detected
-    det_score = (jnp.ones(meas.box.shape[0], jnp.float32) if meas.score is None
-                 else jnp.where(det_ok, meas.score, 0.0))
-    det_c = box_centre(meas.box)
-    dist = jnp.linalg.norm(box_centre(estimate)[:, None] - det_c[None], axis=-1)
-    scale = jnp.sqrt(jnp.clip(meas.box[:, 2] - meas.box[:, 0] + 1, 1)
-                     * jnp.clip(meas.box[:, 3] - meas.box[:, 1] + 1, 1))
-    allowed = alive[:, None] & det_ok[None] & (dist <= config.gate * scale[None])
-    assign = greedy_assign(dist, allowed)
-    assoc = assign >= 0
-    j = jnp.maximum(assign, 0)
-    det_box = meas.box[j]
-    det_feat, _ = window_features(obs.xyz, obs.normals, meas.box, samples=config.samples,
-                                  viewpoint=config.viewpoint)
-    innovation = box_centre(det_box) - box_centre(estimate)
-    moved = parts.at[..., :4].add((det_box - estimate)[:, None])
-    moved = moved.at[..., 4:].add(config.velocity_gain * innovation[:, None])
-    parts = jnp.where(assoc[:, None, None], moved, parts)
-    estimate = jnp.where(assoc[:, None], det_box, estimate)
-    reference = jnp.where(assoc[:, None], det_feat[j], tracks.reference)
-    misses = jnp.where(assoc, 0, tracks.misses + (alive & meas.detected).astype(jnp.int32))
-    hits = tracks.hits + assoc.astype(jnp.int32)
-    score = jnp.where(assoc, jnp.maximum(tracks.score, det_score[j]), tracks.score)
-
-    # The field's motion, learned from the tracks just confirmed, for new tracks.
-    vel = parts[..., 4:].mean(1)
-    n_assoc = assoc.sum()
-    mean_vel = jnp.sum(jnp.where(assoc[:, None], vel, 0.0), 0) / jnp.maximum(n_assoc, 1)
-    field = jnp.where(n_assoc > 0, tracks.field_velocity
-                      + config.field_gain * (mean_vel - tracks.field_velocity),
-                      tracks.field_velocity)
-
-    # 6b-iv: delete tracks lost for more than O_top detection frames, tentative tracks
-    # at their first miss, and tracks near or beyond the border of the frame's data.
-    # A track the detector did not confirm is deleted as soon as its box crosses that
-    # border: off the data, the window sees less of the head than the reference did
-    # and the weights would hold the particles back inside the frame.
-    visible = _area(_clip(estimate, region)) / jnp.maximum(_area(estimate), 1.0)
-    inside = (visible >= config.min_visible) & (assoc | (visible >= 1.0))
-    keep = (alive & inside & (misses <= config.max_misses)
-            & ~((hits < config.min_hits) & (misses > 0)))
-
+    c = _confirm(tracks, obs, meas, parts, estimate, config)
+    assoc, j = c["assoc"], c["j"]
+    parts, estimate, reference = c["parts"], c["estimate"], c["reference"]
+    misses, hits, score = c["misses"], c["hits"], c["score"]
+    field = _field_velocity(tracks, parts, assoc, config)
+    keep, inside = _survivors(tracks, estimate, assoc, misses, hits, region, config)
     estimate_old, reference_old = estimate, reference
 
-    # 6b-iii: a new track for each detection no track took that overlaps none.
-    taken = jnp.zeros(meas.box.shape[0] + 1, bool).at[jnp.where(assoc, assign, -1)].set(
-        True)[:-1]
-    overlap = jnp.where(keep[:, None], box_iou(estimate[:, None], meas.box[None]), 0.0)
-    birth = det_ok & ~taken & (overlap.max(0) < config.birth_iou)
-    src, _ = _slots(birth, ~keep)
+    birth, src = _births(meas, estimate, keep, c, config)
     born = src >= 0
     s = jnp.maximum(src, 0)
-
-    # Re-identification: a birth near a lost track's predicted box that looks like it
-    # revives that track (its id and hits) instead of starting a new one.
+    revived, r, l_box, l_age, l_ok = _revivals(tracks, birth, born, s, c, region, config)
     lost = tracks.lost
-    if config.reid_frames > 0:
-        l_box = lost.box + jnp.tile(tracks.field_velocity, 2)
-        l_age = lost.age + 1
-        l_vis = _area(_clip(l_box, region)) / jnp.maximum(_area(l_box), 1.0)
-        l_ok = lost.valid & (l_age <= config.reid_frames) & (l_vis >= config.min_visible)
-        d_l = jnp.linalg.norm(det_c[:, None] - box_centre(l_box)[None], axis=-1)  # [K, L]
-        chi = chi_square(det_feat[:, None], lost.reference[None])
-        ok_l = (birth[:, None] & l_ok[None] & (d_l <= config.reid_gate * scale[:, None])
-                & (chi <= config.reid_max_chi2))
-        match = greedy_assign(d_l, ok_l)  # [K] lost slot per detection, -1 none
-        m = jnp.where(born, match[s], -1)  # [T] per new slot
-        revived = m >= 0
-        r = jnp.maximum(m, 0)
-        used = jnp.zeros(l_ok.shape[0] + 1, bool).at[jnp.where(revived, m, -1)].set(True)[:-1]
-        l_ok = l_ok & ~used
-    else:
-        revived = jnp.zeros(t, bool)
-        r = jnp.zeros(t, jnp.int32)
     new_parts = jnp.concatenate(
         [jnp.broadcast_to(meas.box[s][:, None], (t, p, 4)),
          jnp.broadcast_to(field, (t, p, 2))], -1)
     fresh = born & ~revived
     new_id = jnp.where(revived, lost.id[r], tracks.next_id + jnp.cumsum(fresh) - 1)
 
+    det_feat, det_score = c["det_feat"], c["det_score"]
     parts = jnp.where(born[:, None, None], new_parts, parts)
     wn = jnp.where(born[:, None], 1.0 / p, wn)
     estimate = jnp.where(born[:, None], meas.box[s], estimate)
@@ -261,33 +325,13 @@ def tracker_step(key, tracks: Tracks, obs: Observation, meas: Measurements, *,
     score = jnp.where(alive_new, score, 0.0)
 
     if config.reid_frames > 0:
-        # Confirmed tracks deleted for their misses (not at the border) become lost.
-        gone = alive & ~keep & inside & (tracks.hits >= config.min_hits)
-        lsrc, _ = _slots(gone, ~l_ok)
-        into = lsrc >= 0
-        g = jnp.maximum(lsrc, 0)
-        pick = functools.partial(jnp.where, into[:, None])
-        lost = LostTracks(box=pick(estimate_old[g], l_box),
-                          reference=pick(reference_old[g], lost.reference),
-                          id=jnp.where(into, tracks.id[g], lost.id),
-                          hits=jnp.where(into, tracks.hits[g], lost.hits),
-                          score=jnp.where(into, tracks.score[g], lost.score),
-                          age=jnp.where(into, 0, l_age), valid=l_ok | into)
+        lost = _lose(tracks, keep, inside, estimate_old, reference_old, l_box, l_age, l_ok,
+                     config)
     confirmed = alive_new & (born | (assoc & keep))
     centroid = jnp.where(assoc[:, None] & keep[:, None], meas.centroid[j],
                          window_centroid(obs.xyz, estimate, samples=config.samples))
     centroid = jnp.where(born[:, None], meas.centroid[s], centroid)
-    # The 3D model's depth: measured where the track's points are, its rate smoothed
-    # like the velocity; the prediction stands where nothing was measured.
-    z_pred = tracks.depth + tracks.depth_rate
-    z_meas = centroid[:, 2]
-    seen = jnp.isfinite(z_meas)
-    step = jnp.where(seen & jnp.isfinite(tracks.depth), z_meas - tracks.depth, tracks.depth_rate)
-    depth_rate = jnp.where(born, 0.0, tracks.depth_rate
-                           + config.velocity_gain * (step - tracks.depth_rate))
-    depth = jnp.where(seen, z_meas, jnp.where(born, jnp.nan, z_pred))  # not a slot's past
-    depth_rate = jnp.where(alive_new, depth_rate, 0.0)
-    depth = jnp.where(alive_new, depth, jnp.nan)
+    depth, depth_rate = _depth(tracks, centroid, born, alive_new, config)
     new = Tracks(particles=parts, weights=wn, estimate=estimate, reference=reference,
                  misses=misses, hits=hits, score=score, age=age, id=ids, alive=alive_new,
                  next_id=tracks.next_id + fresh.sum().astype(jnp.int32), field_velocity=field,
