@@ -133,10 +133,7 @@ def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m) -
     fc = s["field_count"]
     print(f"count: {c['tracks']} tracks for {c['heads']} heads ({100 * c['error']:+.1f}%); "
           f"field map: {fc['heads_in_map']} heads ({100 * fc['error']:+.1f}%)")
-    rows = [{"frame": str(f), "track_id": int(frames.id[f, k]), "bbox": frames.box[f, k].tolist(),
-             "velocity": frames.velocity[f, k].tolist()}
-            for f in range(len(clouds)) for k in np.flatnonzero(frames.reported[f])]
-    png = save_track_map_png(rows, work / "tracks.png", frames=[str(f) for f in range(len(clouds))],
+    png = save_track_map_png(frames, work / "tracks.png", frames=[str(f) for f in range(len(clouds))],
                              min_frames=tc.min_hits, title=f"{c['tracks']} heads tracked, "
                              f"{c['heads']} in the frames")
     print(f"map of the tracked heads along the row: {out / Path(png).name}")

@@ -108,7 +108,10 @@ def _track_run(args, work: Path, out: Path) -> int:
     (work / "tracks.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     stacked = stack_frames(outs, device=False)
     counted = {int(k) for k in counted_tracks(stacked, min_hits=config.min_hits)}
-    png = save_track_map_png([r for r in rows if r["track_id"] in counted], work / "tracks.png",
+    from broccoli_jax.track.harvest import ReportedTracks
+
+    reported = ReportedTracks.from_frames(stacked, track_ids=counted)  # the counted tracks
+    png = save_track_map_png(reported, work / "tracks.png",
                              frames=stems, title=f"{len(counted)} heads tracked "
                              f"({len(stems)} frames)")
     print(f"tracked {len(stems)} frames ({frames.summary()}) with {source} "
@@ -134,8 +137,7 @@ def _track_run(args, work: Path, out: Path) -> int:
 
         travel, tilt = travel
         radius = MERGE_RADIUS if args.merge_radius is None else args.merge_radius
-        heads = merge_heads(harvest_table([r for r in rows if r["track_id"] in counted],
-                                          frames=stems, travel_m=travel, min_frames=1,
+        heads = merge_heads(harvest_table(reported, frames=stems, travel_m=travel, min_frames=1,
                                           tilt_deg=tilt), radius=radius)
         csv_path = write_field_map_csv(work / "field_map.csv", heads)
         y = yield_counts(heads)

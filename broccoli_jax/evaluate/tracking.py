@@ -186,18 +186,16 @@ def field_heads(frames, track_ids, *, travel_m, tilt_deg: float = 0.0,
     along the row from its reported frames' centroids and the sensor's travel
     ``travel_m`` (metres, f[F]), then tracks within ``merge_radius`` merged
     (``merge_heads``; None: its default)."""
-    from broccoli_jax.track.harvest import MERGE_RADIUS, harvest_table, merge_heads
+    from broccoli_jax.track.harvest import (
+        MERGE_RADIUS,
+        ReportedTracks,
+        harvest_table,
+        merge_heads,
+    )
 
-    reported, ids = np.asarray(frames.reported), np.asarray(frames.id)
-    cen, dia = np.asarray(frames.centroid), np.asarray(frames.diameter)
-    wanted = {int(i) for i in track_ids}
-    rows = [{"frame": f, "track_id": int(ids[f, s]),
-             "centroid": [float(v) if np.isfinite(v) else None for v in cen[f, s]],
-             "diameter_m": float(dia[f, s]) if np.isfinite(dia[f, s]) else None}
-            for f in range(reported.shape[0]) for s in np.nonzero(reported[f])[0]
-            if int(ids[f, s]) in wanted]
-    records = harvest_table(rows, frames=list(range(reported.shape[0])), travel_m=travel_m,
-                            min_frames=1, tilt_deg=tilt_deg)
+    tracks = ReportedTracks.from_frames(frames, track_ids=track_ids)
+    records = harvest_table(tracks, frames=list(range(np.asarray(frames.reported).shape[0])),
+                            travel_m=travel_m, min_frames=1, tilt_deg=tilt_deg)
     return merge_heads(records, radius=MERGE_RADIUS if merge_radius is None else merge_radius)
 
 

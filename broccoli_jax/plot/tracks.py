@@ -10,35 +10,32 @@ import numpy as np
 __all__ = ["field_positions", "plot_track_map", "save_track_map_png", "show_tracks"]
 
 
-def field_positions(rows: list[dict], *, frames: list[str]) -> dict[int, np.ndarray]:
+def field_positions(tracks, *, frames: list) -> dict[int, np.ndarray]:
     """{track id: f32[n, 2] (column, along-row position)} in pixels of travel.
 
     The field moves under the camera, so a head's along-row position is its box
     centre's row minus the field's travel so far: the sum over frames of the median
-    velocity of the tracks reported in each frame (rows of ``tracks.jsonl`` plus
-    their ``velocity``)."""
-    order = {f: i for i, f in enumerate(frames)}
-    per_frame: dict[int, list] = {}
-    for r in rows:
-        per_frame.setdefault(order[r["frame"]], []).append(r["velocity"][0])
-    step = np.array([np.median(per_frame[i]) if i in per_frame else 0.0
+    velocity of the tracks reported in each frame. ``tracks``: ``ReportedTracks``, a
+    stacked TrackFrame, or ``tracks.jsonl`` rows (with ``bbox`` and ``velocity``)."""
+    from broccoli_jax.track.harvest import _reported
+
+    t = _reported(tracks, frames)
+    step = np.array([np.median(t.velocity[t.frame == i, 0]) if (t.frame == i).any() else 0.0
                      for i in range(len(frames))])
     travel = np.concatenate([[0.0], np.cumsum(step)[:-1]])
-    out: dict[int, list] = {}
-    for r in rows:
-        b = r["bbox"]
-        out.setdefault(r["track_id"], []).append(
-            (0.5 * (b[1] + b[3]), 0.5 * (b[0] + b[2]) - travel[order[r["frame"]]]))
-    return {k: np.asarray(v, np.float32) for k, v in out.items()}
+    col = 0.5 * (t.box[:, 1] + t.box[:, 3])
+    along = 0.5 * (t.box[:, 0] + t.box[:, 2]) - travel[t.frame]
+    return {int(k): np.stack([col[t.track_id == k], along[t.track_id == k]], -1
+                             ).astype(np.float32) for k in np.unique(t.track_id)}
 
 
-def plot_track_map(rows: list[dict], *, frames: list[str], min_frames: int = 1, ax=None,
+def plot_track_map(tracks, *, frames: list, min_frames: int = 1, ax=None,
                    title: str | None = None):
     """Every track's path in field coordinates, one dot and id at its mean position;
     the title gives the count of tracks reported on at least ``min_frames`` frames."""
     import matplotlib.pyplot as plt
 
-    pos = {k: v for k, v in field_positions(rows, frames=frames).items() if len(v) >= min_frames}
+    pos = {k: v for k, v in field_positions(tracks, frames=frames).items() if len(v) >= min_frames}
     if ax is None:
         _, ax = plt.subplots(figsize=(4, 8))
     for k, p in sorted(pos.items()):
@@ -53,14 +50,14 @@ def plot_track_map(rows: list[dict], *, frames: list[str], min_frames: int = 1, 
     return ax.figure
 
 
-def save_track_map_png(rows: list[dict], path, *, frames: list[str], min_frames: int = 1,
+def save_track_map_png(tracks, path, *, frames: list, min_frames: int = 1,
                        title: str | None = None) -> Path:
     """Writes ``plot_track_map`` to a PNG (atomically)."""
     import matplotlib.pyplot as plt
 
     from broccoli_jax.io.atomic import atomic_write
 
-    fig = plot_track_map(rows, frames=frames, min_frames=min_frames, title=title)
+    fig = plot_track_map(tracks, frames=frames, min_frames=min_frames, title=title)
     path = Path(path)
     with atomic_write(path) as f:
         fig.savefig(f, format="png", dpi=110, bbox_inches="tight")

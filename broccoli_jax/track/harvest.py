@@ -2,8 +2,9 @@
 and yield): each tracked head's diameter over its whole track, its grade, and its
 place along the row in field coordinates.
 
-Works on the rows of ``tracks.jsonl`` (one per track per reported frame; see
-``broccoli-jax track``): numpy, after tracking.
+Works on the tracker's output as arrays (``ReportedTracks``: every reported track of
+every frame, from a stacked ``TrackFrame``), numpy, after tracking; the rows of
+``tracks.jsonl`` convert to the same arrays.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["GRADES", "HARVEST_RANGE", "MERGE_RADIUS", "grade", "HeadRecord", "harvest_table",
+__all__ = ["GRADES", "HARVEST_RANGE", "MERGE_RADIUS", "grade", "HeadRecord", "ReportedTracks",
+           "harvest_table",
            "merge_heads", "yield_counts", "fit_size_calibration", "write_field_map_csv"]
 
 GRADES = ("immature", "harvestable", "oversized")
@@ -24,6 +26,73 @@ HARVEST_RANGE = (0.10, 0.15)  # metres: the harvestable diameter (Blok 2020, the
 # metres: two heads' centres are at least the sum of their radii apart, and a head smaller
 # than the harvestable 0.10 m is one a count may merge with its neighbour (``merge_heads``)
 MERGE_RADIUS = 0.10
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportedTracks:
+    """Every (frame, track) the tracker reported, as flat arrays (N rows).
+
+    Attributes:
+      frame: i64[N] frame index; track_id: i64[N].
+      centroid: f64[N, 3] sensor frame, metres (NaN unknown).
+      diameter: f64[N] metres (NaN unknown).
+      box: f64[N, 4] (row0, col0, row1, col1) px; velocity: f64[N, 2] px/frame.
+    """
+
+    frame: np.ndarray
+    track_id: np.ndarray
+    centroid: np.ndarray
+    diameter: np.ndarray
+    box: np.ndarray
+    velocity: np.ndarray
+
+    @classmethod
+    def from_frames(cls, frames, *, track_ids=None) -> ReportedTracks:
+        """From a TrackFrame with [F, T, ...] leaves: its reported slots (of the tracks
+        ``track_ids`` only, when given), in frame then slot order."""
+        reported, ids = np.asarray(frames.reported), np.asarray(frames.id)
+        if track_ids is not None:
+            reported = reported & np.isin(ids, np.asarray(sorted(track_ids), np.int64))
+        f, s = np.nonzero(reported)
+
+        def leaf(name, width):  # NaN where the frames do not carry it
+            v = getattr(frames, name, None)
+            return (np.full((len(f), width), np.nan) if v is None
+                    else np.asarray(v, np.float64)[f, s].reshape(len(f), width))
+
+        return cls(frame=f.astype(np.int64), track_id=ids[f, s].astype(np.int64),
+                   centroid=leaf("centroid", 3), diameter=leaf("diameter", 1)[:, 0],
+                   box=leaf("box", 4), velocity=leaf("velocity", 2))
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[dict], *, frames: Sequence[str]) -> ReportedTracks:
+        """From ``tracks.jsonl`` rows (``frame`` names in ``frames``; ``centroid``,
+        ``diameter_m``, ``bbox`` and ``velocity`` where given, None for unknown)."""
+        order = {f: i for i, f in enumerate(frames)}
+        for r in rows:
+            if r["frame"] not in order:
+                raise ValueError(f"row for frame {r['frame']!r}, which is not in frames")
+
+        def col(key, width):
+            return np.array([[np.nan] * width if r.get(key) is None else
+                             [np.nan if v is None else v for v in r[key]] for r in rows],
+                            np.float64).reshape(len(rows), width)
+
+        return cls(frame=np.array([order[r["frame"]] for r in rows], np.int64),
+                   track_id=np.array([int(r["track_id"]) for r in rows], np.int64),
+                   centroid=col("centroid", 3),
+                   diameter=np.array([np.nan if r.get("diameter_m") is None
+                                      else r["diameter_m"] for r in rows], np.float64),
+                   box=col("bbox", 4), velocity=col("velocity", 2))
+
+
+def _reported(tracks, frames) -> ReportedTracks:
+    """ReportedTracks of a ReportedTracks, a stacked TrackFrame or tracks.jsonl rows."""
+    if isinstance(tracks, ReportedTracks):
+        return tracks
+    if hasattr(tracks, "reported"):
+        return ReportedTracks.from_frames(tracks)
+    return ReportedTracks.from_rows(list(tracks), frames=frames)
 
 
 def grade(diameter_m: float, *, harvest: tuple[float, float] = HARVEST_RANGE) -> str:
@@ -85,16 +154,16 @@ def fit_size_calibration(measured, true, *, fit_scale: bool = False) -> tuple[fl
     return float(scale), float(offset)
 
 
-def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
+def harvest_table(tracks, *, frames: Sequence, travel_m,
                   min_frames: int = 2, harvest: tuple[float, float] = HARVEST_RANGE,
                   calibration: tuple[float, float] = (1.0, 0.0),
                   tilt_deg: float = 0.0) -> list[HeadRecord]:
     """Every track reported on at least ``min_frames`` frames, graded and placed.
 
     Args:
-      rows: ``tracks.jsonl`` rows (``frame``, ``track_id``, ``centroid`` [x, y, z] in the
-        sensor frame, ``diameter_m`` or None).
-      frames: the frame names in time order.
+      tracks: ``ReportedTracks`` (``ReportedTracks.from_frames`` of the tracker's
+        output), a stacked TrackFrame, or ``tracks.jsonl`` rows.
+      frames: the frames in time order (their names, for rows).
       travel_m: the sensor's travel along the row at each frame, metres (f[len(frames)]),
         or one float, the travel per frame. The sensor looks down with image y
         against the travel (the synthetic fields' and the thesis's rig), so a point's
@@ -103,29 +172,26 @@ def harvest_table(rows: Sequence[dict], *, frames: Sequence[str], travel_m,
       calibration: (scale, offset) applied to the track's median diameter before
         grading (``fit_size_calibration``); the default leaves it as measured.
     """
-    order = {f: i for i, f in enumerate(frames)}
+    t = _reported(tracks, frames)
     travel = np.asarray(travel_m, np.float64)
     travel = travel * np.arange(len(frames)) if travel.ndim == 0 else travel
     if len(travel) != len(frames):
         raise ValueError(f"travel_m has {len(travel)} entries for {len(frames)} frames")
-    per: dict[int, list] = {}
-    for r in rows:
-        if r["frame"] not in order:
-            raise ValueError(f"row for frame {r['frame']!r}, which is not in frames")
-        per.setdefault(int(r["track_id"]), []).append(r)
+    ct, st = np.cos(np.deg2rad(tilt_deg)), np.sin(np.deg2rad(tilt_deg))
     out = []
-    for tid, rs in sorted(per.items()):
-        if len(rs) < min_frames:
+    for tid in np.unique(t.track_id):
+        rows = np.flatnonzero(t.track_id == tid)
+        if len(rows) < min_frames:
             continue
-        d = np.array([r.get("diameter_m") for r in rs], dtype=float)
+        d = t.diameter[rows]
         d = d[np.isfinite(d)]
-        ct, st = np.cos(np.deg2rad(tilt_deg)), np.sin(np.deg2rad(tilt_deg))
-        xy = np.array([(c[0], travel[order[r["frame"]]] - (c[1] * ct + c[2] * st))
-                       for r in rs for c in [r["centroid"]] if None not in c],
-                      dtype=float).reshape(-1, 2)
+        c = t.centroid[rows]
+        known = np.isfinite(c).all(-1)
+        xy = np.stack([c[known, 0], travel[t.frame[rows][known]]
+                       - (c[known, 1] * ct + c[known, 2] * st)], -1)
         dm = (calibration[0] * float(np.median(d)) + calibration[1]) if len(d) else float("nan")
         fx, fy = (np.median(xy, 0) if len(xy) else (np.nan, np.nan))
-        out.append(HeadRecord(track_id=tid, frames=len(rs), sized=len(d), diameter_m=dm,
+        out.append(HeadRecord(track_id=int(tid), frames=len(rows), sized=len(d), diameter_m=dm,
                               grade=grade(dm, harvest=harvest), field_x_m=float(fx),
                               field_y_m=float(fy)))
     return out

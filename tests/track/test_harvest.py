@@ -239,3 +239,34 @@ def test_field_heads_count_from_a_tracker_output():
     assert s["count"] == {"tracks": 3, "heads": 2, "error": 0.5}
     assert s["field_count"] == {"heads_in_map": 2, "heads": 2, "error": 0.0}
     assert "field_count" not in tracking_summary(fr, [truth] * frames_n, min_hits=2)
+
+
+def test_the_arrays_and_the_rows_give_the_same_field_map():
+    """``ReportedTracks.from_frames`` (the tracker's arrays) and ``from_rows`` (the
+    rows ``tracks.jsonl`` holds) feed the grading and the map the same values."""
+    import types
+
+    from broccoli_jax.plot.tracks import field_positions
+    from broccoli_jax.track.harvest import ReportedTracks
+
+    rng = np.random.default_rng(4)
+    f_, t_ = 6, 3
+    fr = types.SimpleNamespace(
+        reported=rng.random((f_, t_)) < 0.7, id=np.tile(np.arange(t_), (f_, 1)) + 5,
+        centroid=rng.normal(size=(f_, t_, 3)), diameter=rng.uniform(0.08, 0.16, (f_, t_)),
+        box=np.sort(rng.uniform(0, 100, (f_, t_, 4)), -1), velocity=rng.normal(size=(f_, t_, 2)))
+    fr.centroid[1, 0, 2] = np.nan
+    fr.diameter[2, 1] = np.nan
+    names = [str(i) for i in range(f_)]
+    rows = [{"frame": names[f], "track_id": int(fr.id[f, s]),
+             "centroid": [None if not np.isfinite(v) else float(v) for v in fr.centroid[f, s]],
+             "diameter_m": None if not np.isfinite(fr.diameter[f, s]) else float(fr.diameter[f, s]),
+             "bbox": fr.box[f, s].tolist(), "velocity": fr.velocity[f, s].tolist()}
+            for f in range(f_) for s in np.flatnonzero(fr.reported[f])]
+    arrays = ReportedTracks.from_frames(fr)
+    assert harvest_table(arrays, frames=names, travel_m=0.2, min_frames=1) == harvest_table(
+        rows, frames=names, travel_m=0.2, min_frames=1)
+    a, b = field_positions(arrays, frames=names), field_positions(rows, frames=names)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    only = ReportedTracks.from_frames(fr, track_ids=[6])
+    assert set(only.track_id) == {6}
