@@ -35,6 +35,7 @@ from broccoli_jax.cnn.model import CNNConfig, SegNet, apply_padded, cnn_input
 from broccoli_jax.describe.vfh import vfh
 from broccoli_jax.detect.pipeline import Detections, _xyz, filtered_surface, vfh_features
 from broccoli_jax.detect.size import segment_sizes
+from broccoli_jax.geometry.surface import SurfaceConfig
 from broccoli_jax.segment.propagate import label_components
 from broccoli_jax.segment.table import segment_table
 from broccoli_jax.types import Meta, config_dataclass, static
@@ -47,43 +48,32 @@ CNN_VERSION = 1
 
 
 @config_dataclass
-class CNNDetectorConfig:
-    """How the CNN detector runs (lengths in metres).
+class CNNDetectorConfig(SurfaceConfig):
+    """How the CNN detector runs (lengths in metres): ``SurfaceConfig``'s settings (the
+    filters, the normals of the input channels, the size estimate, VFH's viewpoint),
+    with no sphere filter by default (the thesis feeds the whole cloud), and these.
 
-    Static (a shape or a code path): the architecture, ``normals_method``,
-    ``smoothing_size``, ``min_points``, ``capacity``, ``tta``, ``hull_directions`` and
-    whether ``filter_radius`` and ``support_plane`` are ``None``; every other value is
-    traced, as in ``DetectorConfig``.
+    Static (a shape or a code path): ``SurfaceConfig``'s, the architecture,
+    ``min_points``, ``capacity`` and ``tta``; every other value is traced, as in
+    ``DetectorConfig``.
 
     Attributes:
       cnn: the network's architecture.
-      filter_radius: optional sphere filter before the network (the thesis feeds the
-        whole cloud: ``None``).
-      support_plane: optional support-plane removal after it (``DetectorConfig``'s).
-      normals_method, max_depth_change_factor, smoothing_size: the integral-image
-        normals of the input channels.
       probability_threshold: a pixel is broccoli at or above this probability (0.5).
       min_points: smaller components are dropped (200).
       capacity: instance rows K in Detections.
       score_threshold: mean probability at or above which an instance is a detection.
       tta: average the probabilities of the frame and of it turned 180 degrees (module
         docstring; not in the thesis).
-      hull_directions, viewpoint: as the feature-based detector's.
     """
 
-    cnn: CNNConfig = static(CNNConfig())
     filter_radius: float | None = None
-    support_plane: float | None = None
-    normals_method: str = static("covariance")
-    max_depth_change_factor: float = 0.02
-    smoothing_size: float = static(10.0)
+    cnn: CNNConfig = static(CNNConfig())
     probability_threshold: float = 0.5
     min_points: int = static(200)
     capacity: int = static(96)
     score_threshold: float = 0.5
     tta: bool = static(False)
-    hull_directions: int = static(64)
-    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     method = "cnn"
 

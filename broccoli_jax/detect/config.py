@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from broccoli_jax.geometry.surface import SurfaceConfig
 from broccoli_jax.segment.clusterings import METHODS, ClusterConfig
 from broccoli_jax.types import config_dataclass, is_concrete, static
 
@@ -27,32 +28,20 @@ FEATURE_SETS = ("vfh", "vfh+shape")
 
 
 @config_dataclass
-class DetectorConfig:
-    """Parameters of the chapter-3 detector (lengths in metres).
+class DetectorConfig(SurfaceConfig):
+    """Parameters of the chapter-3 detector (lengths in metres): ``SurfaceConfig``'s
+    (the filters, the normals, the size estimate, VFH's viewpoint) and these.
 
-    Static (a shape or a code path; each value compiles once): ``normals_method``,
-    ``hull_directions``, ``features``, the clustering's method and sizes, and whether
-    ``filter_radius``, ``support_plane`` and ``vfh_temperature`` are ``None``. Every
-    other value is traced: ``dataclasses.replace(config, score_threshold=0.6)`` runs the
-    compiled detector again, and ``jax.vmap`` over a value is one program.
+    Static (a shape or a code path; each value compiles once): ``SurfaceConfig``'s,
+    ``features``, the clustering's method and sizes, and whether ``vfh_temperature``
+    is ``None``. Every other value is traced: ``dataclasses.replace(config,
+    score_threshold=0.6)`` runs the compiled detector again, and ``jax.vmap`` over a
+    value is one program.
 
     Attributes:
-      filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
-        points farther than this from the sensor become NaN. Set it just short of the
-        soil (the synthetic presets: soil depth - 2 cm); ``None`` keeps every point.
-      support_plane: past the thesis: a margin in metres; the frame's dominant plane
-        is fitted (``geometry.fit_plane``, inliers within the margin) and the points
-        within the margin above it, and all beyond it, become NaN. For scenes whose
-        objects stand on a plane that no depth edge cuts them from (a table). Not for
-        the crop rows: there the plane with the most points is the leaf canopy at the
-        heads' height, not the soil, and the heads go with it (README, "Real sensor:
-        mOSD"). ``None`` (default, the thesis) fits no plane.
-      normals_method, max_depth_change_factor, smoothing_size: integral-image normals.
       cluster: the clustering and its size limits; its ``capacity`` is the number of
         candidate rows K in Detections.
       score_threshold: calibrated score at or above which a segment is a detection.
-      hull_directions: support directions for the convex-hull size estimate.
-      viewpoint: sensor position for VFH (metres).
       vfh_temperature: None for PCL's hard VFH; a kernel width in bins for the soft,
         differentiable histogram (``describe.vfh``), e.g. for ``classify.mlp``.
       features: what the classifier reads per segment: "vfh", the thesis's 263 VFH
@@ -60,31 +49,19 @@ class DetectorConfig:
         and principal spreads; past the thesis: VFH is blind to scale).
     """
 
-    filter_radius: float | None = 0.84
-    support_plane: float | None = None
-    normals_method: str = static("covariance")
-    max_depth_change_factor: float = 0.02
-    smoothing_size: float = static(10.0)
     cluster: ClusterConfig = METHOD_DEFAULTS["oes"]
     score_threshold: float = 0.5
-    hull_directions: int = static(64)
-    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vfh_temperature: float | None = None
     features: str = static("vfh")
 
     def __post_init__(self):
+        super().__post_init__()
         if self.features not in FEATURE_SETS:
             raise ValueError(f"features must be one of {FEATURE_SETS}, got {self.features!r}")
-        for name in ("filter_radius", "support_plane", "max_depth_change_factor", "vfh_temperature"):
-            v = getattr(self, name)
-            if is_concrete(v) and not v > 0:
-                raise ValueError(f"{name} must be > 0, got {v}")
+        if is_concrete(self.vfh_temperature) and not self.vfh_temperature > 0:
+            raise ValueError(f"vfh_temperature must be > 0, got {self.vfh_temperature}")
         if is_concrete(self.score_threshold) and not 0.0 <= self.score_threshold <= 1.0:
             raise ValueError(f"score_threshold is a score in [0, 1], got {self.score_threshold}")
-        if self.smoothing_size < 3:
-            raise ValueError(f"smoothing_size must be >= 3 pixels, got {self.smoothing_size}")
-        if isinstance(self.viewpoint, list):
-            object.__setattr__(self, "viewpoint", tuple(self.viewpoint))
 
     @property
     def method(self) -> str:

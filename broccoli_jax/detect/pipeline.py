@@ -159,8 +159,7 @@ def check_cloud(cloud) -> None:
 def filtered_surface(cloud, *, config):
     """(xyz after the config's sphere filter and support-plane removal, its Surface):
     the first two stages, as every detector and the tracker's observation model read
-    them. ``config`` is any config with the filter and normals fields (DetectorConfig,
-    CNNDetectorConfig)."""
+    them. ``config``: a ``SurfaceConfig`` (either detector's config)."""
     xyz = _xyz(cloud)
     if config.filter_radius is not None:
         xyz = sphere_filter(xyz, config.filter_radius)

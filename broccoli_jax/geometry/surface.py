@@ -15,6 +15,7 @@ difference to PCL on real frames.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -22,12 +23,62 @@ import jax.numpy as jnp
 from flax import struct
 
 from broccoli_jax.geometry.fastmath import atan2, computed_once, cos_sin, stack_last
-from broccoli_jax.types import shape_repr
+from broccoli_jax.types import config_dataclass, is_concrete, shape_repr, static
 
-__all__ = ["Surface", "normals", "depth_change_distance", "smallest_eigenpair", "shift"]
+__all__ = ["Surface", "SurfaceConfig", "normals", "depth_change_distance", "smallest_eigenpair", "shift"]
 
 COVARIANCE = "covariance"
 GRADIENT = "average_3d_gradient"
+
+
+@config_dataclass
+class SurfaceConfig:
+    """The surface settings both detectors share (lengths in metres): the filters
+    before the normals, the integral-image normals, and what the segments are measured
+    with. ``DetectorConfig`` and ``cnn.CNNDetectorConfig`` extend it.
+
+    Static: ``normals_method``, ``smoothing_size`` (it sets the shape of the normals'
+    derivative reads), ``hull_directions``, and whether ``filter_radius`` and
+    ``support_plane`` are ``None``; the other values are traced.
+
+    Attributes:
+      filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
+        points farther than this from the sensor become NaN. Set it just short of the
+        soil (the synthetic presets: soil depth - 2 cm); ``None`` keeps every point.
+      support_plane: past the thesis: a margin in metres; the frame's dominant plane
+        is fitted (``fit_plane``, inliers within the margin) and the points within the
+        margin above it, and all beyond it, become NaN. For scenes whose objects stand
+        on a plane no depth edge cuts them from (a table); not for crop rows, where the
+        plane with the most points is the canopy at the heads' height. ``None`` (the
+        thesis) fits no plane.
+      normals_method, max_depth_change_factor, smoothing_size: as ``normals``'.
+      hull_directions: support directions for the convex-hull size estimate.
+      viewpoint: sensor position for VFH (metres).
+    """
+
+    filter_radius: float | None = 0.84
+    support_plane: float | None = None
+    normals_method: str = static("covariance")
+    max_depth_change_factor: float = 0.02
+    smoothing_size: float = static(10.0)
+    hull_directions: int = static(64)
+    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        for name in ("filter_radius", "support_plane", "max_depth_change_factor"):
+            v = getattr(self, name)
+            if is_concrete(v) and not v > 0:
+                raise ValueError(f"{name} must be > 0, got {v}")
+        if self.normals_method not in (COVARIANCE, GRADIENT):
+            raise ValueError(f"normals_method must be {COVARIANCE!r} or {GRADIENT!r}, got "
+                             f"{self.normals_method!r}")
+        if self.smoothing_size < 3:
+            raise ValueError(f"smoothing_size must be >= 3 pixels, got {self.smoothing_size}")
+        if isinstance(self.viewpoint, list):
+            object.__setattr__(self, "viewpoint", tuple(self.viewpoint))
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
 
 
 @struct.dataclass

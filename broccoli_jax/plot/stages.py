@@ -31,9 +31,11 @@ def edge_map(edges) -> np.ndarray:
 
 
 def stage_arrays(cloud: Cloud, *, min_size: int = 200) -> dict:
-    """Runs the chapter-3 stages on one cloud; returns the arrays the figure shows."""
+    """Runs the chapter-3 stages on one cloud, with the detector's clustering settings
+    (``detect.METHOD_DEFAULTS``); returns the arrays the figure shows."""
+    from broccoli_jax.detect.config import METHOD_DEFAULTS
     from broccoli_jax.geometry import normals
-    from broccoli_jax.segment import METHODS, ClusterConfig, cluster_labels, organized_edges, segment_table
+    from broccoli_jax.segment import METHODS, cluster_labels, organized_edges, segment_table
 
     xyz = np.asarray(cloud.xyz)
     surf = normals(xyz)
@@ -41,8 +43,9 @@ def stage_arrays(cloud: Cloud, *, min_size: int = 200) -> dict:
     out = {"normals": np.asarray(surf.normals), "curvature": np.asarray(surf.curvature),
            "edges": np.asarray(edges)}
     for m in METHODS:
+        # The detector's own settings: one source of clustering defaults.
         label = cluster_labels(xyz, surf.normals, surf.curvature, edges,
-                               config=ClusterConfig(method=m))
+                               config=METHOD_DEFAULTS[m])
         out[m] = np.asarray(segment_table(label, xyz, capacity=256, min_size=min_size).label)
     return out
 
