@@ -123,7 +123,7 @@ def test_edited_values_compile_nothing_in_batch_evaluation(frames):
     model = _svm(CONFIG, 0)
     evaluate_frames(frames, model, config=CONFIG, batch=3)
     with count_compiles() as c:
-        for cfg in list(_edits(CONFIG).values())[:4]:
+        for cfg in _edits(CONFIG).values():
             evaluate_frames(frames, model, config=cfg, batch=3)
         evaluate_frames(frames, _svm(CONFIG, 2), config=CONFIG, batch=3)
     assert c.traces == 0 and c.compiles == 0, c
@@ -165,11 +165,15 @@ def test_score_threshold_sweep_is_one_program_and_equals_the_values_one_by_one(f
     assert (np.diff(counts) <= 0).all()  # a higher threshold keeps no more detections
 
 
-def test_filter_radius_sweep_equals_the_values_one_by_one(frames):
+def test_filter_radius_sweep_is_one_program_and_equals_the_values_one_by_one(frames):
     cloud, model = frames[0], _svm(CONFIG, 0)
-    radii = jnp.linspace(0.6, 0.95, 8)
-    swept = jax.vmap(lambda r: detect(cloud, model, CONFIG.replace(filter_radius=r)).size)(radii)
-    for r, row in zip(radii, np.asarray(swept), strict=True):
+    radii, others = np.linspace(0.6, 0.95, 16), np.linspace(0.65, 0.9, 16)
+    sweep = jax.jit(jax.vmap(lambda r: detect(cloud, model, CONFIG.replace(filter_radius=r)).size))
+    swept = sweep(radii)
+    with count_compiles() as again:
+        np.asarray(sweep(others))
+    assert again.traces == 0 and again.compiles == 0
+    for r, row in list(zip(radii, np.asarray(swept), strict=True))[::5]:
         one = detect(cloud, model, CONFIG.replace(filter_radius=float(r))).size
         np.testing.assert_array_equal(row, np.asarray(one))
 
@@ -215,3 +219,26 @@ def test_a_second_cnn_training_of_the_same_shapes_compiles_nothing():
         prepare(crops(6, seed=9), config=TINY)
     assert c.traces == 0 and c.compiles == 0, c
     assert rec["epochs_run"] == 1 and np.isfinite(rec["history"]["loss"][0])
+
+
+def test_mlp_heads_refit_and_detect_without_compiling(frames):
+    from broccoli_jax.classify.mlp import fit_mlp
+    from broccoli_jax.detect import Detector
+
+    rng = np.random.default_rng(0)
+    n = feature_count(CONFIG)
+    x = rng.random((60, n)).astype(np.float32)
+    y = np.repeat([0, 1], 30)
+
+    def head(seed, lr):
+        return fit_mlp(jax.random.key(seed), x + 0.1 * y[:, None], y, hidden=(8,), steps=20,
+                       learning_rate=lr, meta={"method": CONFIG.method})
+
+    first = Detector(model=head(0, 3e-3), config=CONFIG).check()
+    jax.block_until_ready(first.detect(frames[0]))
+    with count_compiles() as c:
+        second = Detector(model=head(1, 1e-2), config=CONFIG).check()  # another fit
+        jax.block_until_ready(second.detect(frames[0]))
+    assert c.traces == 0 and c.compiles == 0, c
+    w1, w2 = (jax.tree.leaves(d.model.params)[0] for d in (first, second))
+    assert not np.allclose(np.asarray(w1), np.asarray(w2))  # two different heads

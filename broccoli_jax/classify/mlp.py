@@ -83,8 +83,7 @@ def mlp_score(model: MLPModel, x):
     return jax.nn.sigmoid(mlp_logit(model, x))
 
 
-@functools.partial(jax.jit, static_argnames=("hidden", "steps", "learning_rate",
-                                             "weight_decay"))
+@functools.partial(jax.jit, static_argnames=("hidden", "steps"))
 def _train(key, x, y, w, *, hidden, steps, learning_rate, weight_decay):
     module = _MLP(hidden)
     params = module.init(key, x[:1])["params"]

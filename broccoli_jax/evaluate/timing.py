@@ -54,6 +54,8 @@ def kernel_stages(*, radius: float = 1.5, capacity: int = 32):
     )
     from broccoli_jax.segment.rules import edge_bounded_connectivity, euclidean_connectivity
 
+    # PCL's own OES parameters, as the PCL reference runs use them (the comparison is of
+    # the kernels, not of the detector's tuned settings, ``detect.METHOD_DEFAULTS``).
     oes_cfg = ClusterConfig(method="oes", capacity=capacity)
 
     def chain(xyz):
