@@ -417,7 +417,7 @@ def test_show_adds_png_and_names_the_file_it_wrote(tmp_path, test_data, capsys, 
     assert not (test_data / "mosd" / "test30.png").exists()
 
 
-@pytest.mark.parametrize("after_s", [0.5, 4.0, 9.0])  # importing, tracing, compiling
+@pytest.mark.parametrize("after_s", [1.5, 5.0, 10.0])  # importing; compiling or detecting
 def test_ctrl_c_ends_a_command_within_a_second_with_nothing_written(tmp_path, test_data,
                                                                     after_s):
     import signal
@@ -427,20 +427,22 @@ def test_ctrl_c_ends_a_command_within_a_second_with_nothing_written(tmp_path, te
     exe = Path(sys.executable).with_name("broccoli-jax")
     if not exe.exists():
         pytest.skip("not running from the project's .venv")
+    frames = tmp_path / "in"
+    frames.mkdir()
+    for i in range(60):  # long enough to be running still, even with a warm XLA cache
+        (frames / f"f{i:02d}.pcd").symlink_to(test_data / "mosd" / "test30.pcd")
     out = tmp_path / "det"
-    p = subprocess.Popen([str(exe), "detect", str(test_data / "mosd" / "test30.pcd"), "--out",
-                          str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen([str(exe), "detect", str(frames), "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(after_s)
-    if p.poll() is not None:
-        pytest.skip(f"the command ended before {after_s} s")
+    assert p.poll() is None, "the command ended before the interrupt"
     t0 = time.perf_counter()
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert time.perf_counter() - t0 < 3.0  # one second's grace, and the exit
     assert err.strip() == "broccoli-jax detect: interrupted; nothing written"
-    assert list(tmp_path.iterdir()) == []  # no output folder, no temporary one
+    assert [q.name for q in tmp_path.iterdir()] == ["in"]  # no output, no temporary folder
 
 
 def test_evaluate_checks_its_json_path_first(tmp_path, capsys):
