@@ -267,10 +267,13 @@ def read_pcd(path, *, require_organized: bool = True) -> Cloud:
         raise PCDError(path, f"the data section holds {xyz.shape[0]} points, the header "
                              f"promises {header.points}")
     grid = (header.height, header.width)
-    xyz = np.ascontiguousarray(xyz.reshape(grid + (3,)), dtype=np.float32)
+    # Copies, not views of Open3D's buffers: a view kept alive past the interpreter's
+    # exit outlives Open3D's allocator, which then reports a leak and the process
+    # exits with status 1.
+    xyz = np.array(xyz.reshape(grid + (3,)), dtype=np.float32, copy=True)
     rgb = None
     if "colors" in pc.point:
-        rgb = pc.point["colors"].numpy().reshape(grid + (3,))
+        rgb = np.array(pc.point["colors"].numpy().reshape(grid + (3,)), copy=True)
         if rgb.dtype != np.uint8:  # Open3D gives float colours for some layouts
             rgb = np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8)
     label = None
@@ -279,6 +282,7 @@ def read_pcd(path, *, require_organized: bool = True) -> Cloud:
         if raw_label.max(initial=0) > np.iinfo(np.int32).max:
             raise PCDError(path, "label values do not fit in int32")
         label = raw_label.astype(np.int32)
+    del pc
     return Cloud.from_xyz(xyz, rgb, label)
 
 
