@@ -432,8 +432,11 @@ def test_ctrl_c_ends_a_command_within_a_second_with_nothing_written(tmp_path, te
     for i in range(60):  # long enough to be running still, even with a warm XLA cache
         (frames / f"f{i:02d}.pcd").symlink_to(test_data / "mosd" / "test30.pcd")
     out = tmp_path / "det"
+    # A shell's background job ignores SIGINT, and a child inherits that: give the
+    # command the terminal's default, as a user's Ctrl-C meets it.
     p = subprocess.Popen([str(exe), "detect", str(frames), "--out", str(out), "--quiet"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(after_s)
     assert p.poll() is None, "the command ended before the interrupt"
     t0 = time.perf_counter()
