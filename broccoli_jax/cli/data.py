@@ -39,9 +39,8 @@ def cmd_synth(args) -> int:
 
 
 def cmd_show(args) -> int:
-    import os
-
     from broccoli_jax.io import read_pcd
+    from broccoli_jax.io.outputs import check_output_file
     from broccoli_jax.plot import save_frame_png
 
     cloud = read_pcd(args.frame, require_organized=True)
@@ -50,11 +49,7 @@ def cmd_show(args) -> int:
     out = Path(args.out) if args.out else Path(Path(args.frame).stem + ".png")
     if out.suffix.lower() != ".png":
         out = out.with_name(out.name + ".png")
-    if out.is_dir():
-        raise IsADirectoryError(f"{out}: a folder; --out names the PNG file")
-    folder = out.parent if str(out.parent) else Path(".")
-    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
-        raise PermissionError(f"{folder}: not writable; give --out another PNG path")
+    check_output_file(out, example="frame.png")  # before the drawing
     if args.filter_radius or args.support_plane:
         from broccoli_jax.geometry import remove_support_plane, sphere_filter
 

@@ -122,24 +122,10 @@ class _Frames:
         return f"{self.read} frames read, {len(self.skipped)} unreadable and skipped"
 
 
-def _check_model_out(path, flag: str = "--out") -> None:
-    """An output file (a model's --out, evaluate's --json) must be a file path in a
-    writable folder: checked before the work starts."""
-    import os
-
-    out = Path(path)
-    if out.is_dir():
-        raise IsADirectoryError(f"{out}: a folder; {flag} names a file (e.g. "
-                                f"{out / ('figures.json' if flag == '--json' else 'model.npz')})")
-    base = out.parent if str(out.parent) else Path(".")
-    while not base.exists():
-        base = base.parent
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise PermissionError(f"{base}: not writable; choose another {flag}")
-
-
 def cmd_train(args) -> int:
-    _check_model_out(args.out)
+    from broccoli_jax.io.outputs import check_output_file
+
+    check_output_file(args.out, example="model.npz")  # before the training
     if args.method == "cnn":
         return cmd_train_cnn(args)
     from broccoli_jax.classify import save_model
@@ -288,7 +274,9 @@ def cmd_evaluate(args) -> int:
     from broccoli_jax.evaluate.metrics import summary
 
     if args.json:
-        _check_model_out(args.json, "--json")  # a file path in a writable folder, before the work
+        from broccoli_jax.io.outputs import check_output_file
+
+        check_output_file(args.json, flag="--json", example="figures.json")  # before the work
     detector, source = _detector(args)
     config = detector.config
     frames = _Frames(args.input)

@@ -27,7 +27,7 @@ from broccoli_jax.detect.pipeline import Detections, check_cloud
 from broccoli_jax.detect.training import default_model
 
 __all__ = ["CNNDetector", "as_detector", "load_detector", "default_detector", "run_detector",
-           "check_detector", "run_detector_unchecked"]
+           "run_detector_unchecked"]
 
 
 @jax.jit
@@ -120,12 +120,7 @@ def run_detector(cloud, model, config=None):
     return as_detector(model, config).detect(cloud)
 
 
-def check_detector(model, config=None) -> None:
-    """Raises ModelError, outside any compiled program, when ``model`` cannot run with
-    ``config`` (compiled programs do not see a model's metadata)."""
-    as_detector(model, config)
-
-
 def run_detector_unchecked(cloud, model, config):
-    """``run_detector`` inside a compiled program whose caller ran ``check_detector``."""
+    """``run_detector`` inside a compiled program whose caller checked the model
+    outside it (``as_detector``)."""
     return _DETECTORS[type(model)](model=model, config=config).detect(cloud)

@@ -21,7 +21,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from broccoli_jax.classify.svm import SVMModel
-from broccoli_jax.cnn.detector import as_detector, check_detector, run_detector, run_detector_unchecked
+from broccoli_jax.cnn.detector import as_detector, run_detector, run_detector_unchecked
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import candidates
 from broccoli_jax.evaluate.metrics import (
@@ -33,7 +33,7 @@ from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
-__all__ = ["run_detector", "check_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
+__all__ = ["run_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
            "frames_program", "CandidateSet", "candidate_set", "score_candidates_set",
            "scores_record"]
 

@@ -11,7 +11,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["MANIFEST", "OutputFolder", "check_output_folder", "written_by_us"]
+__all__ = ["MANIFEST", "OutputFolder", "check_output_file", "check_output_folder", "written_by_us"]
 
 MANIFEST = ".broccoli-jax-files.json"
 
@@ -36,6 +36,18 @@ def _writable_ancestor(path: Path) -> Path:
     while not p.exists():
         p = p.parent
     return p
+
+
+def check_output_file(path, *, flag: str = "--out", example: str = "out") -> None:
+    """Raises, before any work starts, when ``path`` cannot take an output file: it is
+    a folder (``example`` names a file to suggest in it), or the folder it would be
+    written in is not writable. ``flag`` names the option in messages."""
+    out = Path(path)
+    if out.is_dir():
+        raise IsADirectoryError(f"{out}: a folder; {flag} names a file (e.g. {out / example})")
+    base = _writable_ancestor(out.parent if str(out.parent) else Path("."))
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise PermissionError(f"{base}: not writable; choose another {flag}")
 
 
 def check_output_folder(out, *, overwrite: bool = False, replace_own: bool = True,
