@@ -30,32 +30,40 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/broccoli-jax bench --render --io --json results/bench.json
 
-# The chapter-3 and chapter-4 tables and figures at the thesis's size (300 frames per
-# preset; ~35 min on 2 cores for chapter 3, plus 3 x CNN_MINUTES + ~15 min for the CNN
-# and 2 x 10 min for the mOSD CNN, plus about 35 + 30 + 8 min for chapter 5, plus about 70 min
-# past the thesis): results/table_3_2.md, table_3_3.md, fig_3_12.png, fig_3_15.md,
-# table_4.md, fig_4_5.png, fig_4_8.png, mosd.md, mosd_plane.md, table_5.md, fig_5_5.png,
-# tracker_speed.md, fit_tracker.md, soft_head.md, reid.md, harvest.md, harvest_hull.md,
-# harvest_line.md, motion3d.md.
+# Every report in docs/results at the thesis's size (300 frames per preset), each
+# overwriting its last: chapter 3 (~35 min on 2 cores), chapter 4 (3 x CNN_MINUTES +
+# ~15 min, the mOSD CNN 2 x 10 min), chapter 5 (~75 min), past the thesis (~70 min plus
+# 5 CNNs of CNN_MINUTES). Caches go to results/cache.
 FRAMES ?= 300
-CNN_MINUTES ?= 20
+CNN_MINUTES ?= 30
+PY := $(BIN)/python -m experiments
 experiments: $(STAMP)
-	$(BIN)/python experiments/table_3_2.py --frames $(FRAMES)
-	$(BIN)/python experiments/table_3_3.py --frames $(FRAMES)
-	$(BIN)/python experiments/fig_3_15.py
-	$(BIN)/python experiments/table_4.py --frames $(FRAMES) --minutes $(CNN_MINUTES)
-	$(BIN)/python experiments/mosd.py --cnn-minutes 10
-	$(BIN)/python experiments/mosd.py --cnn-minutes 10 --support-plane 0.01
-	$(BIN)/python experiments/table_5.py --frames $(FRAMES)
-	$(BIN)/python experiments/fig_5_5.py --frames $(FRAMES)
-	$(BIN)/python experiments/tracker_speed.py
-	$(BIN)/python experiments/fit_tracker.py --frames $(FRAMES)
-	$(BIN)/python experiments/soft_head.py --frames $(FRAMES)
-	$(BIN)/python experiments/reid.py --frames $(FRAMES)
-	$(BIN)/python experiments/harvest.py
-	$(BIN)/python experiments/harvest.py --diameter hull
-	$(BIN)/python experiments/harvest.py --fit-scale
-	$(BIN)/python experiments/motion3d.py
+	$(PY).table_3_2 --frames $(FRAMES)
+	$(PY).table_3_2 --frames $(FRAMES) --methods oes fec --features vfh+shape
+	$(PY).table_3_3 --frames $(FRAMES)
+	$(PY).table_3_3 --frames $(FRAMES) --methods oes fec --features vfh+shape
+	$(PY).classifier_ceiling
+	$(PY).fig_3_15
+	$(PY).table_4 --frames $(FRAMES) --minutes $(CNN_MINUTES)
+	$(PY).cnn_pooled --frames $(FRAMES) --minutes $(CNN_MINUTES) --tta
+	$(PY).cnn_field_size --preset spain --frames $(FRAMES) 600 --minutes $(CNN_MINUTES) --tta
+	$(PY).cnn_field_size --preset spain --frames $(FRAMES) --minutes $(CNN_MINUTES) --tta \
+	    --decay-every 16 --crop 128 --batch 8 --head-crops 0.7 --name cnn_head_crops_spain
+	$(PY).mosd --cnn-minutes 10
+	$(PY).mosd --cnn-minutes 10 --support-plane 0.01
+	$(PY).table_5 --frames $(FRAMES)
+	$(PY).table_5 --frames $(FRAMES) --methods oes --reid-frames 20
+	$(PY).table_5 --frames $(FRAMES) --methods oes --features vfh+shape
+	$(PY).table_5 --frames $(FRAMES) --methods oes --features vfh+shape --reid-frames 20
+	$(PY).fig_5_5 --frames $(FRAMES)
+	$(PY).tracker_speed
+	$(PY).fit_tracker
+	$(PY).soft_head
+	$(PY).reid
+	$(PY).harvest
+	$(PY).harvest --diameter hull
+	$(PY).harvest --fit-scale
+	$(PY).motion3d
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

@@ -37,10 +37,13 @@ from broccoli_jax.evaluate.detection import evaluate_frames, run_detector
 from broccoli_jax.evaluate.metrics import summary
 from broccoli_jax.geometry import normals, quadratic_filter
 from broccoli_jax.io import (
+    BagError,
     PCDError,
     cloud_from_depth,
+    iter_bag,
     iter_frames,
     list_frames,
+    read_bag,
     read_depth_image,
     read_intrinsics_xml,
     read_pcd,
@@ -78,4 +81,5 @@ __all__ = [
     "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",
     "read_intrinsics_xml",
     "read_pcd", "read_pcd_header", "render_sequence", "write_pcd", "write_sequence",
+    "BagError", "iter_bag", "read_bag",
 ]

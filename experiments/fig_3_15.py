@@ -1,7 +1,7 @@
 """Figure 3.15: per-stage time of the detector for each clustering on a 512x424
 synthetic frame (medians of warm, compiled runs), beside the thesis's frame rates.
 
-    .venv/bin/python experiments/fig_3_15.py [--repeats 7]
+    python -m experiments.fig_3_15 [--repeats 7]
 """
 
 from __future__ import annotations
@@ -10,10 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import thesis  # noqa: E402
+from experiments import protocol, report, thesis
 
 
 def stage_times(method: str, cloud, *, repeats: int) -> dict:
@@ -58,7 +55,7 @@ def stage_times(method: str, cloud, *, repeats: int) -> dict:
     return out
 
 
-def run(out: Path, *, repeats: int = 7, methods=common.METHODS, progress=True) -> dict:
+def run(out: Path, *, repeats: int = 7, methods=protocol.METHODS, progress=True) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,11 +63,11 @@ def run(out: Path, *, repeats: int = 7, methods=common.METHODS, progress=True) -
 
     from broccoli_jax.plot import plot_stage_times
 
-    cloud = common.render("uk1", 1, progress=False)[0]
+    cloud = protocol.render("uk1", 1, progress=False)[0]
     times = {}
     for m in methods:
         times[m] = stage_times(m, cloud, repeats=repeats)
-        common.log(f"{m}: " + ", ".join(f"{k} {v:.1f}" for k, v in times[m].items()))
+        report.log(f"{m}: " + ", ".join(f"{k} {v:.1f}" for k, v in times[m].items()))
     parts = {m: {k: v for k, v in t.items() if k != "whole detector"} for m, t in times.items()}
     fig = plot_stage_times(parts, reference_ms={m: 1e3 / thesis.FPS[m] for m in methods})
     fig.savefig(out / "fig_3_15.png", dpi=110)
@@ -78,21 +75,21 @@ def run(out: Path, *, repeats: int = 7, methods=common.METHODS, progress=True) -
     stages = list(next(iter(times.values())))
     rows = [[m.upper()] + [f"{times[m][s]:.1f}" for s in stages] + [f"{1e3 / thesis.FPS[m]:.1f}"]
             for m in methods]
-    text = common.header("Figure 3.15: per-stage time per clustering (ms, 512x424)")
+    text = report.header("Figure 3.15: per-stage time per clustering (ms, 512x424)")
     text += (f"\nMedian of {repeats} warm, compiled runs on one synthetic uk1 frame; the "
              "stages run separately; the whole detector is one compiled program. "
              "Thesis: an Intel i7 at 3.7 GHz, PCL.\n\n")
-    text += common.md_table(["method"] + stages + ["thesis whole"], rows)
+    text += report.md_table(["method"] + stages + ["thesis whole"], rows)
     text += "\n![stage times](fig_3_15.png)\n"
-    common.publish(out, "fig_3_15", text, times)
+    report.publish(out, "fig_3_15", text, times)
     return times
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--methods", nargs="+", default=list(common.METHODS))
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--methods", nargs="+", default=list(protocol.METHODS))
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     run(args.out, repeats=args.repeats, methods=args.methods)

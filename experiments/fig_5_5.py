@@ -2,7 +2,7 @@
 particles per track (10 to 10,000), OES detector, uk1 (train on the first 75% of the
 sequence, track the last 25%). Several seeds per count run as one vmapped program.
 
-    .venv/bin/python experiments/fig_5_5.py [--frames 300] [--seeds 2] [--sweep-frames 25]
+    python -m experiments.fig_5_5 [--frames 300] [--seeds 2] [--sweep-frames 25]
         [--particles 10 20 50 100 200 500 1000 2000 5000 10000]
 """
 
@@ -15,10 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import table_5  # noqa: E402
+from experiments import protocol, report
 
 PARTICLES = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
 
@@ -33,7 +30,7 @@ def sweep(obs, meas, truths, particles, *, seeds: int, preset: str, progress: bo
 
     out = {}
     for p in tqdm(particles, desc="particles", disable=not progress):
-        cfg = table_5.tracker_config(preset, particles=p)
+        cfg = protocol.tracker_config(preset, particles=p)
         init = tracker_init(cfg)
         run = jax.jit(jax.vmap(lambda k, c=cfg, i=init: run_sequence(k, i, obs, meas,
                                                                       config=c)[1]))
@@ -45,7 +42,7 @@ def sweep(obs, meas, truths, particles, *, seeds: int, preset: str, progress: bo
         f1 = [tracking_summary(jax.tree.map(lambda x, s=s: x[s], frames), truths,
                                min_hits=cfg.min_hits)["f1"] for s in range(seeds)]
         out[p] = {"f1": f1, "ms_per_frame": ms}
-        common.log(f"P={p}: F1 {np.mean(f1):.4f} ± {np.std(f1):.4f}, {ms:.1f} ms/frame")
+        report.log(f"P={p}: F1 {np.mean(f1):.4f} ± {np.std(f1):.4f}, {ms:.1f} ms/frame")
     return out
 
 
@@ -64,7 +61,7 @@ def main(argv=None) -> int:
                     "with frames x seeds x particles: 10,000 particles take about 1 s a "
                     "frame here)")
     ap.add_argument("--particles", type=int, nargs="+", default=list(PARTICLES))
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -78,17 +75,17 @@ def main(argv=None) -> int:
     from broccoli_jax.evaluate.tracking import detector_counts
 
     preset, progress = "uk1", not args.quiet
-    frames = common.render(preset, args.frames, progress=progress)
+    frames = protocol.render(preset, args.frames, progress=progress)
     cut = int(round(0.75 * args.frames))
     data = {preset: frames}
-    cset = common.synthetic_sets(data, "oes", args.out, cache=not args.no_cache,
+    cset = protocol.synthetic_sets(data, "oes", args.out, cache=not args.no_cache,
                                  progress=progress)[preset]
-    C, gamma = common.hyperparameters("oes")
-    model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
+    C, gamma = protocol.hyperparameters("oes")
+    model = protocol.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
     te = np.arange(cut, min(args.frames, cut + args.sweep_frames))
-    obs = jax.tree.map(lambda x: x[te], table_5.observations(frames, preset, progress=progress))
-    meas = table_5.measurements(cset, te, model)
-    truths = common.frame_truths([frames[i] for i in te])
+    obs = jax.tree.map(lambda x: x[te], protocol.observations(frames, preset, progress=progress))
+    meas = protocol.measurements(cset, te, model)
+    truths = protocol.frame_truths([frames[i] for i in te])
     det = detector_counts(meas, truths)
     res = sweep(obs, meas, truths, args.particles, seeds=args.seeds, preset=preset,
                 progress=progress)
@@ -112,19 +109,19 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out / "fig_5_5.png", dpi=120)
 
-    text = common.header("Figures 5.5/5.6: tracking F1 and time against particles")
-    text += (f"\nOES, uk1 ({args.frames} frames, seed {common.SEEDS[preset]}): trained on "
+    text = report.header("Figures 5.5/5.6: tracking F1 and time against particles")
+    text += (f"\nOES, uk1 ({args.frames} frames, seed {protocol.SEEDS[preset]}): trained on "
              f"frames 0-{cut - 1}, tracking frames {cut}-{te[-1]}; {args.seeds} "
-             f"seeds per count, one vmapped program each; capacity {table_5.CAPACITY} "
+             f"seeds per count, one vmapped program each; capacity {protocol.CAPACITY} "
              f"tracks. ms: the whole compiled sequence per frame per seed (tracker only, "
-             f"detections cached). Detector alone: F1 {common.pct(det.f1)}.\n\n")
-    text += common.md_table(["particles", "F1 mean", "F1 std", "ms / frame"],
-                            [[p, common.pct(np.mean(res[p]['f1'])),
-                              common.pct(np.std(res[p]['f1'])), f"{res[p]['ms_per_frame']:.1f}"]
+             f"detections cached). Detector alone: F1 {report.pct(det.f1)}.\n\n")
+    text += report.md_table(["particles", "F1 mean", "F1 std", "ms / frame"],
+                            [[p, report.pct(np.mean(res[p]['f1'])),
+                              report.pct(np.std(res[p]['f1'])), f"{res[p]['ms_per_frame']:.1f}"]
                              for p in ps])
     text += (f"\nAccuracy stops improving (mean F1 within 0.5 points of the best) at {knee} "
              f"particles. Thesis: F1 about 96% from about 120 particles; 100 used.\n")
-    common.publish(args.out, "fig_5_5", text, {"det_f1": det.f1, "plateau": knee,
+    report.publish(args.out, "fig_5_5", text, {"det_f1": det.f1, "plateau": knee,
                                                "sweep": {str(k): v for k, v in res.items()}})
     return 0
 

@@ -9,7 +9,7 @@ whole new fields of the same preset, which neither saw, with several seeds each:
 (boxes at IoU >= 0.5), IDF1, the prediction loss and the head count, and the paired
 differences per held-out part.
 
-    .venv/bin/python experiments/fit_tracker.py [--frames 300] [--steps 30] [--windows 4]
+    python -m experiments.fit_tracker [--frames 300] [--steps 30] [--windows 4]
         [--fields 4] [--field-frames 100]
 """
 
@@ -22,20 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from experiments import protocol, report
 
-import common  # noqa: E402
-import table_5  # noqa: E402
-
-G = 16  # ground-truth box slots per frame
 FIELD_SEED = 2000  # held-out fields: seeds FIELD_SEED, FIELD_SEED + 1, ...
-
-
-def truth_arrays(truths):
-    """(f32[F, G, 4], bool[F, G]) of FrameTruths (counted heads only)."""
-    from broccoli_jax.track import truth_table
-
-    return truth_table(truths, capacity=G)
 
 
 def evaluate(obs, meas, truths, config, *, seeds: int) -> dict:
@@ -46,7 +35,7 @@ def evaluate(obs, meas, truths, config, *, seeds: int) -> dict:
     from broccoli_jax.track import run_sequence, tracker_init
     from broccoli_jax.track.learn import prediction_loss
 
-    tb, tv = truth_arrays(truths)
+    tb, tv = protocol.truth_arrays(truths)
     rows = {"f1": [], "idf1": [], "loss": [], "count_error": [], "num_switches": []}
     for s in range(seeds):
         _, fr = run_sequence(jax.random.key(100 + s), tracker_init(config), obs, meas,
@@ -73,7 +62,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=3, help="held-out runs per parameter set")
     ap.add_argument("--fields", type=int, default=4, help="held-out fields of new seeds")
     ap.add_argument("--field-frames", type=int, default=100, help="frames per held-out field")
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -87,14 +76,14 @@ def main(argv=None) -> int:
     from broccoli_jax.track.learn import fit_tracker
 
     preset, progress = args.preset, not args.quiet
-    frames = common.render(preset, args.frames, progress=progress)
+    frames = protocol.render(preset, args.frames, progress=progress)
     cut = int(round(0.75 * args.frames))
-    cset = common.synthetic_sets({preset: frames}, "oes", args.out, cache=not args.no_cache,
+    cset = protocol.synthetic_sets({preset: frames}, "oes", args.out, cache=not args.no_cache,
                                  progress=progress)[preset]
-    C, gamma = common.hyperparameters("oes")
-    model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
-    obs_all = table_5.observations(frames, preset, progress=progress)
-    truths = common.frame_truths(frames)
+    C, gamma = protocol.hyperparameters("oes")
+    model = protocol.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
+    obs_all = protocol.observations(frames, preset, progress=progress)
+    truths = protocol.frame_truths(frames)
 
     if args.window * args.windows > cut:
         raise SystemExit(f"{args.windows} windows of {args.window} frames do not fit in the "
@@ -104,9 +93,9 @@ def main(argv=None) -> int:
     for s in starts:
         idx = np.arange(s, s + args.window)
         train.append((jax.tree.map(lambda x, i=idx: x[i], obs_all),
-                      table_5.measurements(cset, idx, model),
-                      *truth_arrays([truths[i] for i in idx])))
-    hand = table_5.tracker_config(preset)
+                      protocol.measurements(cset, idx, model),
+                      *protocol.truth_arrays([truths[i] for i in idx])))
+    hand = protocol.tracker_config(preset)
     thesis_cfg = hand.replace(likelihood_power=1.0)
     t0 = time.perf_counter()
     fit = fit_tracker(jax.random.key(0), train, config=thesis_cfg, steps=args.steps,
@@ -118,22 +107,22 @@ def main(argv=None) -> int:
             "fitted by gradient": fitted_cfg}
     te = np.arange(cut, args.frames)
     held_out = {f"frames {cut}-{args.frames - 1}": (
-        jax.tree.map(lambda x: x[te], obs_all), table_5.measurements(cset, te, model),
+        jax.tree.map(lambda x: x[te], obs_all), protocol.measurements(cset, te, model),
         [truths[i] for i in te])}
     for k in range(args.fields):
         seed = FIELD_SEED + k
-        fr_k = common.render(preset, args.field_frames, progress=progress, seed=seed)
-        cs_k = common.preset_set(f"{preset}_s{seed}", preset, fr_k, "oes", args.out,
+        fr_k = protocol.render(preset, args.field_frames, progress=progress, seed=seed)
+        cs_k = protocol.preset_set(f"{preset}_s{seed}", preset, fr_k, "oes", args.out,
                                  cache=not args.no_cache, progress=progress)
         held_out[f"field seed {seed}"] = (
-            table_5.observations(fr_k, preset, progress=progress),
-            table_5.measurements(cs_k, np.arange(len(fr_k)), model),
-            common.frame_truths(fr_k))
+            protocol.observations(fr_k, preset, progress=progress),
+            protocol.measurements(cs_k, np.arange(len(fr_k)), model),
+            protocol.frame_truths(fr_k))
     res = {name: {} for name in sets}
     for part, (obs, meas, held) in held_out.items():
         for name, cfg in sets.items():
             res[name][part] = evaluate(obs, meas, held, cfg, seeds=args.seeds)
-            common.log(f"{part}, {name}: F1 {res[name][part]['f1']['mean']:.3f} IDF1 "
+            report.log(f"{part}, {name}: F1 {res[name][part]['f1']['mean']:.3f} IDF1 "
                        f"{res[name][part]['idf1']['mean']:.3f} loss "
                        f"{res[name][part]['loss']['mean']:.3f}")
 
@@ -145,11 +134,11 @@ def main(argv=None) -> int:
         b.plot(np.arange(len(v)), v / v[0], label=f"{k} (start {v[0]:g})")
     b.set(xlabel="Adam step", ylabel="value / start", title="Parameters")
     b.legend(fontsize=8)
-    common.save_figure(fig, args.out, "fit_tracker.png")
+    report.save_figure(fig, args.out, "fit_tracker.png")
 
-    text = common.header("Tracker parameters fitted by gradient descent")
+    text = report.header("Tracker parameters fitted by gradient descent")
     parts = list(held_out)
-    text += (f"\nOES on {preset} ({args.frames} frames, seed {common.SEEDS[preset]}). Fit: "
+    text += (f"\nOES on {preset} ({args.frames} frames, seed {protocol.SEEDS[preset]}). Fit: "
              f"{args.windows} windows of {args.window} frames from frames 0-{cut - 1} (the "
              f"SVM's training frames), {args.steps} Adam steps at learning rate {args.lr} "
              f"on the log-parameters, starting from the thesis's likelihood power 1 with "
@@ -159,7 +148,7 @@ def main(argv=None) -> int:
              f"{FIELD_SEED + args.fields - 1}); {args.seeds} filter seeds each, mean ± std. "
              f"Loss: 1 - IoU of the filter's predictions (before each frame's detections) "
              f"with the nearest head.\n\n")
-    text += common.md_table(
+    text += report.md_table(
         ["parameters", "position noise (px)", "velocity noise (px/frame)", "likelihood power"],
         [[name, f"{cfg.position_noise:.2f}", f"{cfg.velocity_noise:.2f}",
           f"{cfg.likelihood_power:.2f}"] for name, cfg in sets.items()])
@@ -168,11 +157,11 @@ def main(argv=None) -> int:
         for name in sets:
             r = res[name][part]
             rows.append([part, name, f"{r['loss']['mean']:.3f} ± {r['loss']['std']:.3f}",
-                         f"{common.pct(r['f1']['mean'])} ± {common.pct(r['f1']['std'])}",
-                         f"{common.pct(r['idf1']['mean'])} ± {common.pct(r['idf1']['std'])}",
+                         f"{report.pct(r['f1']['mean'])} ± {report.pct(r['f1']['std'])}",
+                         f"{report.pct(r['idf1']['mean'])} ± {report.pct(r['idf1']['std'])}",
                          f"{np.mean(r['num_switches']['values']):.1f}",
                          f"{100 * r['count_error']['mean']:+.1f}%"])
-    text += "\n" + common.md_table(["held out", "parameters", "loss", "F1 (%)", "IDF1 (%)",
+    text += "\n" + report.md_table(["held out", "parameters", "loss", "F1 (%)", "IDF1 (%)",
                                     "ID switches", "count error"], rows)
     fitted = "fitted by gradient"
     rows, paired = [], {}
@@ -187,10 +176,10 @@ def main(argv=None) -> int:
                      f"{100 * d['idf1'].mean():+.1f} ({(d['idf1'] > 0).sum()}/{len(parts)})"])
     text += (f"\nFitted minus each other set, mean over the {len(parts)} held-out parts "
              f"(in brackets: parts where the fitted parameters are better):\n\n")
-    text += common.md_table(["against", "Δ loss", "Δ F1 (pts)", "Δ IDF1 (pts)"], rows)
+    text += report.md_table(["against", "Δ loss", "Δ F1 (pts)", "Δ IDF1 (pts)"], rows)
     text += (f"\nTraining loss {fit.losses[0]:.3f} at the start, {fit.losses[-1]:.3f} at the "
              f"last step. Figure: fit_tracker.png.\n")
-    common.publish(args.out, "fit_tracker", text, {
+    report.publish(args.out, "fit_tracker", text, {
         "fit": {"params": fit.params.to_dict(), "losses": fit.losses.tolist(),
                 "history": {k: v.tolist() for k, v in fit.history.items()}, "seconds": fit_s},
         "held_out": res, "paired": paired, "configs": {k: v.to_dict() for k, v in sets.items()}})

@@ -11,7 +11,7 @@ the sensor's x (default) or, with ``--diameter hull``, Kusumam's convex-hull dia
 The calibration is a constant offset, or with ``--fit-scale`` a least-squares line.
 Variants write ``harvest_hull.md``, ``harvest_line.md`` (...) beside ``harvest.md``.
 
-    .venv/bin/python experiments/harvest.py [--frames 150] [--presets uk1 spain]
+    python -m experiments.harvest [--frames 150] [--presets uk1 spain]
         [--diameter bbox|hull] [--fit-scale]
 """
 
@@ -24,10 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import table_5  # noqa: E402
+from experiments import protocol, report
 
 DEV_SEED = 1000
 SIZE_TEXT = {"bbox": "the extent along the sensor's x",
@@ -40,7 +37,6 @@ def track_preset(preset: str, frames: int, *, seed: int, progress: bool, size: s
     """(rows as in tracks.jsonl, per-frame [(TrackFrame, FrameTruth)], field, config)."""
     import jax
 
-    from broccoli_jax.cli.tracker import _rows
     from broccoli_jax.detect import default_model, detector_config_for
     from broccoli_jax.evaluate.tracking import frame_truth
     from broccoli_jax.synth import iter_sequence, make_field
@@ -52,14 +48,14 @@ def track_preset(preset: str, frames: int, *, seed: int, progress: bool, size: s
     clouds = list(iter_sequence(key, preset, field=field, progress=progress))
     model, _ = default_model("oes")
     det_cfg = detector_config_for(preset, method="oes")
-    cfg = table_5.tracker_config(preset)
+    cfg = protocol.tracker_config(preset)
     rows, per_frame = [], []
     for i, (fr, _) in enumerate(track_frames(jax.random.key(0), clouds, model,
                                              detector_config=det_cfg, config=cfg,
                                              size=size)):
-        rows.extend(_rows(f"{i:06d}", fr))
+        rows.extend(fr.rows(f"{i:06d}"))
         per_frame.append((fr, frame_truth(np.asarray(clouds[i].label),
-                                          min_gt_points=common.MIN_GT_POINTS)))
+                                          min_gt_points=protocol.MIN_GT_POINTS)))
     return rows, per_frame, field, cfg
 
 
@@ -99,7 +95,7 @@ def calibration(preset: str, frames: int, *, progress: bool, size: str = "bbox",
 def run_preset(preset: str, frames: int, *, calib, progress: bool, size: str = "bbox") -> dict:
     from broccoli_jax.track.harvest import GRADES, grade, harvest_table, yield_counts
 
-    rows, per_frame, field, cfg = track_preset(preset, frames, seed=common.SEEDS[preset],
+    rows, per_frame, field, cfg = track_preset(preset, frames, seed=protocol.SEEDS[preset],
                                                progress=progress, size=size)
     names = [f"{i:06d}" for i in range(frames)]
     truth = {h["id"]: h for h in field.head_table()}
@@ -152,7 +148,7 @@ def main(argv=None) -> int:
                     help="a detection's size: x extent (bbox) or convex-hull diameter")
     ap.add_argument("--fit-scale", action="store_true",
                     help="calibrate with a fitted line (scale and offset), not an offset")
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
@@ -183,11 +179,11 @@ def main(argv=None) -> int:
         ax.scatter(tx, ty, s=12, marker="x", color="black", lw=0.8, label="true heads")
         ax.legend(fontsize=7, loc="upper right", markerscale=0.5)
         write_field_map_csv(args.out / f"{stem}_{p}.csv", r["calibrated"]["heads"])
-    common.save_figure(fig, args.out, f"{stem}.png", dpi=110)
+    report.save_figure(fig, args.out, f"{stem}.png", dpi=110)
 
-    text = common.header("Harvest grading and field map")
-    text += (f"\nShipped OES model, TrackerConfig defaults (capacity {table_5.CAPACITY}), "
-             f"first {args.frames} frames of each preset (seeds {common.SEEDS}). Sizes: "
+    text = report.header("Harvest grading and field map")
+    text += (f"\nShipped OES model, TrackerConfig defaults (capacity {protocol.CAPACITY}), "
+             f"first {args.frames} frames of each preset (seeds {protocol.SEEDS}). Sizes: "
              f"{SIZE_TEXT[args.diameter]} of each confirming detection; a track's size "
              "is their median; single frame: each of those detections on its own (the "
              "absolute error per track, then the mean over tracks, as for the track's size; "
@@ -195,7 +191,7 @@ def main(argv=None) -> int:
              "the confirming detections on the same preset's development "
              f"field (seed {DEV_SEED}, the first {args.frames} frames), then applied "
              "unchanged. Heads of "
-             f">= {common.MIN_GT_POINTS} points on some frame are counted as seen.\n\n")
+             f">= {protocol.MIN_GT_POINTS} points on some frame are counted as seen.\n\n")
     rows = []
     for p in args.presets:
         r = res[p]
@@ -210,13 +206,13 @@ def main(argv=None) -> int:
                          " / ".join(f"{c['yield'][g]}" for g in GRADES),
                          " / ".join(f"{r['true_yield'][g]}" for g in GRADES),
                          f"{c['position_error_cm']:.1f}"])
-    text += common.md_table(["preset", "sizes", "tracks / heads", "size MAE, track (cm; bias)",
+    text += report.md_table(["preset", "sizes", "tracks / heads", "size MAE, track (cm; bias)",
                              "size MAE, single frame (cm; bias)", "grade accuracy % (n)",
                              "yield immature / harvestable / oversized",
                              "true (seen heads)", "map position error (cm, median)"], rows)
     for p in args.presets:
         text += (f"\nGrade confusion, {p}, calibrated (rows: true grade; columns: graded):\n\n")
-        text += common.md_table(["true \\ graded", *GRADES],
+        text += report.md_table(["true \\ graded", *GRADES],
                                 [[g, *row] for g, row in
                                  zip(GRADES, res[p]["calibrated"]["confusion"], strict=True)])
     text += (f"\nFigure: {stem}.png (tracked heads by calibrated grade; x: the true heads). "
@@ -225,7 +221,7 @@ def main(argv=None) -> int:
                "true_yield": r["true_yield"], "calibration": r["calibration"],
                **{n: {k: v for k, v in r[n].items() if k != "heads"}
                   for n in ("raw", "calibrated")}} for p, r in res.items()}
-    common.publish(args.out, stem, text, out)
+    report.publish(args.out, stem, text, out)
     return 0
 
 

@@ -2,7 +2,7 @@
 tested on the mOSD test frames (../shared/data/mosd; objects as instances, label // 10
 for labels >= 20), reported beside the synthetic results.
 
-    .venv/bin/python experiments/mosd.py [--data ../shared/data/mosd] [--methods ...]
+    python -m experiments.mosd [--data ../shared/data/mosd] [--methods ...]
 """
 
 from __future__ import annotations
@@ -11,11 +11,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from experiments import protocol, report
 
-import common  # noqa: E402
-
-DATA = common.ROOT.parent / "shared" / "data" / "mosd"
+DATA = protocol.ROOT.parent / "shared" / "data" / "mosd"
 FILTER_RADIUS = 1.2  # m: keeps the table and the objects (0.6-0.9 m), drops the room
 
 
@@ -59,19 +57,19 @@ def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: boo
                                support_plane=support_plane)
     tc = TrainConfig(learning_rate=1e-3, crop=256, minutes=minutes, patience=200)
     # Named, as table_4's models are, by every setting that changes the model.
-    digest = common.cnn_cache_digest(config, tc, sets["learn"], frames=len(sets["learn"]))
-    path = out / "cache" / f"cnn_mosd_{len(sets['learn'])}_w{width}_{digest}.npz"
+    digest = protocol.cnn_cache_digest(config, tc, sets["learn"], frames=len(sets["learn"]))
+    path = protocol.cache_dir(out) / f"cnn_mosd_{len(sets['learn'])}_w{width}_{digest}.npz"
     if path.is_file():
         model = load_cnn(path)
     else:
         data = prepare(sets["learn"], config=config, scheme=MOSD)
-        fit, val, _ = split_indices(len(data), seed=common.SPLIT_SEED, test=0.0)
+        fit, val, _ = split_indices(len(data), seed=protocol.SPLIT_SEED, test=0.0)
         model, _ = train_cnn(jax.random.key(0), data.take(fit), data.take(val), config=config,
                              tc=tc, checkpoint_dir=path.with_suffix(".ckpt"), progress=progress,
                              source="mOSD learn")
         save_cnn(path, model)
     rec = evaluate_frames(sets["test"], model, config=config, scheme=MOSD, batch=2,
-                          min_gt_points=common.MIN_GT_POINTS)
+                          min_gt_points=protocol.MIN_GT_POINTS)
     return model, rec
 
 
@@ -91,11 +89,11 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
         sets[part] = frames[:n] if n else frames
     results, rows = {}, []
     for method in methods:
-        C, gamma = common.hyperparameters(method)
+        C, gamma = protocol.hyperparameters(method)
         config = mosd_config(method, support_plane=support_plane)
-        cs = {p: common.candidates_for(f"mosd-{p}", f, config, scheme=MOSD, cache=None,
+        cs = {p: protocol.candidates_for(f"mosd-{p}", f, config, scheme=MOSD, cache=None,
                                        progress=progress) for p, f in sets.items()}
-        model = common.fit(cs["learn"], C=C, gamma=gamma)
+        model = protocol.fit(cs["learn"], C=C, gamma=gamma)
         rec = score_candidates_set(cs["test"], model)
         p, r, f1 = precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
         aps = average_precisions(rec)
@@ -108,10 +106,10 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
                                                          / len(test.n_gt)),
                            "n_train_segments": model.meta["n_train"],
                            "n_train_positive": model.meta["n_positive"]}
-        rows.append([method.upper(), common.pct(p), common.pct(r), common.pct(f1),
-                     common.pct(aps[0]), common.pct(sum(aps) / 10), rec.n_gt,
-                     common.pct(reach)])
-        common.log(f"mosd {method}: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f}")
+        rows.append([method.upper(), report.pct(p), report.pct(r), report.pct(f1),
+                     report.pct(aps[0]), report.pct(sum(aps) / 10), rec.n_gt,
+                     report.pct(reach)])
+        report.log(f"mosd {method}: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f}")
     if cnn_minutes > 0:
         model, rec = cnn_result(sets, minutes=cnn_minutes, out=out, progress=progress,
                                 support_plane=support_plane)
@@ -124,24 +122,24 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
                           "map": sum(aps) / 10, "n_gt": rec.n_gt, "object_iou": iou,
                           "epochs": m["epochs_run"], "seconds": m["seconds"]}
         rows.append([f"CNN (width {m['detector_config']['cnn']['width']}, {m['epochs_run']} "
-                     f"epochs, {m['seconds'] / 60:.0f} min)", common.pct(p), common.pct(r),
-                     common.pct(f1), common.pct(aps[0]), common.pct(sum(aps) / 10), rec.n_gt,
+                     f"epochs, {m['seconds'] / 60:.0f} min)", report.pct(p), report.pct(r),
+                     report.pct(f1), report.pct(aps[0]), report.pct(sum(aps) / 10), rec.n_gt,
                      ""])
-        common.log(f"mosd cnn: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f} "
+        report.log(f"mosd cnn: P {p:.3f} R {r:.3f} F1 {f1:.3f} AP50 {aps[0]:.3f} "
                    f"object IoU {iou:.3f}")
     plane = "" if support_plane is None else (
         f"; the table plane removed (points within {support_plane * 100:g} cm above the "
         "frame's dominant plane and all beyond it: `DetectorConfig(support_plane=...)`, "
         "past the thesis)")
-    text = common.header("Real Kinect frames: mOSD learn -> test"
+    text = report.header("Real Kinect frames: mOSD learn -> test"
                          + ("" if support_plane is None else ", table plane removed"))
     text += (f"\nTrained on {len(sets['learn'])} mOSD learn frames, tested on "
              f"{len(sets['test'])} test frames (640x480, Kinect v1); objects (label // 10 for "
              f"labels >= 20) are the instances, the table is background; sphere filter "
              f"{FILTER_RADIUS} m{plane}; PCL's clustering distances (FEC 1 cm, OES 5 cm); objects "
-             f"of >= {common.MIN_GT_POINTS} points; C and gamma as for the synthetic "
+             f"of >= {protocol.MIN_GT_POINTS} points; C and gamma as for the synthetic "
              "fields.\n\n")
-    text += common.md_table(["method", "P", "R", "F1", "AP@0.5", "mAP@[.5:.95]", "objects",
+    text += report.md_table(["method", "P", "R", "F1", "AP@0.5", "mAP@[.5:.95]", "objects",
                              "reachable R"], rows)
     text += ("\nReachable R: the share of the test objects that some candidate segment "
              "overlaps by IoU >= 0.5, the recall a perfect classifier would reach.\n")
@@ -150,16 +148,16 @@ def run(data: Path, methods, out: Path, *, learn: int | None = None, test: int |
                  f"for validation; same sphere filter; Adam 1e-3, 256 px crops, augmented; "
                  f"early stopping after 200 epochs without progress) "
                  f"for {cnn_minutes:g} min on this CPU; object-class point IoU "
-                 f"{common.pct(results['cnn']['object_iou'])} %.\n")
-    common.publish(out, "mosd" if support_plane is None else "mosd_plane", text, results)
+                 f"{report.pct(results['cnn']['object_iou'])} %.\n")
+    report.publish(out, "mosd" if support_plane is None else "mosd_plane", text, results)
     return results
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
-    ap.add_argument("--methods", nargs="+", default=list(common.METHODS))
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--methods", nargs="+", default=list(protocol.METHODS))
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--learn", type=int, default=None, help="use the first N learn frames")
     ap.add_argument("--test", type=int, default=None, help="use the first N test frames")
     ap.add_argument("--cnn-minutes", type=float, default=0.0,

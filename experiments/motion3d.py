@@ -8,7 +8,7 @@ every third frame, 2D and 3D, several seeds each. Scores: the prediction loss (1
 of the filter's box before each frame's detections with the nearest head; lower is
 better), and F1 and IDF1 of the reported boxes.
 
-    .venv/bin/python experiments/motion3d.py [--frames 100] [--bounce 0.06]
+    python -m experiments.motion3d [--frames 100] [--bounce 0.06]
 """
 
 from __future__ import annotations
@@ -19,11 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import table_5  # noqa: E402
-from fit_tracker import truth_arrays  # noqa: E402
+from experiments import protocol, report
 
 
 def detections(preset, frames: int, *, progress: bool):
@@ -39,13 +35,13 @@ def detections(preset, frames: int, *, progress: bool):
     model, _ = default_model("oes")
     cfg = detector_config_for(preset)
     obs, meas, truths = [], [], []
-    for c in tqdm(iter_sequence(jax.random.key(common.SEEDS[preset.name]), preset,
+    for c in tqdm(iter_sequence(jax.random.key(protocol.SEEDS[preset.name]), preset,
                                 frames=frames), total=frames, desc=f"detect {preset.name}",
                   disable=not progress):
         o, m = jax.device_get(detect_and_observe(c, model, cfg))
         obs.append(o)
         meas.append(m)
-        truths.append(frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS))
+        truths.append(frame_truth(np.asarray(c.label), min_gt_points=protocol.MIN_GT_POINTS))
     return stack_frames(obs), stack_frames(meas), truths
 
 
@@ -59,7 +55,7 @@ def score(obs, meas, truths, cfg, *, every: int, seeds: int) -> dict:
 
     det = jnp.arange(len(truths)) % every == 0
     meas = meas.replace(detected=det, valid=meas.valid & det[:, None])
-    tb, tv = truth_arrays(truths)
+    tb, tv = protocol.truth_arrays(truths)
     out = {"loss": [], "f1": [], "idf1": []}
     for s in range(seeds):
         _, fr = run_sequence(jax.random.key(s), tracker_init(cfg), obs, meas, config=cfg)
@@ -79,7 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bounce", type=float, default=0.06, help="m, the sensor's oscillation")
     ap.add_argument("--period", type=float, default=10.0, help="frames per oscillation")
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
@@ -100,10 +96,10 @@ def main(argv=None) -> int:
         obs, meas, truths = detections(preset, args.frames, progress=progress)
         for every in (1, 3):
             for motion in ("2d", "3d"):
-                cfg = table_5.tracker_config(args.preset, motion=motion)
+                cfg = protocol.tracker_config(args.preset, motion=motion)
                 res[(scene, every, motion)] = score(obs, meas, truths, cfg, every=every,
                                                     seeds=args.seeds)
-                common.log(f"{scene} every {every} {motion}: {res[(scene, every, motion)]}")
+                report.log(f"{scene} every {every} {motion}: {res[(scene, every, motion)]}")
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
     labels, x = [], 0
@@ -119,24 +115,24 @@ def main(argv=None) -> int:
     ax.set_xticks(np.arange(x) + 0.2, labels, fontsize=7)
     ax.set(ylabel="prediction loss (1 - IoU)", title="2D against 3D motion model")
     ax.legend()
-    common.save_figure(fig, args.out, "motion3d.png")
+    report.save_figure(fig, args.out, "motion3d.png")
 
-    text = common.header("3D motion model against the thesis's 2D one")
+    text = report.header("3D motion model against the thesis's 2D one")
     text += (f"\nShipped OES model on the first {args.frames} frames of {args.preset} (seed "
-             f"{common.SEEDS[args.preset]}), level and with the sensor's height oscillating "
+             f"{protocol.SEEDS[args.preset]}), level and with the sensor's height oscillating "
              f"±{100 * args.bounce:.0f} cm every {args.period:g} frames; TrackerConfig "
-             f"defaults, {table_5.CAPACITY} slots; mean ± std over {args.seeds} seeds. Loss: "
+             f"defaults, {protocol.CAPACITY} slots; mean ± std over {args.seeds} seeds. Loss: "
              "1 - IoU of the prediction (before each frame's detections) with the nearest "
              "head, over every track and frame.\n\n")
     rows = []
     for (scene, every, motion), r in res.items():
         rows.append([scene, every, motion.upper(), f"{r['loss']:.3f} ± {r['loss_std']:.3f}",
-                     f"{common.pct(r['f1'])} ± {common.pct(r['f1_std'])}",
-                     f"{common.pct(r['idf1'])} ± {common.pct(r['idf1_std'])}"])
-    text += common.md_table(["sequence", "detector every", "motion", "prediction loss",
+                     f"{report.pct(r['f1'])} ± {report.pct(r['f1_std'])}",
+                     f"{report.pct(r['idf1'])} ± {report.pct(r['idf1_std'])}"])
+    text += report.md_table(["sequence", "detector every", "motion", "prediction loss",
                              "F1 (%)", "IDF1 (%)"], rows)
     text += "\nFigure: motion3d.png.\n"
-    common.publish(args.out, "motion3d", text,
+    report.publish(args.out, "motion3d", text,
                    {f"{s} | every {e} | {m}": v for (s, e, m), v in res.items()})
     return 0
 

@@ -8,7 +8,7 @@ when their centre passes a third of the image height, for 40% of the frames a he
 takes to cross the image: their points are removed (no return) and the detector's
 boxes on them dropped; the ground truth leaves them out on those frames.
 
-    .venv/bin/python experiments/reid.py [--frames 300] [--presets uk1 uk2 spain]
+    python -m experiments.reid [--frames 300] [--presets uk1 uk2 spain]
 """
 
 from __future__ import annotations
@@ -19,10 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import table_5  # noqa: E402
+from experiments import protocol, report
 
 REID_FRAMES = 20
 
@@ -43,7 +40,7 @@ def occlude(obs, meas, labels, *, velocity_rows: float, seed: int = 0, fraction:
     chosen = heads[rng.uniform(size=len(heads)) < fraction]
     events = []
     for g in chosen:
-        frames = [f for f in range(len(labels)) if (labels[f] == g).sum() >= common.MIN_GT_POINTS]
+        frames = [f for f in range(len(labels)) if (labels[f] == g).sum() >= protocol.MIN_GT_POINTS]
         start = next((f for f in frames
                       if np.nonzero(labels[f] == g)[0].mean() >= h / 3), None)
         if start is None or start + length >= len(labels):
@@ -85,7 +82,7 @@ def appearance_distances(preset: str, frames: int = 80, *, progress: bool) -> di
         b = np.asarray(m.box)[np.asarray(m.valid)]
         if not len(b):
             continue
-        t = frame_truth(np.asarray(c.label), min_gt_points=common.MIN_GT_POINTS)
+        t = frame_truth(np.asarray(c.label), min_gt_points=protocol.MIN_GT_POINTS)
         _, _, _, pairs = match_boxes(b, t)
         feat = np.asarray(window_features(o.xyz, o.normals, jnp.asarray(b), samples=12)[0])
         rec += [(f, int(t.ids[g]), feat[k]) for k, g in pairs]
@@ -107,7 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=3, help="tracker seeds per setting")
     ap.add_argument("--appearance-frames", type=int, default=80,
                     help="development-field frames for the appearance distances")
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -127,19 +124,19 @@ def main(argv=None) -> int:
                 f"re-identification ({REID_FRAMES} frames)": {"reid_frames": REID_FRAMES}}
     res, events_all = {}, {}
     for p in args.presets:
-        frames = common.render(p, args.frames, progress=progress)
-        cset = common.synthetic_sets({p: frames}, "oes", args.out, cache=not args.no_cache,
+        frames = protocol.render(p, args.frames, progress=progress)
+        cset = protocol.synthetic_sets({p: frames}, "oes", args.out, cache=not args.no_cache,
                                      progress=progress)[p]
-        C, gamma = common.hyperparameters("oes")
-        model = common.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
+        C, gamma = protocol.hyperparameters("oes")
+        model = protocol.fit(cset.take(np.arange(cut)), C=C, gamma=gamma)
         te = np.arange(cut, args.frames)
-        obs = table_5.observations([frames[i] for i in te], p, progress=progress)
-        meas = table_5.measurements(cset, te, model)
-        base = table_5.tracker_config(p)
+        obs = protocol.observations([frames[i] for i in te], p, progress=progress)
+        meas = protocol.measurements(cset, te, model)
+        base = protocol.tracker_config(p)
         obs, meas, labels, events = occlude(obs, meas, [frames[i].label for i in te],
                                             velocity_rows=base.velocity[0])
         events_all[p] = events
-        truths = [frame_truth(lab, min_gt_points=common.MIN_GT_POINTS) for lab in labels]
+        truths = [frame_truth(lab, min_gt_points=protocol.MIN_GT_POINTS) for lab in labels]
         for name, change in settings.items():
             cfg = base.replace(**change)
             runs = []
@@ -153,7 +150,7 @@ def main(argv=None) -> int:
                 "tracks": float(np.mean([r["count"]["tracks"] for r in runs])),
                 "heads": runs[0]["count"]["heads"],
                 "count_error": float(np.mean([r["count"]["error"] for r in runs]))}
-            common.log(f"{p} {name}: {res[(p, name)]}")
+            report.log(f"{p} {name}: {res[(p, name)]}")
 
     appearance = {p: appearance_distances(p, args.appearance_frames, progress=progress)
                   for p in ("uk1", "spain")}
@@ -172,35 +169,35 @@ def main(argv=None) -> int:
     a.legend(fontsize=8)
     a.set_title("Identity switches with long occlusions")
     b.set_title("Distinct tracks vs heads")
-    common.save_figure(fig, args.out, "reid.png")
+    report.save_figure(fig, args.out, "reid.png")
 
-    text = common.header("Re-identification after long occlusions")
+    text = report.header("Re-identification after long occlusions")
     text += (f"\nOES; SVM on the first {cut} frames of each preset, tracking the last "
              f"{args.frames - cut}, with occlusions as in the module docstring "
              f"({', '.join(f'{p}: {len(events_all[p])} events' for p in args.presets)}). "
-             f"TrackerConfig defaults (O_top {table_5.tracker_config('uk1').max_misses}) "
+             f"TrackerConfig defaults (O_top {protocol.tracker_config('uk1').max_misses}) "
              f"and the preset's field velocity; re-identification: reid_frames "
              f"{REID_FRAMES}, reid_gate {base.reid_gate}, reid_max_chi2 "
              f"{base.reid_max_chi2} (defaults, set before this run). Mean of "
              f"{args.seeds} tracker seeds.\n\n")
-    rows = [[p, n, f"{common.pct(res[(p, n)]['f1'])}", f"{common.pct(res[(p, n)]['idf1'])}",
+    rows = [[p, n, f"{report.pct(res[(p, n)]['f1'])}", f"{report.pct(res[(p, n)]['idf1'])}",
              f"{res[(p, n)]['switches']:.1f}",
              f"{res[(p, n)]['tracks']:.1f} / {res[(p, n)]['heads']}",
              f"{100 * res[(p, n)]['count_error']:+.1f}%"]
             for p in args.presets for n in names]
-    text += common.md_table(["preset", "", "F1 (%)", "IDF1 (%)", "ID switches",
+    text += report.md_table(["preset", "", "F1 (%)", "IDF1 (%)", "ID switches",
                              "tracks / heads", "count error"], rows)
     text += ("\nWhat reid_max_chi2 was set from: chi-square distances between the window "
              "features of detections 4-8 frames apart on the development fields (seed 1000, "
              f"{args.appearance_frames} frames, shipped OES model), 5th / 50th / 95th "
              "percentiles:\n\n")
-    text += common.md_table(
+    text += report.md_table(
         ["field", "same head", "different heads", "pairs (same, different)"],
         [[p, " / ".join(f"{v:.2f}" for v in a["same"]),
           " / ".join(f"{v:.2f}" for v in a["different"]), f"{a['pairs'][0]}, {a['pairs'][1]}"]
          for p, a in appearance.items()])
     text += "\nFigure: reid.png.\n"
-    common.publish(args.out, "reid", text, {
+    report.publish(args.out, "reid", text, {
         "events": events_all, "appearance": appearance,
         "results": {f"{p} | {n}": v for (p, n), v in res.items()}})
     return 0

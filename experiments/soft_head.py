@@ -6,7 +6,7 @@ Same protocol as experiments/table_3_2.py: UK = uk1 + uk2, a 75/25 random split 
 frames on the same set, all of one set against all of the other; precision, recall,
 F1 at score 0.5 and IoU 0.5. The SVM keeps the default models' C and gamma.
 
-    .venv/bin/python experiments/soft_head.py [--frames 300] [--methods oes]
+    python -m experiments.soft_head [--frames 300] [--methods oes]
         [--temperature 0.5]
 """
 
@@ -19,10 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import table_3_2  # noqa: E402
+from experiments import protocol, report
 
 HEADS = {"mlp": (64,), "logistic": ()}
 
@@ -30,9 +27,9 @@ HEADS = {"mlp": (64,), "logistic": ()}
 def soft_sets(data, method, temperature, out, *, cache, progress):
     from broccoli_jax.detect import detector_config_for
 
-    return {p: common.candidates_for(
+    return {p: protocol.candidates_for(
         p, frames, detector_config_for(p, method=method).replace(vfh_temperature=temperature),
-        cache=out / "cache" if cache else None, progress=progress) for p, frames in data.items()}
+        cache=protocol.cache_dir(out) if cache else None, progress=progress) for p, frames in data.items()}
 
 
 def _xy(cset):
@@ -53,7 +50,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--methods", nargs="+", default=["oes"])
     ap.add_argument("--temperature", type=float, default=0.5, help="soft VFH width, bins")
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -68,22 +65,22 @@ def main(argv=None) -> int:
     from broccoli_jax.evaluate import CandidateSet, precision_recall_f1, score_candidates_set
 
     progress, cache = not args.quiet, not args.no_cache
-    data = {p: common.render(p, args.frames, progress=progress) for p in ("uk1", "uk2", "spain")}
+    data = {p: protocol.render(p, args.frames, progress=progress) for p in ("uk1", "uk2", "spain")}
     res, fit_s = {}, {}
     for method in args.methods:
-        C, gamma = common.hyperparameters(method)
-        feats = {"hard": common.synthetic_sets(data, method, args.out, cache=cache,
+        C, gamma = protocol.hyperparameters(method)
+        feats = {"hard": protocol.synthetic_sets(data, method, args.out, cache=cache,
                                                progress=progress),
                  "soft": soft_sets(data, method, args.temperature, args.out, cache=cache,
                                    progress=progress)}
         named = {k: {"UK": CandidateSet.concat([v["uk1"], v["uk2"]]), "Spain": v["spain"]}
                  for k, v in feats.items()}
-        for combo in table_3_2.COMBOS:
+        for combo in protocol.COMBOS:
             train, test = combo.split(" v ")
             for kind in ("hard", "soft"):
-                tr, te = common.train_test_sets(named[kind], train, test)
+                tr, te = protocol.train_test_sets(named[kind], train, test)
                 t0 = time.perf_counter()
-                svm = common.fit(tr, C=C, gamma=gamma)
+                svm = protocol.fit(tr, C=C, gamma=gamma)
                 fit_s[(method, "svm", kind)] = time.perf_counter() - t0
                 rec = score_candidates_set(te, svm)
                 res[(method, combo, "SVM", kind)] = precision_recall_f1(rec.score, rec.tp[0],
@@ -98,38 +95,38 @@ def main(argv=None) -> int:
                     rec = head_record(m, te)
                     res[(method, combo, name.upper() if name == "mlp" else "logistic", kind)] = \
                         precision_recall_f1(rec.score, rec.tp[0], rec.n_gt)
-            common.log(f"{method} {combo}: " + ", ".join(
+            report.log(f"{method} {combo}: " + ", ".join(
                 f"{k[2]}/{k[3]} {v[2]:.3f}" for k, v in res.items() if k[:2] == (method, combo)))
 
     heads = [("SVM", "hard"), ("SVM", "soft"), ("MLP", "hard"), ("MLP", "soft"),
              ("logistic", "soft")]
-    text = common.header("A differentiable detection head against the SVM (Table 3.2 settings)")
-    text += (f"\n{args.frames} frames per preset (seeds {common.SEEDS}); soft VFH temperature "
+    text = report.header("A differentiable detection head against the SVM (Table 3.2 settings)")
+    text += (f"\n{args.frames} frames per preset (seeds {protocol.SEEDS}); soft VFH temperature "
              f"{args.temperature} bins; MLP: one hidden layer of {HEADS['mlp'][0]} ReLU units, "
              "AdamW 1500 full-batch steps (lr 3e-3, cosine decay, weight decay 1e-4) on the "
              "cross-entropy; logistic: the same with no hidden layer; SVM: the default "
              "models' C and gamma. F1 (%) at score 0.5, IoU 0.5; P / R in the JSON.\n\n")
     for method in args.methods:
-        rows = [[combo] + [common.pct(res[(method, combo, h, k)][2]) for h, k in heads]
-                for combo in table_3_2.COMBOS]
-        means = [np.mean([res[(method, c, h, k)][2] for c in table_3_2.COMBOS]) for h, k in heads]
-        rows.append(["mean"] + [common.pct(m) for m in means])
+        rows = [[combo] + [report.pct(res[(method, combo, h, k)][2]) for h, k in heads]
+                for combo in protocol.COMBOS]
+        means = [np.mean([res[(method, c, h, k)][2] for c in protocol.COMBOS]) for h, k in heads]
+        rows.append(["mean"] + [report.pct(m) for m in means])
         text += f"\n## {method.upper()}\n\n"
-        text += common.md_table(["train v test"] + [f"{h} ({k} VFH)" for h, k in heads], rows)
+        text += report.md_table(["train v test"] + [f"{h} ({k} VFH)" for h, k in heads], rows)
     text += "\nFitting time (s, last combination): " + ", ".join(
         f"{k[1]}/{k[2]} {v:.1f}" for k, v in fit_s.items()) + ".\n"
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    x = np.arange(len(table_3_2.COMBOS))
+    x = np.arange(len(protocol.COMBOS))
     m0 = args.methods[0]
     for i, (h, k) in enumerate(heads):
-        ax.bar(x + (i - 2) * 0.16, [100 * res[(m0, c, h, k)][2] for c in table_3_2.COMBOS],
+        ax.bar(x + (i - 2) * 0.16, [100 * res[(m0, c, h, k)][2] for c in protocol.COMBOS],
                0.16, label=f"{h} ({k})")
-    ax.set_xticks(x, table_3_2.COMBOS)
+    ax.set_xticks(x, protocol.COMBOS)
     ax.set(ylabel="F1 (%)", title=f"{m0.upper()}: detection heads on hard and soft VFH")
     ax.legend(fontsize=7, ncol=3)
-    common.save_figure(fig, args.out, "soft_head.png")
-    common.publish(args.out, "soft_head", text, {
+    report.save_figure(fig, args.out, "soft_head.png")
+    report.publish(args.out, "soft_head", text, {
         f"{m} | {c} | {h} | {k}": {"precision": v[0], "recall": v[1], "f1": v[2]}
         for (m, c, h, k), v in res.items()})
     return 0

@@ -5,7 +5,7 @@ One tracker step (motion, VFH likelihood of every particle, resampling, associat
 births, deletions) with every slot alive, on a synthetic uk1 frame's default-OES
 observation and detections; medians of warm, compiled runs.
 
-    .venv/bin/python experiments/tracker_speed.py [--repeats 3]
+    python -m experiments.tracker_speed [--repeats 3]
 """
 
 from __future__ import annotations
@@ -14,10 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import common  # noqa: E402
-import thesis  # noqa: E402
+from experiments import protocol, report, thesis
 
 TRACKS = (1, 8, 32, 100)
 PARTICLES = (10, 100, 1000, 10000)
@@ -69,7 +66,7 @@ def main(argv=None) -> int:
     ap.add_argument("--window-batch", type=int, default=None,
                     help="particle windows read at a time (default: TrackerConfig's; "
                          "0 = all at once, up to 100,000 windows)")
-    ap.add_argument("--out", type=Path, default=common.RESULTS)
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
@@ -98,7 +95,7 @@ def main(argv=None) -> int:
         big = t * p >= 100_000
         grid[(t, p)] = tracker_times(obs, meas, config=tc, repeats=1 if big else args.repeats,
                                      warmup=1 if big else 2, loop=False)["step"]
-        common.log(f"{t} tracks x {p} particles: {grid[(t, p)]:.1f} ms")
+        report.log(f"{t} tracks x {p} particles: {grid[(t, p)]:.1f} ms")
     loops = {t: tracker_times(obs, meas, config=TrackerConfig(capacity=t, particles=100,
                                                             window_batch=batch or None),
                               repeats=args.repeats) for t in args.loop_tracks}
@@ -122,7 +119,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out / "tracker_speed.png", dpi=120)
 
-    text = common.header("Tracker cost against tracks x particles")
+    text = report.header("Tracker cost against tracks x particles")
     text += ("\nms per tracker step, every slot alive (VFH likelihood of every particle on "
              "a 12 x 12 window grid, resampling, association, births, deletions), synthetic "
              "uk1 frame 0 with its default-OES detections, the windows read "
@@ -130,12 +127,12 @@ def main(argv=None) -> int:
              f"({args.repeats}; one, after one warm-up, from 100,000 particles). Thesis: the filter added "
              f"{thesis.PF_EXTRA_MS['every frame']:.0f} ms a frame (100 particles per track, "
              "PCL, 3.7 GHz i7).\n\n")
-    text += common.md_table(["tracks \\ particles"] + [str(p) for p in args.particles],
+    text += report.md_table(["tracks \\ particles"] + [str(p) for p in args.particles],
                             [[t] + [f"{grid[(t, p)]:.1f}" for p in args.particles]
                              for t in args.tracks])
     text += ("\nThe filter part (motion, weights, best particle, resampling) vectorised over "
              "tracks against a Python loop of one compiled call per track, 100 particles:\n\n")
-    text += common.md_table(["tracks", "whole step ms", "filter ms", "loop ms", "loop / vectorised"],
+    text += report.md_table(["tracks", "whole step ms", "filter ms", "loop ms", "loop / vectorised"],
                             [[t, f"{v['step']:.1f}", f"{v['filter']:.1f}",
                               f"{v['filter_loop']:.1f}", f"{v['loop_ratio']:.1f}x"]
                              for t, v in loops.items()])
@@ -146,10 +143,10 @@ def main(argv=None) -> int:
              f"Thesis: the filter added {thesis.PF_EXTRA_MS['every frame']:.0f} ms with the "
              f"detector on every frame, {thesis.PF_EXTRA_MS['every second frame']:.0f} ms "
              f"with it on every second frame.\n\n")
-    text += common.md_table(["", "ms per frame", "added to the detector alone"],
+    text += report.md_table(["", "ms per frame", "added to the detector alone"],
                             [[k, f"{v:.1f}", "" if k == "detector alone" else f"{v - base:+.1f}"]
                              for k, v in seq.items()])
-    common.publish(args.out, "tracker_speed", text,
+    report.publish(args.out, "tracker_speed", text,
                    {"grid": {f"{t}x{p}": v for (t, p), v in grid.items()},
                     "loop": {str(t): v for t, v in loops.items()}, "sequence": seq})
     return 0

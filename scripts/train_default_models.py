@@ -9,7 +9,7 @@ its own sphere filter (``detector_config_for``). C and gamma: 5-fold grid search
 the thesis's values (our features are scaled differently from the thesis's, so its
 gamma does not carry over). The stored detector config is uk1's. ``--features
 vfh+shape`` fits the same way on VFH and the shape block (not shipped: the experiments
-take the C and gamma it prints, ``experiments/common.py``), into ``--out``.
+take the C and gamma it prints, ``experiments/protocol.py``), into ``--out``.
 """
 
 from __future__ import annotations

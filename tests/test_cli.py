@@ -189,6 +189,59 @@ def test_cnn_train_head_crops_need_crops(labelled_folder, tmp_path, capsys):
     assert "needs crop" in capsys.readouterr().err and not model.exists()
 
 
+@pytest.mark.parametrize("argv, want", [
+    ([], {"learning_rate": 1e-3, "decay_every": 8, "crop": 256, "batch_norm": True,
+          "instance_balance": 1.0}),
+    (["--recipe", "thesis"], {"learning_rate": 1e-4, "decay_every": 200, "crop": None,
+                              "batch_norm": False, "instance_balance": 0.0}),
+    (["--recipe", "thesis", "--lr", "3e-4", "--batch-norm"],
+     {"learning_rate": 3e-4, "decay_every": 200, "batch_norm": True}),
+    (["--crop", "0", "--no-batch-norm"], {"learning_rate": 1e-3, "crop": None, "batch_norm": False}),
+])
+def test_cnn_train_recipes(labelled_folder, tmp_path, monkeypatch, capsys, argv, want):
+    """The CNN trains with the best CPU recipe unless told otherwise; --recipe thesis is
+    the thesis's schedule; a flag given beats either."""
+    import dataclasses
+
+    import broccoli_jax.cnn.train as train
+
+    seen = {}
+
+    class Prepared(list):
+        def take(self, idx):
+            return [self[i] for i in idx]
+
+    def fake(key, fit, val, *, config, tc, **kw):
+        seen.update(dataclasses.asdict(tc))
+        raise SystemExit(7)  # stop before the model is evaluated and written
+
+    # Neither the frames' normals nor a training step: only the settings are checked.
+    monkeypatch.setattr(train, "prepare", lambda clouds, **k: Prepared(range(len(clouds))))
+    monkeypatch.setattr(train, "train_cnn", fake)
+    with pytest.raises(SystemExit, match="7"):
+        main(["train", "--method", "cnn", str(labelled_folder), "--out", str(tmp_path / "m.npz"),
+              "--quiet", *argv])
+    assert {k: seen[k] for k in want} == want
+
+
+def test_cnn_train_that_learns_nothing_exits_1(labelled_folder, tmp_path, monkeypatch, capsys):
+    import broccoli_jax.cnn.train as train
+
+    real = train.train_cnn
+
+    def no_learning(*a, **k):
+        model, rec = real(*a, **k)
+        return model, dict(rec, best_val_iou=0.0)
+
+    monkeypatch.setattr(train, "train_cnn", no_learning)
+    model = tmp_path / "cnn.npz"
+    assert main(["train", "--method", "cnn", str(labelled_folder), "--out", str(model),
+                 "--width", "2", "--crop", "64", "--epochs", "1", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "validation IoU stayed 0.000 for 1 epochs: the model finds no broccoli" in err
+    assert model.is_file()  # kept for a look, but the run failed
+
+
 def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     import json
 
@@ -198,15 +251,19 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     args = ["train", "--method", "cnn", str(labelled_folder), "--out", str(model), "--width",
             "2", "--crop", "64", "--lr", "3e-3", "--decay-every", "5", "--instance-balance",
             "0.5", "--batch-norm", "--quiet"]
-    assert main(args + ["--epochs", "1"]) == 0
+    rc = main(args + ["--epochs", "1"])
     out = capsys.readouterr().out
     assert "3 train, 1 validation, 2 test frames" in out and "for 1 epochs" in out
+    # A run whose validation IoU stays 0 says so and exits 1 (the model is still written).
+    assert rc == (0 if float(re.search(r"validation IoU (\d\.\d+)", out).group(1)) > 0 else 1)
     ckpt = tmp_path / "cnn.npz.ckpt" / "checkpoint.msgpack"
     assert model.is_file() and ckpt.is_file()
     assert checkpoint_budget(ckpt.parent) == {"epochs": 1, "minutes": None}
     # The same command with more epochs resumes from the checkpoint.
-    assert main(args + ["--epochs", "2"]) == 0
-    assert "for 2 epochs" in capsys.readouterr().out
+    rc = main(args + ["--epochs", "2"])
+    out = capsys.readouterr().out
+    assert "for 2 epochs" in out
+    assert rc == (0 if float(re.search(r"validation IoU (\d\.\d+)", out).group(1)) > 0 else 1)
     assert checkpoint_budget(ckpt.parent) == {"epochs": 2, "minutes": None}
     assert checkpoint_budget(tmp_path) is None
     # Fewer epochs than the checkpoint's run would return the longer run's model: refused.
@@ -483,3 +540,88 @@ def test_help_shows_the_defaults(capsys):
     assert "most tracks at once (default: 32)" in text
     assert "per track (thesis: 100) (default: 100)" in text
     assert "(default: None)" not in text
+
+
+@pytest.fixture(scope="module")
+def labelled_bag(labelled_folder, tmp_path_factory):
+    """The labelled frames as a ROS 2 bag of PointCloud2 (rosbags' own writer)."""
+    pytest.importorskip("rosbags")
+    from tests.io.bagmaker import cloud_bag
+
+    clouds = [read_pcd(p) for p in sorted(labelled_folder.glob("*.pcd"))]
+    return cloud_bag(tmp_path_factory.mktemp("bag") / "uk1", clouds, layout="shuffled")
+
+
+def _without_stamps(path):
+    import json
+
+    rows = [json.loads(x) for x in path.read_text().splitlines()]
+    stamps = {r.pop("stamp_ns", None) for r in rows}
+    return rows, stamps
+
+
+def test_detect_and_track_on_a_bag_equal_the_pcd_frames(labelled_folder, labelled_bag, tmp_path,
+                                                        capsys):
+    for cmd, extra in (("detect", []), ("track", ["--particles", "20", "--capacity", "12",
+                                                  "--velocity", "21", "0", "--travel", "0.02"])):
+        name = "detections.jsonl" if cmd == "detect" else "tracks.jsonl"
+        a, b = tmp_path / f"{cmd}_pcd", tmp_path / f"{cmd}_bag"
+        assert main([cmd, str(labelled_folder), "--out", str(a), "--quiet", *extra]) == 0
+        assert main([cmd, str(labelled_bag), "--out", str(b), "--quiet", *extra]) == 0
+        rows_a, none = _without_stamps(a / name)
+        rows_b, stamps = _without_stamps(b / name)
+        assert rows_a and rows_a == rows_b  # frames named frame_{index:06d} in both
+        assert none == {None} and None not in stamps and min(stamps) >= 1_700_000_000 * 10**9
+        if cmd == "detect":
+            for p in sorted(a.glob("*.labels.npy")):
+                np.testing.assert_array_equal(np.load(p), np.load(b / p.name))
+        else:
+            assert (a / "field_map.csv").read_text() == (b / "field_map.csv").read_text()
+    capsys.readouterr()
+    assert main(["detect", str(labelled_bag), "--topic", "/nope", "--out",
+                 str(tmp_path / "x"), "--quiet"]) == 2
+    assert "uk1: no topic '/nope' (its topics: /kinect2/sd/points" in capsys.readouterr().err
+    assert main(["detect", str(labelled_folder), "--topic", "/kinect2/sd/points", "--out",
+                 str(tmp_path / "y"), "--quiet"]) == 2
+    assert "names a topic of a ROS bag" in capsys.readouterr().err
+    png = tmp_path / "f.png"
+    assert main(["show", str(labelled_bag), "--index", "2", "--out", str(png)]) == 0
+    assert png.stat().st_size > 1000 and "uk1 frame_000002" in capsys.readouterr().out
+
+
+def test_mot_file_scores_as_the_library_through_motmetrics(labelled_folder, tmp_path, capsys,
+                                                            monkeypatch):
+    """The MOTChallenge file of a run, read by py-motmetrics' own reader and scored by its
+    own IoU matching, gives the library's MOTA and IDF1 (every head counted)."""
+    import motmetrics as mm
+
+    # motmetrics' iou_matrix still calls np.asfarray, which numpy 2 removed.
+    monkeypatch.setattr(np, "asfarray", lambda a: np.asarray(a, np.float64), raising=False)
+
+    from broccoli_jax.evaluate.tracking import frame_truth, mot_truth_lines, tracking_summary
+    from broccoli_jax.track import TrackerConfig, stack_frames, track_frames
+
+    mot = tmp_path / "tracks.txt"
+    assert main(["track", str(labelled_folder), "--out", str(tmp_path / "t"), "--particles", "20",
+                 "--capacity", "12", "--velocity", "21", "0", "--min-gt-points", "1",
+                 "--mot", str(mot), "--quiet"]) == 0
+    assert f"wrote {mot} (MOTChallenge" in capsys.readouterr().out
+    clouds = [read_pcd(p) for p in sorted(labelled_folder.glob("*.pcd"))]
+    truths = [frame_truth(np.asarray(c.label), min_gt_points=1) for c in clouds]
+    gt = tmp_path / "gt.txt"
+    gt.write_text("".join(line + "\n" for line in mot_truth_lines(truths)))
+    acc = mm.utils.compare_to_groundtruth(mm.io.loadtxt(gt, fmt="mot15-2D"),
+                                          mm.io.loadtxt(mot, fmt="mot15-2D"), "iou", distth=0.5)
+    theirs = mm.metrics.create().compute(acc, metrics=["mota", "idf1"], name="seq")
+    import jax
+
+    import broccoli_jax as bj
+
+    detector = bj.default_detector("oes")
+    cfg = TrackerConfig(capacity=12, particles=20, velocity=(21.0, 0.0))
+    frames = stack_frames([f for f, _ in track_frames(jax.random.key(0), clouds, detector,
+                                                       config=cfg)], device=False)
+    ours = tracking_summary(frames, truths, min_hits=cfg.min_hits)
+    assert ours["mota"] == pytest.approx(float(theirs["mota"].iloc[0]), abs=1e-9)
+    assert ours["idf1"] == pytest.approx(float(theirs["idf1"].iloc[0]), abs=1e-9)
+    assert np.isfinite(ours["mota"]) and ours["idf1"] > 0

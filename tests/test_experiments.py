@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import json
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-
-import common  # noqa: E402
-import table_3_2  # noqa: E402
-import table_3_3  # noqa: E402
+from experiments import protocol, report, table_3_2, table_3_3
 
 # The check tier (``make check``): each runs an experiment at its small setting.
 pytestmark = pytest.mark.slow
@@ -36,7 +30,7 @@ def test_table_3_2_small(tmp_path):
 
 
 def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
-    monkeypatch.setitem(common.SHAPE_HYPERPARAMETERS, "oes", (5.0, 10.0))
+    monkeypatch.setitem(protocol.SHAPE_HYPERPARAMETERS, "oes", (5.0, 10.0))
     args = ["--frames", "6", "--methods", "oes", "--out", str(tmp_path), "--quiet"]
     assert table_3_2.main(args) == 0 and table_3_2.main(args + ["--features", "vfh+shape"]) == 0
     md = (tmp_path / "table_3_2_shape.md").read_text()
@@ -47,16 +41,15 @@ def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
     assert len(names) == 6
     from broccoli_jax.detect import detector_config_for
 
-    frames = common.render("uk1", 6, progress=False)
+    frames = protocol.render("uk1", 6, progress=False)
     old = detector_config_for("uk1").to_dict()
     del old["features"], old["support_plane"]  # neither existed when the sets were cached
-    digest = common.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
-                                  "min_gt": common.MIN_GT_POINTS}, frames)
+    digest = protocol.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
+                                  "min_gt": protocol.MIN_GT_POINTS}, frames)
     assert f"uk1_oes_6_{digest}.npz" in names
-    # scripts/classifier_ceiling.py reads those caches: its SVM is Table 3.2's, and no
+    # experiments.classifier_ceiling reads those caches: its SVM is Table 3.2's, and no
     # classifier's recall passes the perfect one's (the segmentation's ceiling).
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    import classifier_ceiling
+    from experiments import classifier_ceiling
 
     ceiling = classifier_ceiling.run(tmp_path / "cache", combos=("UK v UK",))
     assert set(ceiling) == {"vfh UK v UK", "vfh+shape UK v UK"}
@@ -71,9 +64,9 @@ def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
     misses = ceiling["vfh+shape UK v UK"]["misses"]
     n_gt = json.loads((tmp_path / "table_3_2_shape.json").read_text())["oes UK v UK"]["n_gt"]
     assert misses["hits"]["n"] == round(ceiling["vfh+shape UK v UK"]["svm"][1] * n_gt)
-    monkeypatch.delitem(common.SHAPE_HYPERPARAMETERS, "fec", raising=False)
+    monkeypatch.delitem(protocol.SHAPE_HYPERPARAMETERS, "fec", raising=False)
     with pytest.raises(ValueError, match="no C and gamma for fec"):
-        common.hyperparameters("fec", features="vfh+shape")
+        protocol.hyperparameters("fec", features="vfh+shape")
 
 
 def test_table_3_3_small_and_its_cache(tmp_path):
@@ -89,7 +82,7 @@ def test_table_3_3_small_and_its_cache(tmp_path):
 
 
 def test_fig_3_15_small(tmp_path):
-    import fig_3_15
+    from experiments import fig_3_15
 
     times = fig_3_15.run(tmp_path, repeats=1, methods=["oes"], progress=False)
     assert set(times["oes"]) >= {"filter", "normals", "clustering", "VFH", "whole detector"}
@@ -99,7 +92,7 @@ def test_fig_3_15_small(tmp_path):
 
 @pytest.mark.parametrize("support_plane", [None, 0.01])
 def test_mosd_small(tmp_path, shared_data, support_plane):
-    import mosd
+    from experiments import mosd
 
     res = mosd.run(shared_data / "mosd", ["oes"], tmp_path, learn=8, test=3, progress=False,
                    support_plane=support_plane)
@@ -122,25 +115,25 @@ def test_synthetic_main_passes_an_experiments_own_options(capsys):
 
     own = argparse.ArgumentParser(add_help=False)
     own.add_argument("--reid-frames", type=int, default=0)
-    common.synthetic_main("doc", run, ["--frames", "7", "--reid-frames", "20", "--features",
+    report.synthetic_main("doc", run, ["--frames", "7", "--reid-frames", "20", "--features",
                                        "vfh+shape", "--methods", "oes"],
                           features=True, options=own)
     assert seen == {"frames": 7, "methods": ["oes"], "cache": True, "progress": True,
                     "features": "vfh+shape", "reid_frames": 20}
     with pytest.raises(SystemExit):
-        common.synthetic_main("doc", run, ["--help"], options=own)
+        report.synthetic_main("doc", run, ["--help"], options=own)
     assert "--reid-frames" in capsys.readouterr().out
 
 
 def test_split_is_the_thesis_75_25():
-    tr, te = common.split(300)
+    tr, te = protocol.split(300)
     assert len(tr) == 225 and len(te) == 75 and not set(tr) & set(te)
     with pytest.raises(KeyError):
-        common.render("mars", 1)
+        protocol.render("mars", 1)
 
 
 def test_table_4_small(tmp_path):
-    import table_4
+    from experiments import table_4
 
     res = table_4.main(["--frames", "8", "--minutes", "0.05", "--width", "2", "--crop", "64",
                         "--tta", "--out", str(tmp_path), "--quiet"])
@@ -161,9 +154,8 @@ def test_cnn_pooled_small(tmp_path):
     each preset's test split."""
     import glob
 
-    import cnn_pooled
-
     from broccoli_jax.cnn.infer import load_cnn
+    from experiments import cnn_pooled
 
     assert cnn_pooled.main(["--frames", "8", "--minutes", "0.05", "--width", "2", "--crop", "64",
                             "--out", str(tmp_path), "--quiet"]) == 0
@@ -173,7 +165,7 @@ def test_cnn_pooled_small(tmp_path):
     (path,) = glob.glob(str(tmp_path / "cache" / "cnn_pooled_*.npz"))
     meta = load_cnn(path).meta
     seen = set(meta["train_frames"]) | set(meta["val_frames"])
-    train = {f"{p} frame {i}" for p in ("uk1", "uk2", "spain") for i in common.split(8)[0]}
+    train = {f"{p} frame {i}" for p in ("uk1", "uk2", "spain") for i in protocol.split(8)[0]}
     assert seen == train and not set(meta["train_frames"]) & set(meta["val_frames"])
     assert "18 frames of 8 per preset" in (tmp_path / "cnn_pooled.md").read_text()
 
@@ -182,19 +174,17 @@ def test_table_4_cache_names_every_setting(tmp_path):
     """A cached CNN is reused only by a run with the same settings, budget included."""
     import types
 
-    import table_4
-
     frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
 
     def path(*argv, frames=frames, tr=(0, 1, 2)):
-        return table_4.cnn_settings("uk1", frames, list(tr), table_4.parser().parse_args(argv),
+        return protocol.cnn_settings("uk1", frames, list(tr), protocol.cnn_parser().parse_args(argv),
                                     tmp_path)[2]
 
     base = path()
     assert base == path() and base.parent == tmp_path / "cache"
     assert path("--tta") == base  # how a model is tested does not retrain it
     others = [path("--minutes", "5"), path("--lr", "1e-4"), path("--crop", "128"),
-              path("--instance-balance", "1"), path("--batch-norm"), path("--width", "4"),
+              path("--instance-balance", "0"), path("--no-batch-norm"), path("--width", "4"),
               path("--head-crops", "0.5"),
               path(tr=(0, 1, 3)),
               path(frames=[types.SimpleNamespace(xyz=np.zeros((2, 2, 3), np.float32))] * 4)]
@@ -206,18 +196,16 @@ def test_table_4_checkpoint_is_named_without_the_budget(tmp_path):
     it; any setting that changes the training names another."""
     import types
 
-    import table_4
-
     frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
 
     def ckpt(*argv):
-        return table_4.cnn_settings("uk1", frames, [0, 1, 2], table_4.parser().parse_args(argv),
+        return protocol.cnn_settings("uk1", frames, [0, 1, 2], protocol.cnn_parser().parse_args(argv),
                                     tmp_path)[3]
 
     base = ckpt()
-    assert ckpt("--minutes", "30") == base == ckpt("--epochs", "10") == ckpt("--tta")
+    assert ckpt("--minutes", "40") == base == ckpt("--epochs", "10") == ckpt("--tta")
     assert base.parent == tmp_path / "cache" and base.suffix == ".ckpt"
-    assert len({base, ckpt("--lr", "1e-4"), ckpt("--batch-norm"), ckpt("--width", "4")}) == 4
+    assert len({base, ckpt("--lr", "1e-4"), ckpt("--no-batch-norm"), ckpt("--width", "4")}) == 4
 
 
 @pytest.mark.parametrize("budget, resumes", [({"epochs": 400, "minutes": 10.0}, True),
@@ -227,21 +215,19 @@ def test_table_4_resumes_only_a_shorter_run(tmp_path, monkeypatch, budget, resum
     run is left alone and the CNN trained without it."""
     import types
 
-    import table_4
-
     import broccoli_jax.cnn.infer as infer
     import broccoli_jax.cnn.train as train
 
     frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
-    args = table_4.parser().parse_args(["--quiet"])  # --minutes 20
-    path, ckpt = table_4.cnn_settings("uk1", frames, [0, 1, 2], args, tmp_path)[2:]
+    args = protocol.cnn_parser().parse_args(["--quiet", "--minutes", "20"])
+    path, ckpt = protocol.cnn_settings("uk1", frames, [0, 1, 2], args, tmp_path)[2:]
     calls = []
     monkeypatch.setattr(train, "checkpoint_budget", lambda d: budget if d == ckpt else None)
     monkeypatch.setattr(infer, "save_cnn", lambda p, m: calls.append(("save", p)))
     monkeypatch.setattr(train, "prepare", lambda *a, **k: types.SimpleNamespace(take=lambda i: i))
     monkeypatch.setattr(train, "train_cnn", lambda key, fit, val, **k: (
         calls.append(("train", k["checkpoint_dir"])) or ("trained", None)))
-    assert table_4._cnn("uk1", frames, [0, 1, 2], args, tmp_path) == "trained"
+    assert protocol.cnn_model("uk1", frames, [0, 1, 2], args, tmp_path) == "trained"
     assert calls == [("train", ckpt if resumes else None), ("save", path)]
 
 
@@ -250,15 +236,13 @@ def test_table_4_no_cache_retrains_the_cnn(tmp_path, monkeypatch, no_cache):
     """--no-cache ignores a cached CNN and its checkpoints; without it the cache is read."""
     import types
 
-    import table_4
-
     import broccoli_jax.cnn.infer as infer
     import broccoli_jax.cnn.train as train
 
     frames = [types.SimpleNamespace(xyz=np.ones((2, 2, 3), np.float32))] * 4
     argv = ["--no-cache"] if no_cache else []
-    args = table_4.parser().parse_args(argv + ["--quiet"])
-    path = table_4.cnn_settings("uk1", frames, [0, 1, 2], args, tmp_path)[2]
+    args = protocol.cnn_parser().parse_args(argv + ["--quiet"])
+    path = protocol.cnn_settings("uk1", frames, [0, 1, 2], args, tmp_path)[2]
     path.parent.mkdir(parents=True)
     path.write_bytes(b"cached")
     calls = []
@@ -267,7 +251,7 @@ def test_table_4_no_cache_retrains_the_cnn(tmp_path, monkeypatch, no_cache):
     monkeypatch.setattr(train, "prepare", lambda *a, **k: types.SimpleNamespace(take=lambda i: i))
     monkeypatch.setattr(train, "train_cnn", lambda key, fit, val, **k: (
         calls.append(("train", k["checkpoint_dir"])) or ("trained", None)))
-    model = table_4._cnn("uk1", frames, [0, 1, 2], args, tmp_path)
+    model = protocol.cnn_model("uk1", frames, [0, 1, 2], args, tmp_path)
     if no_cache:
         assert model == "trained" and calls == [("train", None), ("save", path)]
     else:
@@ -275,7 +259,7 @@ def test_table_4_no_cache_retrains_the_cnn(tmp_path, monkeypatch, no_cache):
 
 
 def test_table_5_small(tmp_path):
-    import table_5
+    from experiments import table_5
 
     res = table_5.run(12, ["oes"], tmp_path, cache=True, progress=False)
     assert len(res) == 9
@@ -297,7 +281,7 @@ def test_table_5_small(tmp_path):
 
 
 def test_fig_5_5_small(tmp_path):
-    import fig_5_5
+    from experiments import fig_5_5
 
     assert fig_5_5.main(["--frames", "12", "--particles", "10", "40", "--seeds", "2",
                          "--out", str(tmp_path), "--quiet"]) == 0
@@ -308,7 +292,7 @@ def test_fig_5_5_small(tmp_path):
 
 
 def test_tracker_speed_small(tmp_path):
-    import tracker_speed
+    from experiments import tracker_speed
 
     assert tracker_speed.main(["--repeats", "1", "--tracks", "1", "2", "--particles", "10", "20",
                                "--loop-tracks", "2", "--sequence-frames", "3", "--out", str(tmp_path),
@@ -321,7 +305,7 @@ def test_tracker_speed_small(tmp_path):
 
 
 def test_fit_tracker_small(tmp_path):
-    import fit_tracker
+    from experiments import fit_tracker
 
     assert fit_tracker.main(["--frames", "28", "--windows", "2", "--window", "8", "--steps", "3",
                              "--seeds", "1", "--fields", "1", "--field-frames", "10",
@@ -337,7 +321,7 @@ def test_fit_tracker_small(tmp_path):
 
 
 def test_harvest_small(tmp_path):
-    import harvest
+    from experiments import harvest
 
     # The variant (hull sizes, a fitted line) covers the default's code and its switches.
     assert harvest.main(["--frames", "12", "--presets", "uk1", "--diameter", "hull",
@@ -352,7 +336,7 @@ def test_harvest_small(tmp_path):
 
 
 def test_reid_small(tmp_path):
-    import reid
+    from experiments import reid
 
     assert reid.main(["--frames", "32", "--presets", "uk1", "--seeds", "1",
                       "--appearance-frames", "12", "--out", str(tmp_path), "--quiet"]) == 0
@@ -363,7 +347,7 @@ def test_reid_small(tmp_path):
 
 
 def test_soft_head_small(tmp_path):
-    import soft_head
+    from experiments import soft_head
 
     assert soft_head.main(["--frames", "8", "--out", str(tmp_path), "--quiet"]) == 0
     res = json.loads((tmp_path / "soft_head.json").read_text())
@@ -372,7 +356,7 @@ def test_soft_head_small(tmp_path):
 
 
 def test_motion3d_small(tmp_path):
-    import motion3d
+    from experiments import motion3d
 
     assert motion3d.main(["--frames", "8", "--seeds", "1", "--out", str(tmp_path),
                           "--quiet"]) == 0
@@ -394,7 +378,7 @@ def test_a_training_setting_added_later_names_a_model_only_when_set():
     s = trained_settings(config.to_dict(), dataclasses.asdict(tc))
     before = {k: v for k, v in s["train_config"].items() if k != "head_crops"}
     det = {k: v for k, v in s["detector_config"].items() if k != "support_plane"}
-    old = common.cache_digest({"config": det, "train": before}, frames)
-    assert common.cnn_cache_digest(config, tc, frames) == old
-    assert common.cnn_cache_digest(config, dataclasses.replace(tc, head_crops=0.5), frames) != old
-    assert common.cnn_cache_digest(config.replace(support_plane=0.01), tc, frames) != old
+    old = protocol.cache_digest({"config": det, "train": before}, frames)
+    assert protocol.cnn_cache_digest(config, tc, frames) == old
+    assert protocol.cnn_cache_digest(config, dataclasses.replace(tc, head_crops=0.5), frames) != old
+    assert protocol.cnn_cache_digest(config.replace(support_plane=0.01), tc, frames) != old

@@ -3,7 +3,7 @@ stay true as the code changes; so must the "Reproduce" lines of docs/results/*.m
 
 Checked without running anything long: every ``broccoli-jax`` command line in them
 names a real subcommand and only options that subcommand takes; every
-``experiments/*.py`` or ``scripts/*.py`` it runs exists and takes the options given;
+``python -m experiments.NAME`` or ``scripts/*.py`` it runs exists and takes the options given;
 every ``make`` target exists; every relative link points at a file in the repository;
 and every ``bj.<name>(...)`` call in the Python example names an exported function
 whose signature takes the keywords used.
@@ -98,17 +98,25 @@ def test_cli_commands_name_real_subcommands_and_options():
 
 
 def _script_invocations(texts=None) -> dict[str, set[str]]:
-    """{experiments/x.py or scripts/x.py: options the documents pass to it}."""
+    """{experiments/x.py or scripts/x.py: options the documents pass to it}; an
+    experiment runs as ``python -m experiments.x``, so ``experiments/x.py`` run as a
+    file is reported as such."""
     runs: dict[str, set[str]] = {}
+    pattern = (r"(?:^|\s|/)(?:-m\s+experiments\.([a-z0-9_]+)|((?:experiments|scripts)/[a-z0-9_]+\.py))"
+               r"((?:\s+[^\s&|;]+)*)")
     for c in (c for t in (texts or [README]) for c in _commands(t)):
-        for m in re.finditer(r"(?:^|\s|/)((?:experiments|scripts)/[a-z0-9_]+\.py)((?:\s+[^\s&|;]+)*)",
-                             c):
-            runs.setdefault(m.group(1), set()).update(_OPTION.findall(m.group(2)))
+        for m in re.finditer(pattern, c):
+            path = f"experiments/{m.group(1)}.py" if m.group(1) else m.group(2)
+            if m.group(2) and m.group(2).startswith("experiments/"):
+                path = f"{path} (as a file)"
+            runs.setdefault(path, set()).update(_OPTION.findall(m.group(3)))
     return runs
 
 
 def test_scripts_the_readme_runs_exist_and_take_its_options():
     runs = _script_invocations([README, *RESULTS.values()])
+    as_files = sorted(p for p in runs if p.endswith("(as a file)"))
+    assert not as_files, f"experiments run as `python -m experiments.NAME`, not as files: {as_files}"
     missing = [p for p in runs if not (ROOT / p).is_file()]
     assert not missing, f"README or docs/results run scripts that do not exist: {missing}"
     wrong = []
@@ -116,7 +124,9 @@ def test_scripts_the_readme_runs_exist_and_take_its_options():
         if not options:
             continue
         # --help only: argparse prints the options and exits before any work starts.
-        r = subprocess.run([sys.executable, str(ROOT / path), "--help"], cwd=ROOT,
+        how = (["-m", path[:-3].replace("/", ".")] if path.startswith("experiments/")
+               else [str(ROOT / path)])
+        r = subprocess.run([sys.executable, *how, "--help"], cwd=ROOT,
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, f"{path} --help failed:\n{r.stderr[-2000:]}"
         wrong += [f"{path}: no {o}" for o in sorted(options)
@@ -235,7 +245,7 @@ def test_readme_results_equal_their_reports():
              " / ".join(f"{v:.1f}" for v in t.TABLE_3_2[("oes", combo)])]
             for combo in ("UK v UK", "UK v Spain", "Spain v Spain", "Spain v UK")]
     assert _table_after("**Chapter 3, Table 3.2, OES**") == want
-    t4 = _json("table_4_bn30.json")
+    t4 = _json("table_4.json")
     want = [[p, _pct(t4[f"cnn {p} {p}"]["f1"]), _pct(t4[f"cnn {p} {p}"]["map"]),
              f"{t.TABLE_4_1[('cnn', p, p)]:.1f}"] for p in ("uk1", "uk2", "spain")]
     assert _table_after("**Chapter 4, the CNN**") == want
@@ -269,8 +279,8 @@ def test_the_python_tour_runs_as_written():
 
 @pytest.mark.slow
 def test_the_command_line_tour_and_the_second_python_block_run(tmp_path):
-    """Every line of the command-line tour, in a fresh folder, then the second Python
-    block on what it wrote. One change: the CNN line trains 0.1 minutes, not 10."""
+    """Every line of the command-line tour as written, in a fresh folder, then the second
+    Python block on what it wrote."""
     (tour,) = [b for b in _blocks("bash") if "broccoli-jax synth" in b]
     bin_dir = Path(sys.executable).parent
     (tmp_path / "tests").symlink_to(ROOT / "tests")  # the real frame the tour reads
@@ -278,7 +288,6 @@ def test_the_command_line_tour_and_the_second_python_block_run(tmp_path):
         line = line.split("#")[0].strip()
         if not line:
             continue
-        line = line.replace("--minutes 10", "--minutes 0.1")
         args = line.split()
         args[0] = str(bin_dir / "broccoli-jax")
         _run(args, tmp_path)

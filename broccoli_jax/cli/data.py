@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from broccoli_jax.cli._format import nonnegative, positive_int
+from broccoli_jax.cli._format import nonneg_int, nonnegative, positive_int
 
 
 def _frame_stats(cloud) -> dict:
@@ -40,13 +40,27 @@ def cmd_synth(args) -> int:
 
 def cmd_show(args) -> int:
     from broccoli_jax.io import read_pcd
+    from broccoli_jax.io.bag import is_bag, iter_bag
     from broccoli_jax.io.outputs import check_output_file
     from broccoli_jax.plot import save_frame_png
 
-    cloud = read_pcd(args.frame, require_organized=True)
+    if is_bag(args.frame):
+        frame = next((f for f in iter_bag(args.frame, args.topic) if f.index >= args.index), None)
+        if frame is None:
+            raise ValueError(f"{args.frame}: no readable frame at or after message {args.index}")
+        cloud, name = frame.cloud, f"{Path(args.frame).name} {frame.name}"
+        what = f"{args.frame} {frame.name} (stamp {frame.stamp_ns} ns)"
+        default_png = f"{Path(args.frame).stem}_{frame.name}.png"
+    else:
+        if args.topic is not None:
+            raise ValueError(f"--topic {args.topic} names a topic of a ROS bag; {args.frame} "
+                             "is a PCD file")
+        cloud = read_pcd(args.frame, require_organized=True)
+        name, default_png = Path(args.frame).name, Path(args.frame).stem + ".png"
+        what = args.frame
     # Default: the current folder, not beside the data (which may be read-only, or a
     # recording the user keeps clean).
-    out = Path(args.out) if args.out else Path(Path(args.frame).stem + ".png")
+    out = Path(args.out) if args.out else Path(default_png)
     if out.suffix.lower() != ".png":
         out = out.with_name(out.name + ".png")
     check_output_file(out, example="frame.png")  # before the drawing
@@ -67,11 +81,11 @@ def cmd_show(args) -> int:
 
         print("computing the normals, edges and four clusterings (the first run compiles "
               "them: a minute or two on a CPU)...", file=sys.stderr)
-        save_stages_png(cloud, out, title=args.title or Path(args.frame).name)
+        save_stages_png(cloud, out, title=args.title or name)
     else:
-        save_frame_png(cloud, out, title=args.title or Path(args.frame).name)
+        save_frame_png(cloud, out, title=args.title or name)
     stats = _frame_stats(cloud)
-    print(f"{args.frame}: {cloud.shape[1]}x{cloud.shape[0]}, {stats['valid %']:.1f}% valid, "
+    print(f"{what}: {cloud.shape[1]}x{cloud.shape[0]}, {stats['valid %']:.1f}% valid, "
           f"{len(np.unique(np.asarray(cloud.label)))} distinct labels -> {out}")
     return 0
 
@@ -89,7 +103,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_synth)
     s = sub.add_parser("show", help="draw depth, colour and labels of a PCD frame as a PNG")
-    s.add_argument("frame", help="an organised .pcd file")
+    s.add_argument("frame", help="an organised .pcd file, or a ROS bag (see --topic, --index)")
+    s.add_argument("--topic", default=None, help="a bag's topic of frames (default: its only one)")
+    s.add_argument("--index", type=nonneg_int, default=0,
+                   help="a bag's frame to draw: its message index in the topic (default 0)")
     s.add_argument("--out", default=None, help="PNG path (default: FRAME.png in the current "
                    "folder; .png is added when missing)")
     s.add_argument("--title", default=None)

@@ -25,6 +25,15 @@ from broccoli_jax.io.atomic import atomic_write
 
 __all__ = ["add_commands"]
 
+# `train --method cnn`'s settings when not given. "cpu" is the best recipe measured on 2
+# CPU cores (docs/results/table_4.md: width 8, 30 minutes a preset); "thesis" is the
+# thesis's schedule, which in a CPU budget of minutes ends with nothing learned.
+CNN_RECIPES = {
+    "cpu": {"lr": 1e-3, "decay_every": 8, "crop": 256, "batch_norm": True, "instance_balance": 1.0},
+    "thesis": {"lr": 1e-4, "decay_every": 200, "crop": 0, "batch_norm": False,
+               "instance_balance": 0.0},
+}
+
 
 def _scheme(args):
     from broccoli_jax.segment.overlap import InstanceScheme
@@ -83,16 +92,46 @@ def _detector(args):
     return dataclasses.replace(detector, config=_overrides(detector.config, args)), source
 
 
+class _BagRef:
+    """A bag frame where a PCD frame has its path: ``stem`` names its outputs."""
+
+    def __init__(self, frame):
+        self.stem, self.stamp_ns = frame.name, frame.stamp_ns
+
+    def __str__(self) -> str:
+        return f"{self.stem} (stamp {self.stamp_ns} ns)"
+
+
 class _Frames:
-    """Readable frames of the inputs; unreadable ones are reported and counted."""
+    """Readable frames of the inputs (PCD files and folders, or one ROS bag and its
+    ``topic``); unreadable ones are reported and counted."""
 
-    def __init__(self, inputs):
+    def __init__(self, inputs, topic: str | None = None):
         from broccoli_jax.io import list_inputs
+        from broccoli_jax.io.bag import frame_topic, is_bag
 
-        self.paths = list_inputs(inputs)
+        inputs = [inputs] if isinstance(inputs, (str, Path)) else list(inputs)
+        self.bag = None
+        if any(is_bag(p) for p in inputs):
+            if len(inputs) > 1:
+                raise ValueError(f"{' '.join(map(str, inputs))}: a bag is read on its own; "
+                                 "give one bag, or PCD files and folders")
+            self.bag = Path(inputs[0])
+            self.topic, self.total = frame_topic(self.bag, topic)
+            self.paths = []
+        else:
+            if topic is not None:
+                raise ValueError(f"--topic {topic} names a topic of a ROS bag; the input "
+                                 "is PCD frames")
+            self.paths = list_inputs(inputs)
+            self.total = len(self.paths)
         self.skipped: list[str] = []
         self.read = 0  # frames read so far
         self.labelled = 0  # of them, frames with a labelled instance
+
+    def row(self, ref, row: dict) -> dict:
+        """A jsonl row of frame ``ref``, with its ``stamp_ns`` when it came from a bag."""
+        return {**row, "stamp_ns": ref.stamp_ns} if self.bag is not None else row
 
     def _skip(self, err) -> None:
         from tqdm.auto import tqdm
@@ -101,12 +140,19 @@ class _Frames:
         tqdm.write(f"skipping {err}", file=sys.stderr)  # on its own line, not the bar's
 
     def __iter__(self):
-        from broccoli_jax.io import iter_inputs
+        if self.bag is not None:
+            from broccoli_jax.io.bag import iter_bag
 
-        for path, cloud in iter_inputs(self.paths, on_error=self._skip):
+            stream = ((_BagRef(f), f.cloud)
+                      for f in iter_bag(self.bag, self.topic, on_error=self._skip))
+        else:
+            from broccoli_jax.io import iter_inputs
+
+            stream = iter_inputs(self.paths, on_error=self._skip)
+        for ref, cloud in stream:
             self.read += 1
             self.labelled += bool(np.asarray(cloud.label).any())
-            yield path, cloud
+            yield ref, cloud
 
     def warn_unlabelled(self, what: str) -> None:
         """A warning on stderr when no frame read carries labels (what ``what`` needs)."""
@@ -133,7 +179,7 @@ def cmd_train(args) -> int:
 
     config = _overrides(DetectorConfig().with_method(args.method or "oes"), args)
     config = config.replace(features=args.features)
-    frames = _Frames(args.inputs)
+    frames = _Frames(args.inputs, args.topic)
     t0 = time.perf_counter()
     try:
         model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
@@ -170,12 +216,14 @@ def cmd_train_cnn(args) -> int:
     from broccoli_jax.evaluate.metrics import summary
 
     config = _overrides(CNNDetectorConfig(cnn=CNNConfig(width=args.width)), args)
-    tc = TrainConfig(epochs=args.epochs, learning_rate=args.lr, decay_every=args.decay_every,
-                     batch_size=args.batch_size,
-                     crop=args.crop or None, patience=args.patience, minutes=args.minutes,
-                     instance_balance=args.instance_balance, batch_norm=args.batch_norm,
-                     head_crops=args.head_crops)
-    frames = _Frames(args.inputs)
+    recipe = {k: v if getattr(args, k) is None else getattr(args, k)
+              for k, v in CNN_RECIPES[args.recipe].items()}
+    tc = TrainConfig(epochs=args.epochs, learning_rate=recipe["lr"],
+                     decay_every=recipe["decay_every"], batch_size=args.batch_size,
+                     crop=recipe["crop"] or None, patience=args.patience, minutes=args.minutes,
+                     instance_balance=recipe["instance_balance"],
+                     batch_norm=recipe["batch_norm"], head_crops=args.head_crops)
+    frames = _Frames(args.inputs, args.topic)
     read = list(frames)
     if not read:
         raise ValueError(f"no readable frames in {' '.join(map(str, args.inputs))}")
@@ -208,6 +256,12 @@ def cmd_train_cnn(args) -> int:
     print(f"trained a width-{args.width} CNN for {rec['epochs_run']} epochs ({rec['stopped']}; "
           f"best epoch {rec['best_epoch']}, validation IoU {rec['best_val_iou']:.3f}) in "
           f"{time.perf_counter() - t0:.0f} s; model written to {path}")
+    if len(va) and not rec["best_val_iou"] > 0:
+        print(f"error: the validation IoU stayed {rec['best_val_iou']:.3f} for "
+              f"{rec['epochs_run']} epochs: the model finds no broccoli. Train longer "
+              "(--minutes, --epochs), on more labelled frames, or check the labels "
+              "(--first-instance-label, --instance-divisor)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -241,11 +295,11 @@ def cmd_detect(args) -> int:
     check_output_folder(out, overwrite=args.overwrite)  # before the work, not after it
     detector, source = _detector(args)
     config = detector.config
-    frames = _Frames(args.input)
+    frames = _Frames(args.input, args.topic)
     lines, n_det, t_det, n_read = [], 0, [], 0
     folder = OutputFolder(out, overwrite=args.overwrite)
     with folder as work:
-        for path, cloud in tqdm(frames, total=len(frames.paths),
+        for path, cloud in tqdm(frames, total=frames.total,
                                 desc=f"detect ({_method_name(config)})", unit="frame",
                                 disable=args.quiet):
             t0 = time.perf_counter()
@@ -253,7 +307,7 @@ def cmd_detect(args) -> int:
             t_det.append(time.perf_counter() - t0)
             rows, labels = detection_rows(path.stem, det)
             np.save(work / f"{path.stem}.labels.npy", labels)
-            lines.extend(json.dumps(r) for r in rows)
+            lines.extend(json.dumps(frames.row(path, r)) for r in rows)
             n_det += len(rows)
             n_read += 1
         if not n_read:
@@ -279,13 +333,13 @@ def cmd_evaluate(args) -> int:
         check_output_file(args.json, flag="--json", example="figures.json")  # before the work
     detector, source = _detector(args)
     config = detector.config
-    frames = _Frames(args.input)
+    frames = _Frames(args.input, args.topic)
     if not args.quiet:
-        print(f"evaluating {len(frames.paths)} frames (the first batch compiles the "
+        print(f"evaluating {frames.total} frames (the first batch compiles the "
               "detector: tens of seconds on a CPU)", file=sys.stderr)
     rec = evaluate_frames(frames.clouds(), detector, scheme=_scheme(args),
                           batch=args.batch, min_gt_points=args.min_gt_points,
-                          progress=not args.quiet, total=len(frames.paths))
+                          progress=not args.quiet, total=frames.total)
     frames.warn_unlabelled("every detection counts as a false positive and recall has "
                            "no heads to find")
     s = summary(rec, score_threshold=config.score_threshold)
@@ -307,6 +361,9 @@ def cmd_evaluate(args) -> int:
 
 
 def _common(s, *, model: bool):
+    s.add_argument("--topic", default=None,
+                   help="with a ROS bag as input: the topic of its frames (PointCloud2, or "
+                   "a depth Image with its CameraInfo); default: the bag's only such topic")
     s.add_argument("--method", choices=("fec", "eac", "orgs", "oes", "cnn"), default=None,
                    help="clustering, or cnn for the learned detector (default: the "
                    "model's; oes for train)")
@@ -337,7 +394,8 @@ def _labels(s):
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("train", help="fit the detector's SVM on labelled PCD frames")
-    s.add_argument("inputs", nargs="+", help="labelled PCD files or folders of them")
+    s.add_argument("inputs", nargs="+", help="labelled PCD files or folders of them, or a ROS "
+                   "bag (its PointCloud2 carrying a label field)")
     s.add_argument("--out", required=True, help="model file to write (.npz)")
     s.add_argument("--grid-search", action="store_true",
                    help="pick C and gamma by 5-fold grid search around the thesis's values")
@@ -353,21 +411,25 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--width", type=positive_int, default=8,
                    help="channels of the first block: 8 trains on a CPU, 64 is the "
                    "thesis's VGG16 size (default 8)")
-    g.add_argument("--lr", type=positive, default=1e-4,
-                   help="Adam's initial learning rate, x 0.7 every --decay-every epochs "
-                   "(thesis 1e-4)")
-    g.add_argument("--decay-every", type=positive_int, default=200,
-                   help="epochs between the x 0.7 steps of the learning rate (thesis 200; "
-                   "a 30-minute CPU run is ~50 epochs)")
-    g.add_argument("--instance-balance", type=float, default=0.0, metavar="A",
+    g.add_argument("--recipe", choices=tuple(CNN_RECIPES), default="cpu",
+                   help="the training settings below when not given: cpu, the best measured "
+                   "on 2 CPU cores (lr 1e-3, decay every 8, 256 px crops, batch norm, "
+                   "heads balanced); thesis, the thesis's (lr 1e-4, decay every 200, whole "
+                   "frames, no batch norm, class weights only). Default cpu")
+    g.add_argument("--lr", type=positive, default=None,
+                   help="Adam's initial learning rate, x 0.7 every --decay-every epochs")
+    g.add_argument("--decay-every", type=positive_int, default=None,
+                   help="epochs between the x 0.7 steps of the learning rate (a 30-minute "
+                   "CPU run is ~50 epochs)")
+    g.add_argument("--instance-balance", type=float, default=None, metavar="A",
                    help="weigh a head of n points (m / max(n, 200))^A in the loss, so "
-                   "small heads count as large ones (1 = every head alike; default 0, the "
-                   "thesis: class weights only)")
-    g.add_argument("--batch-norm", action="store_true",
+                   "small heads count as large ones (1 = every head alike; 0: class "
+                   "weights only)")
+    g.add_argument("--batch-norm", action=argparse.BooleanOptionalAction, default=None,
                    help="train with a BatchNorm after each convolution (SegNet's; not in "
                    "the thesis's VGG16), folded into the weights of the model written")
     g.add_argument("--batch-size", type=positive_int, default=4)
-    g.add_argument("--crop", type=nonneg_int, default=0,
+    g.add_argument("--crop", type=nonneg_int, default=None,
                    help="train on random CROP x CROP windows (a multiple of 16; 0 = whole "
                    "frames)")
     g.add_argument("--head-crops", type=probability, default=0.0, metavar="P",
@@ -389,7 +451,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("detect", help="find broccoli heads in a PCD file or folder")
-    s.add_argument("input", help="a PCD file or a folder of them (frames in name order)")
+    s.add_argument("input", help="a PCD file, a folder of them (frames in name order), or a "
+                   "ROS bag (.bag, a ROS 2 bag folder, .mcap; frames in message order)")
     s.add_argument("--out", required=True, help="output folder: it receives the run whole "
                    "when it finishes; an earlier run's files there are replaced")
     s.add_argument("--overwrite", action="store_true", help="write into an --out that holds "
@@ -398,7 +461,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=cmd_detect)
 
     s = sub.add_parser("evaluate", help="P, R, F1, AP and mAP on labelled PCD frames")
-    s.add_argument("input", nargs="+", help="labelled PCD files or folders of them")
+    s.add_argument("input", nargs="+", help="labelled PCD files or folders of them, or a ROS "
+                   "bag (its PointCloud2 carrying a label field)")
     s.add_argument("--json", default=None, help="also write the figures here")
     s.add_argument("--batch", type=positive_int, default=8, help="frames per compiled batch")
     s.add_argument("--min-gt-points", type=nonneg_int, default=200,

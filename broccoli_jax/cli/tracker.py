@@ -21,20 +21,6 @@ from broccoli_jax.cli._format import (
 __all__ = ["add_track_command"]
 
 
-def _rows(stem: str, frame) -> list[dict]:
-    rows = []
-    for k in np.flatnonzero(frame.reported):
-        b = [round(float(v), 1) for v in frame.box[k]]
-        c = [None if not np.isfinite(v) else round(float(v), 4) for v in frame.centroid[k]]
-        rows.append({"frame": stem, "track_id": int(frame.id[k]), "bbox": b, "centroid": c,
-                     "confirmed": bool(frame.confirmed[k]),
-                     "score": round(float(frame.score[k]), 4),
-                     "velocity": [round(float(v), 2) for v in frame.velocity[k]],
-                     "diameter_m": (round(float(frame.diameter[k]), 4)
-                                    if np.isfinite(frame.diameter[k]) else None)})
-    return rows
-
-
 def cmd_track(args) -> int:
     """The run goes to ``--out`` whole when it finishes (``io.outputs.OutputFolder``): no
     earlier run's field map beside a new run's tracks, nothing on an interrupt."""
@@ -42,16 +28,28 @@ def cmd_track(args) -> int:
 
     out = Path(args.out)
     check_output_folder(out, overwrite=args.overwrite)
+    if args.mot:
+        from broccoli_jax.io.outputs import check_output_file
+
+        check_output_file(args.mot, flag="--mot", example="tracks.txt")  # before the work
     folder = OutputFolder(out, overwrite=args.overwrite)
     with folder as work:
-        code = _track_run(args, work, out)
+        code, mot = _track_run(args, work, out)
+    if mot is not None:  # after the run's folder: an interrupted run writes neither
+        from broccoli_jax.io.atomic import atomic_write
+
+        with atomic_write(args.mot, "w") as f:
+            f.write("".join(line + "\n" for line in mot))
+        print(f"wrote {args.mot} (MOTChallenge: {len(mot)} lines, frames from 1 in the "
+              "order tracked)")
     if folder.replaced:
         print(f"replaced the {len(folder.replaced)} files of an earlier run in {out}")
     return code
 
 
 def _track_run(args, work: Path, out: Path) -> int:
-    """``cmd_track``'s body: it writes into ``work`` and names files by ``out``."""
+    """``cmd_track``'s body: it writes into ``work`` and names files by ``out``; returns
+    (exit status, the MOTChallenge lines when ``--mot`` asks for them)."""
     import jax
     from tqdm.auto import tqdm
 
@@ -72,10 +70,8 @@ def _track_run(args, work: Path, out: Path) -> int:
     config = TrackerConfig(capacity=args.capacity, particles=args.particles,
                            velocity=tuple(args.velocity),
                            **({} if args.report_score is None else {"report_score": args.report_score}))
-    frames = _Frames(args.input)
-    if not frames.paths:
-        raise FileNotFoundError(f"{args.input}: no .pcd frames")
-    stems, clouds_meta, truths, det_boxes = [], [], [], []
+    frames = _Frames(args.input, args.topic)
+    stems, refs, clouds_meta, truths, det_boxes = [], [], [], [], []
     shape = None
 
     def clouds():
@@ -88,6 +84,7 @@ def _track_run(args, work: Path, out: Path) -> int:
                              f"{shape[1]}x{shape[0]} sequence")
                 continue
             stems.append(path.stem)
+            refs.append(path)
             label = np.asarray(cloud.label)
             clouds_meta.append(bool((label > 0).any()))
             truths.append(frame_truth(label, min_gt_points=args.min_gt_points))
@@ -97,9 +94,9 @@ def _track_run(args, work: Path, out: Path) -> int:
     t0 = time.perf_counter()
     stream = track_frames(jax.random.key(args.seed), clouds(), detector, config=config,
                           detect_every=args.detect_every)
-    for frame, meas in tqdm(stream, total=len(frames.paths), desc="track", unit="frame",
+    for frame, meas in tqdm(stream, total=frames.total, desc="track", unit="frame",
                             disable=args.quiet):
-        rows.extend(_rows(stems[len(outs)], frame))
+        rows.extend(frames.row(refs[len(outs)], r) for r in frame.rows(stems[len(outs)]))
         outs.append(frame)
         det_boxes.append(meas.box[meas.valid])
     seconds = time.perf_counter() - t0
@@ -107,6 +104,9 @@ def _track_run(args, work: Path, out: Path) -> int:
         raise ValueError(f"{args.input}: no readable frames ({frames.summary()})")
     (work / "tracks.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     stacked = stack_frames(outs, device=False)
+    from broccoli_jax.evaluate.tracking import mot_lines
+
+    mot = mot_lines(stacked) if args.mot else None
     counted = {int(k) for k in counted_tracks(stacked, min_hits=config.min_hits)}
     from broccoli_jax.track.harvest import ReportedTracks
 
@@ -168,7 +168,7 @@ def _track_run(args, work: Path, out: Path) -> int:
             n_map = len(heads)
             print(f"field map: {n_map} heads for {c['heads']} "
                   f"({100 * (n_map - c['heads']) / max(c['heads'], 1):+.1f}%)")
-    return 0
+    return 0, mot
 
 
 def _travel(args, frames, stems):
@@ -195,7 +195,8 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
     from broccoli_jax.cli.detector import _common
 
     s = sub.add_parser("track", help="detect and track heads along a folder of frames")
-    s.add_argument("input", help="a folder of organised PCD frames (time = name order)")
+    s.add_argument("input", help="a folder of organised PCD frames (time = name order), or a "
+                   "ROS bag (time = message order)")
     s.add_argument("--out", required=True, help="output folder (tracks.jsonl, tracks.png, "
                    "field_map.csv, field_map.png), written whole when the run finishes; an "
                    "earlier run's files there are replaced")
@@ -221,6 +222,9 @@ def add_track_command(sub: argparse._SubParsersAction) -> None:
                    help="counted tracks whose places along the row lie within M metres "
                    "are one head of the field map (default: track.harvest.MERGE_RADIUS, "
                    "0.1; 0 keeps one head per track)")
+    s.add_argument("--mot", default=None, metavar="FILE",
+                   help="also write the reported tracks as MOTChallenge text (frame, id, box, "
+                   "score), which TrackEval and py-motmetrics read")
     s.add_argument("--seed", type=int, default=0)
     _common(s, model=True)
     s.set_defaults(func=cmd_track)

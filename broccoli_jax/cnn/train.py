@@ -10,7 +10,7 @@ max(n, 200)) ** a`` times its class weight, ``m`` chosen so that the broccoli pi
 total weight is unchanged. With ``a = 1`` every head of 200 or more points weighs the
 same in the loss whatever its size, so small and mostly hidden heads, which the
 instance metrics count as much as large ones, are not drowned by the large ones.
-Where heads are few pixels (spain's: class weight 62, ``scripts/field_heads.py``), ``TrainConfig.head_crops``
+Where heads are few pixels (spain's: class weight 62, ``experiments.field_heads``), ``TrainConfig.head_crops``
 places that share of the training crops on a head pixel drawn at random (nnU-Net's
 foreground oversampling), so more of each step's pixels are heads. The class weights'
 correction at inference stays as it is: placing crops changes which patches the

@@ -18,8 +18,8 @@ from scipy.optimize import linear_sum_assignment
 from broccoli_jax.track.association import box_iou
 
 __all__ = ["FrameTruth", "frame_truth", "box_iou_np", "match_boxes", "TrackingCounts",
-           "box_counts", "detector_counts", "mot_metrics", "count_heads", "counted_tracks", "field_heads",
-           "tracking_summary"]
+           "box_counts", "detector_counts", "mot_metrics", "mot_lines", "mot_truth_lines",
+           "count_heads", "counted_tracks", "field_heads", "tracking_summary"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +154,34 @@ def mot_metrics(track_ids: Iterable, track_boxes: Iterable, truths: Sequence[Fra
     out = {k: float(s[k].iloc[0]) for k in names}
     out["motp_iou"] = 1.0 - out.pop("motp") if np.isfinite(out["motp"]) else float("nan")
     return out
+
+
+def mot_lines(frames) -> list[str]:
+    """The reported tracks of a tracker's output ``frames`` (TrackFrame, [F, T, ...]
+    leaves) as MOTChallenge lines, ``frame,id,bb_left,bb_top,bb_width,bb_height,conf,
+    -1,-1,-1`` (frames from 1; pixels, the inclusive box's columns and rows), which
+    TrackEval and py-motmetrics (``motmetrics.io.loadtxt``) read."""
+    reported = np.asarray(frames.reported)
+    boxes, ids, score = (np.asarray(frames.box, np.float64), np.asarray(frames.id),
+                         np.asarray(frames.score, np.float64))
+    lines = []
+    for f in range(reported.shape[0]):
+        for k in np.flatnonzero(reported[f]):
+            r0, c0, r1, c1 = boxes[f, k]
+            lines.append(f"{f + 1},{int(ids[f, k])},{c0:.2f},{r0:.2f},{c1 - c0 + 1:.2f},"
+                         f"{r1 - r0 + 1:.2f},{score[f, k]:.4f},-1,-1,-1")
+    return lines
+
+
+def mot_truth_lines(truths: Sequence[FrameTruth]) -> list[str]:
+    """The counted heads of F FrameTruths as MOTChallenge ground-truth lines
+    (``frame,id,bb_left,bb_top,bb_width,bb_height,1,-1,-1,-1``)."""
+    lines = []
+    for f, t in enumerate(truths):
+        for i, (r0, c0, r1, c1) in zip(t.ids[t.counted], t.boxes[t.counted], strict=True):
+            lines.append(f"{f + 1},{int(i)},{c0:.2f},{r0:.2f},{c1 - c0 + 1:.2f},"
+                         f"{r1 - r0 + 1:.2f},1,-1,-1,-1")
+    return lines
 
 
 def count_heads(track_ids: Iterable, truths: Sequence[FrameTruth]) -> dict:

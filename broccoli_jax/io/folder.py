@@ -6,7 +6,7 @@ import fnmatch
 import re
 import warnings
 from collections.abc import Iterator
-from pathlib import Path
+from pathlib import Path, PurePath
 
 from broccoli_jax.io.pcd import PCDError, read_pcd
 from broccoli_jax.types import Cloud
@@ -22,14 +22,22 @@ def _natural_key(path: Path):
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
 
 
-def list_frames(folder, *, pattern: str = "*.pcd") -> list[Path]:
+def list_frames(folder, *, pattern: str = "*.pcd", topic: str | None = None) -> list[Path]:
     """The frame files in ``folder``, in natural order (frame2 before frame10); the
-    pattern's case is ignored (``*.pcd`` finds ``FRAME.PCD`` too).
+    pattern's case is ignored (``*.pcd`` finds ``FRAME.PCD`` too). For a ROS bag, the
+    names ``frame_{index:06d}`` of its ``topic``'s messages (``io.bag``).
 
     Raises FileNotFoundError (naming the folder) when it is missing, not a folder,
     or holds no file matching ``pattern``.
     """
     folder = Path(folder)
+    from broccoli_jax.io.bag import is_bag
+
+    if is_bag(folder):  # a ROS bag: its frames' names, frame_{index:06d}
+        from broccoli_jax.io.bag import frame_topic
+
+        _, n = frame_topic(folder, topic)
+        return [PurePath(f"frame_{i:06d}") for i in range(n)]
     if not folder.exists():
         raise FileNotFoundError(f"{folder}: no such folder")
     if not folder.is_dir():
@@ -48,8 +56,17 @@ def iter_frames(folder, *, pattern: str = "*.pcd", errors: list | None = None,
 
     A frame that cannot be read is reported (with a FrameWarning, or by calling
     ``on_error(err)`` when given), appended to ``errors`` (as the PCDError) when a list
-    is given, and skipped.
+    is given, and skipped. A ROS bag yields ``(PurePath("frame_{index:06d}"), cloud)``
+    for its ``topic`` (``read_kw``), one message at a time.
     """
+    from broccoli_jax.io.bag import is_bag
+
+    if is_bag(folder):
+        from broccoli_jax.io.bag import iter_bag
+
+        for f in iter_bag(folder, read_kw.pop("topic", None), errors=errors, on_error=on_error):
+            yield PurePath(f.name), f.cloud
+        return
     yield from _read_each(list_frames(folder, pattern=pattern), errors, on_error, read_kw)
 
 

@@ -206,6 +206,22 @@ class TrackFrame:
     diameter: jnp.ndarray
     score: jnp.ndarray
 
+    def rows(self, frame: str) -> list[dict]:
+        """The reported tracks of one frame as the rows of ``tracks.jsonl``: ``frame``
+        names it; boxes in pixels (0.1), centroids in metres (NaN: None), velocity in
+        px/frame, ``diameter_m`` in metres or None."""
+        f = jax.device_get(self)
+        rows = []
+        for k in np.flatnonzero(f.reported):
+            c = [None if not np.isfinite(v) else round(float(v), 4) for v in f.centroid[k]]
+            rows.append({"frame": frame, "track_id": int(f.id[k]),
+                         "bbox": [round(float(v), 1) for v in f.box[k]], "centroid": c,
+                         "confirmed": bool(f.confirmed[k]), "score": round(float(f.score[k]), 4),
+                         "velocity": [round(float(v), 2) for v in f.velocity[k]],
+                         "diameter_m": (round(float(f.diameter[k]), 4)
+                                        if np.isfinite(f.diameter[k]) else None)})
+        return rows
+
 
 @struct.dataclass
 class TrackerParams:

@@ -1,14 +1,11 @@
-"""scripts/cnn_errors.py: the error breakdown on a hand-built case, and its command line."""
+"""experiments.cnn_errors: the error breakdown on a hand-built case, and its command line."""
 
 from __future__ import annotations
-
-import runpy
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "cnn_errors.py"
+from experiments import cnn_errors
 
 
 def _scene():
@@ -26,7 +23,7 @@ def _scene():
 
 
 def test_breakdown_counts_fragments_spurious_and_missed_heads():
-    brk = runpy.run_path(str(SCRIPT))["breakdown"]
+    brk = cnn_errors.breakdown
     prob, gt = _scene()
     c = brk([prob], [gt], radius=0)
     assert {k: c[k] for k in ("heads", "detections", "tp", "fragments", "oversize",
@@ -75,7 +72,7 @@ def model_and_frames(tmp_path_factory):
 
 def test_command_line_on_a_model_and_frames(model_and_frames, capsys):
     model, frames = model_and_frames
-    main = runpy.run_path(str(SCRIPT))["main"]
+    main = cnn_errors.main
     assert main([str(model), *map(str, frames), "--close", "0", "3"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].startswith("2 frames") and len(lines) == 6
@@ -87,7 +84,7 @@ def test_command_line_on_a_model_and_frames(model_and_frames, capsys):
 def test_thresholds_are_scored_in_turn(model_and_frames, capsys):
     """--threshold scores each threshold; above every probability nothing is detected."""
     model, frames = model_and_frames
-    main = runpy.run_path(str(SCRIPT))["main"]
+    main = cnn_errors.main
     assert main([str(model), *map(str, frames), "--oracle", "--threshold", "0.5", "1.01"]) == 0
     rows = [r.split() for r in capsys.readouterr().out.strip().splitlines()[2:]
             if r.split()[0].isdigit()]
@@ -104,7 +101,7 @@ def test_oracle_scores_the_ground_truth_mask(model_and_frames, capsys):
     from broccoli_jax.io import read_pcd
 
     model, frames = model_and_frames
-    main = runpy.run_path(str(SCRIPT))["main"]
+    main = cnn_errors.main
     assert main([str(model), *map(str, frames), "--oracle"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert "ground-truth mask" in out[0]

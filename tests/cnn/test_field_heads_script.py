@@ -1,13 +1,8 @@
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-
-import field_heads  # noqa: E402
+from experiments import field_heads
 
 
 def test_heads_are_the_distinct_nonzero_labels():

@@ -1,8 +1,8 @@
-"""How much each preset gives the CNN to learn from in ``experiments/table_4.py``: the
+"""How much each preset gives the CNN to learn from in ``experiments.table_4``: the
 distinct heads of the field, those in the frames the CNN is fitted on (the chapter-3
 75 % less its 25 % validation split), and the class weights of those frames.
 
-    .venv/bin/python scripts/field_heads.py [--frames 300] [--presets uk1 uk2 spain]
+    python -m experiments.field_heads [--frames 300] [--presets uk1 uk2 spain]
 
 Heads are counted by their ground-truth id (every head, immature ones included, that
 shows at least one point in a frame).
@@ -12,13 +12,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-
-import common  # noqa: E402
+from experiments import protocol
 
 
 def heads(frames) -> set[int]:
@@ -38,9 +35,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print("preset  frames  heads in field  fit frames  heads in them  class weights (bg, head)")
     for p in args.presets:
-        frames = common.render(p, args.frames, progress=False)
-        tr, _ = common.split(len(frames))
-        fit, _, _ = split_indices(len(tr), seed=common.SPLIT_SEED, test=0.0)
+        frames = protocol.render(p, args.frames, progress=False)
+        tr, _ = protocol.split(len(frames))
+        fit, _, _ = split_indices(len(tr), seed=protocol.SPLIT_SEED, test=0.0)
         fitted = [frames[tr[i]] for i in fit]
         w = class_weights(prepare(fitted))
         print(f"{p:<6}  {len(frames):>6}  {len(heads(frames)):>14}  {len(fitted):>10}  "

@@ -1,10 +1,10 @@
 """Where a CNN model's instance F1 is lost: head fragments, spurious detections, missed
 heads, and what bridging small gaps in the broccoli mask would change.
 
-    .venv/bin/python scripts/cnn_errors.py MODEL [PCD ... | --preset spain] [--close 0 2 5]
+    python -m experiments.cnn_errors MODEL [PCD ... | --preset spain] [--close 0 2 5]
 
 Frames: the PCDs given, or with ``--preset`` the 75 test frames of Table 4's field of
-that preset (``experiments/table_4.py``), else the model's own held-out test frames
+that preset (``experiments.table_4``), else the model's own held-out test frames
 (``train --method cnn`` records them). Matching is ``evaluate``'s own (the thesis's IoU >= 0.5, greedy
 by score, heads of >= ``--min-gt-points`` points). Each detection that is not a true positive overlaps a
 head (IoU < 0.5, or a head already matched) and is a *fragment* (fewer points than the
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -118,7 +117,7 @@ def main(argv=None) -> int:
                     help="the probabilities averaged with those of the frames turned 180 degrees")
     ap.add_argument("--preset", default=None,
                     help="instead of PCDs: the test frames of Table 4's field of this synthetic "
-                         "preset (experiments/common: its seed, 300 frames, the 75/25 split)")
+                         "preset (experiments.protocol: its seed, 300 frames, the 75/25 split)")
     ap.add_argument("--oracle", action="store_true",
                     help="score the ground-truth broccoli mask instead of the network's")
     args = ap.parse_args(argv)
@@ -129,11 +128,10 @@ def main(argv=None) -> int:
 
     model = load_cnn(args.model)
     if args.preset:
-        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-        import common
+        from experiments import protocol
 
-        field = common.render(args.preset, 300, progress=False)
-        clouds = [field[i] for i in common.split(len(field))[1]]
+        field = protocol.render(args.preset, 300, progress=False)
+        clouds = [field[i] for i in protocol.split(len(field))[1]]
     else:
         names = args.frames or model.meta.get("test_frames") or []
         if not names:

@@ -17,9 +17,9 @@ P / R / F1 at confidence 0.5 and IoU 0.5, the experiments' own matching:
 - ``svm + cut``: the SVM with one more feature, how far the segment's centroid lies
   inside the sphere filter (heads cut by it are partial).
 
-    .venv/bin/python scripts/classifier_ceiling.py [results/cache] [--out DIR]
+    python -m experiments.classifier_ceiling [results/cache] [--out DIR]
 
-It reads the OES candidate sets ``experiments/table_3_2.py`` caches (run it with and
+It reads the OES candidate sets ``experiments.table_3_2`` caches (run it with and
 without ``--features vfh+shape`` first); nothing is re-segmented. At the thesis's 300
 frames a preset it took 13 minutes here (2026-12-21), most of it fitting SVMs.
 """
@@ -27,15 +27,12 @@ frames a preset it took 13 minutes here (2026-12-21), most of it fitting SVMs.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-
-import common  # noqa: E402
+from experiments import protocol, report
 
 COMBOS = ("UK v UK", "UK v Spain", "Spain v Spain", "Spain v UK")
 FEATURES = {263: "vfh", 269: "vfh+shape"}
@@ -50,7 +47,7 @@ def load_sets(folder: Path) -> dict:
     for path in sorted(folder.glob("*_oes_*.npz")):
         c = CandidateSet.load(path)
         preset, width = path.name.split("_")[0], c.features.shape[-1]
-        if preset in common.SEEDS and width in FEATURES:
+        if preset in protocol.SEEDS and width in FEATURES:
             sets[(preset, FEATURES[width])] = c
     return sets
 
@@ -90,7 +87,7 @@ def combination(train, test, *, features: str, radius_train: float, radius_test:
 
     from broccoli_jax.classify import fit_svm, svm_score
 
-    C, gamma = common.hyperparameters("oes", features=features)
+    C, gamma = protocol.hyperparameters("oes", features=features)
     keep, pos = _labels(train)
     tkeep, tpos = _labels(test)
 
@@ -157,22 +154,22 @@ def run(folder: Path, *, combos=COMBOS, ways=WAYS) -> dict:
               "Spain": detector_config_for("spain").filter_radius}
     results = {}
     for features in FEATURES.values():
-        if not all((p, features) in sets for p in common.SEEDS):
-            common.log(f"{folder}: no OES candidate sets of uk1, uk2 and spain with "
+        if not all((p, features) in sets for p in protocol.SEEDS):
+            report.log(f"{folder}: no OES candidate sets of uk1, uk2 and spain with "
                        f"{features} features; skipped")
             continue
         named = {"UK": CandidateSet.concat([sets[("uk1", features)], sets[("uk2", features)]]),
                  "Spain": sets[("spain", features)]}
         for combo in combos:
             a, b = combo.split(" v ")
-            train, test = common.train_test_sets(named, a, b)
+            train, test = protocol.train_test_sets(named, a, b)
             results[f"{features} {combo}"] = r = combination(
                 train, test, features=features, radius_train=radius[a],
                 radius_test=radius[b], ways=ways)
-            common.log(f"{features} {combo}: " + ", ".join(
+            report.log(f"{features} {combo}: " + ", ".join(
                 f"{w} {v[2]:.3f}" for w, v in r.items() if w != "misses"))
     if not results:
-        raise SystemExit(f"{folder}: no cached OES candidate sets (run experiments/table_3_2.py "
+        raise SystemExit(f"{folder}: no cached OES candidate sets (run experiments.table_3_2 "
                          "with and without --features vfh+shape first)")
     return results
 
@@ -182,29 +179,31 @@ def table(results: dict) -> str:
     rows = [[key.split(" ", 1)[0], key.split(" ", 1)[1]]
             + [" / ".join(f"{100 * v:.1f}" for v in r[w]) for w in ways]
             for key, r in results.items()]
-    text = common.md_table(["features", "train v test"] + [f"{w} P / R / F1" for w in ways],
+    text = report.md_table(["features", "train v test"] + [f"{w} P / R / F1" for w in ways],
                            rows)
     rows = [[key, name, d["n"], f"{d['points_geomean']:.0f}", f"{d['s2_over_s1']:.2f}",
              f"{100 * d['near_filter']:.0f}"]
             for key, r in results.items() for name, d in r.get("misses", {}).items()]
     if rows:
         text += ("\n\nThe SVM's hits and misses (candidates on a head, scoring >= or < 0.5):"
-                 "\n\n" + common.md_table(["set", "", "n", "points (geometric mean)",
+                 "\n\n" + report.md_table(["set", "", "n", "points (geometric mean)",
                                             "s2 / s1", "% within 5 cm of the filter"], rows))
     return text
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("cache", nargs="?", default="results/cache", type=Path)
-    ap.add_argument("--out", type=Path, help="also write classifier_ceiling.md / .json here")
+    ap.add_argument("cache", nargs="?", default=protocol.cache_dir(protocol.RESULTS), type=Path,
+                    help="the candidate sets cached by experiments.table_3_2 (default %(default)s)")
+    ap.add_argument("--out", type=Path, default=protocol.RESULTS,
+                    help="where classifier_ceiling.md / .json go (default %(default)s)")
     args = ap.parse_args(argv)
     results = run(args.cache)
-    text = table(results)
-    print(text)
-    if args.out is not None:
-        common.write_atomic(args.out / "classifier_ceiling.md", text + "\n")
-        common.write_atomic(args.out / "classifier_ceiling.json", json.dumps(results, indent=2))
+    text = (report.header("Where Table 3.2's OES F1 is lost: the segmentation or the classifier")
+            + "\nThe OES candidate sets that `experiments.table_3_2` caches (run it with and "
+            "without `--features vfh+shape`). P / R / F1 in %, confidence 0.5, IoU 0.5. The "
+            "`svm` column is Table 3.2 (table_3_2.md, table_3_2_shape.md).\n\n" + table(results))
+    report.publish(args.out, "classifier_ceiling", text + "\n", results)
     return 0
 
 

@@ -1,0 +1,104 @@
+"""How the experiments write their reports: markdown and JSON written atomically, the
+header that names the command which reproduces them, tables and figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def publish(out: Path, name: str, text: str, results) -> None:
+    """Writes ``name``.md and ``name``.json to ``out`` (atomically) and prints the table."""
+    write_atomic(out / f"{name}.md", text)
+    write_atomic(out / f"{name}.json", json.dumps(results, indent=2))
+    print(text)
+
+
+def feature_suffix(features: str) -> str:
+    """What an experiment appends to its output names for ``DetectorConfig.features``:
+    "" for the thesis's VFH, "_shape" with the size and shape block."""
+    return "_shape" if features == "vfh+shape" else ""
+
+
+def save_figure(fig, out: Path, name: str, *, dpi: int = 120) -> Path:
+    """Lays out ``fig``, writes ``out/name`` and closes it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / name, dpi=dpi)
+    plt.close(fig)
+    return out / name
+
+
+def pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    from broccoli_jax.io.atomic import atomic_write
+
+    with atomic_write(path, "w") as f:
+        f.write(text)
+    return path
+
+
+def header(title: str) -> str:
+    import platform
+
+    return (f"# {title}\n\nbroccoli-jax, {time.strftime('%Y-%m-%d')}, {platform.machine()} "
+            f"{os.cpu_count()} cores, JAX {jax.__version__} ({jax.default_backend()}). "
+            f"Reproduce: `{command()}`\n")
+
+
+def command() -> str:
+    """The command line that is running, as ``python -m experiments.NAME ARGS``."""
+    name = Path(sys.argv[0]).stem
+    return " ".join([".venv/bin/python -m", f"experiments.{name}"] + sys.argv[1:])
+
+
+def md_table(head: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
+                   options: argparse.ArgumentParser | None = None) -> int:
+    """The command line the synthetic-field experiments share; ``features``: ``run``
+    takes ``features=`` (``DetectorConfig.features``) and the command ``--features``.
+    ``options``: a parser (``add_help=False``) of an experiment's own options, listed in
+    ``--help`` with the rest and passed to ``run`` as keywords (their ``dest`` names)."""
+
+    from experiments.protocol import METHODS, RESULTS
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0],
+                                 parents=[options] if options is not None else [])
+    ap.add_argument("--frames", type=int, default=300, help="frames per preset (thesis: 300)")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    if features:
+        from broccoli_jax.detect import FEATURE_SETS
+
+        ap.add_argument("--features", choices=FEATURE_SETS, default="vfh",
+                        help="the classifier's features: the thesis's VFH, or VFH and the "
+                        "segment's size and shape (writes the table as NAME_shape)")
+    args = ap.parse_args(argv)
+    extra = {"features": args.features} if features else {}
+    if options is not None:
+        extra.update({k: getattr(args, k) for k in vars(options.parse_args([]))})
+    run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet,
+        **extra)
+    return 0
