@@ -56,6 +56,7 @@ from broccoli_jax.synth import PRESETS, FieldPreset, get_preset, render_sequence
 from broccoli_jax.track import (
     Measurements,
     Observation,
+    OnlineTracker,
     TrackerConfig,
     TrackFrame,
     Tracks,
@@ -75,7 +76,7 @@ __all__ = [
     "CNNConfig", "CNNDetectorConfig", "CNNModel", "TrainConfig", "cnn_detect", "load_cnn",
     "save_cnn", "train_cnn",
     "Measurements", "Observation", "TrackFrame", "TrackerConfig", "Tracks", "detect_and_observe",
-    "run_sequence", "track_frames", "tracker_init", "tracker_step",
+    "run_sequence", "track_frames", "tracker_init", "tracker_step", "OnlineTracker",
     "__version__", "KINECT_V2", "PRESETS", "Cloud", "ClusterConfig", "FieldPreset", "Intrinsics", "PCDError",
     "chi_square", "cloud_from_depth", "cluster", "organized_edges", "vfh",
     "get_preset", "iter_frames", "list_frames", "normals", "quadratic_filter", "read_depth_image",

@@ -35,7 +35,8 @@ def test_randomness_comes_first_as_key_and_options_are_keyword_only():
     from broccoli_jax.classify.mlp import fit_mlp
     from broccoli_jax.track.learn import fit_tracker, sequence_loss
 
-    for fn in (track.tracker_step, track.run_sequence, track.track_frames, track.propagate,
+    for fn in (track.tracker_step, track.run_sequence, track.track_frames, track.OnlineTracker,
+               track.propagate,
                track.systematic_resample, sequence_loss, fit_tracker, fit_mlp):
         params = list(inspect.signature(fn).parameters.values())
         assert params[0].name == "key", fn

@@ -82,6 +82,8 @@ def cmd_bench(args) -> int:
     print("compiling and timing every stage (several minutes on a CPU)...", file=sys.stderr)
     if args.compile:
         return _bench_compile(args)
+    if args.stream:
+        return _bench_stream(args)
     import jax
     import jax.numpy as jnp
 
@@ -148,6 +150,37 @@ def _bench_compile(args) -> int:
     if args.json:
         with atomic_write(args.json) as f:
             f.write(json.dumps({"compile": rows}, indent=1).encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _bench_stream(args) -> int:
+    """``bench --stream N``: the online pipeline (``track.OnlineTracker``, detector every
+    ``--detect-every`` frames, shipped OES model) over N synthetic uk1 frames rendered
+    one at a time: per-frame latency and the process's memory along the run."""
+    import jax
+
+    from broccoli_jax.cnn.detector import default_detector
+    from broccoli_jax.evaluate.timing import stream_times
+    from broccoli_jax.synth import get_preset, iter_sequence
+    from broccoli_jax.track import OnlineTracker, TrackerConfig, field_velocity_px
+
+    preset = get_preset("uk1")
+    online = OnlineTracker(jax.random.key(args.seed), default_detector("oes"),
+                           config=TrackerConfig(capacity=16,
+                                                velocity=field_velocity_px(preset)),
+                           detect_every=args.detect_every)
+    s = stream_times(online, iter_sequence(args.seed, preset, frames=args.stream,
+                                           progress=not args.quiet))
+    print(f"online detect-and-track, {s['frames']} synthetic uk1 512x424 frames, detector "
+          f"every {args.detect_every} ({_machine()}, {time.strftime('%Y-%m-%d')})")
+    print(_table([{"per frame ms, median": s["median_ms"], "p95": s["p95_ms"],
+                   "RSS MB after warm-up": s["rss_mb_after_warmup"], "RSS MB at the end":
+                   s["rss_mb_end"], "drift MB": s["rss_mb_drift"]}]))
+    if args.json:
+        with atomic_write(args.json) as f:
+            f.write(json.dumps({"stream": {**s, "detect_every": args.detect_every}},
+                               indent=1).encode())
         print(f"wrote {args.json}")
     return 0
 
@@ -254,6 +287,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--compile", action="store_true", help="instead: the seconds and traces of "
                    "a first detect call, a warm one, one after editing the score threshold or "
                    "the filter radius, and one with a newly fitted model")
+    s.add_argument("--stream", type=positive_int, default=None, metavar="N",
+                   help="instead: the online pipeline (detect and track frame by frame) over "
+                   "N synthetic frames: per-frame latency (median, p95) and memory")
+    s.add_argument("--detect-every", type=positive_int, default=2,
+                   help="with --stream: the detector's period in frames (default 2)")
     s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn", "track"],
                    choices=("oes", "fec", "eac", "orgs", "cnn", "track", "shape"),
                    help="detectors to time (cnn: width 8, random weights), the tracker, and "

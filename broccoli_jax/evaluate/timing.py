@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["median_ms", "batch_fps", "kernel_stages", "stage_times", "populated_tracks",
-           "step_program", "tracker_times"]
+           "step_program", "tracker_times", "rss_mb", "stream_times"]
 
 
 def median_ms(fn, *args, repeats: int = 7, warmup: int = 2) -> float:
@@ -201,3 +201,36 @@ def compile_times(xyz, *, method: str = "oes") -> dict:
             out[f"{name}_s"] = time.perf_counter() - t0
         out[f"{name}_traces"] = n.traces
     return out
+
+
+def rss_mb() -> float:
+    """This process's resident memory now, MB (/proc/self/statm; NaN where absent)."""
+    import os
+
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def stream_times(online, clouds, *, warmup: int = 2, every: int = 10) -> dict:
+    """Per-frame latency of an ``OnlineTracker`` fed ``clouds`` one at a time (an
+    iterable: frames are made as they are needed): median and p95 ms of ``step``
+    after ``warmup`` frames (the first detecting and the first predicting frame
+    compile), and the resident memory every ``every`` frames (MB), whose drift after
+    the warm-up says whether a long run holds memory flat."""
+    import numpy as np
+
+    ms, rss = [], []
+    for i, cloud in enumerate(clouds):
+        t0 = time.perf_counter()
+        jax.block_until_ready(online.step(cloud))
+        if i >= warmup:
+            ms.append(1e3 * (time.perf_counter() - t0))
+        if i % every == 0 or i == warmup:
+            rss.append((i, rss_mb()))
+    after = [m for i, m in rss if i >= warmup]
+    return {"frames": len(ms) + warmup, "median_ms": float(np.median(ms)),
+            "p95_ms": float(np.percentile(ms, 95)), "rss_mb_after_warmup": after[0],
+            "rss_mb_end": after[-1], "rss_mb_drift": after[-1] - after[0], "rss_mb": rss}

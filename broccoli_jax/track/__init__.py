@@ -22,7 +22,13 @@ from broccoli_jax.track.particles import (
                                         resampled_weights,
                                         systematic_resample,
 )
-from broccoli_jax.track.pipeline import detect_and_observe, observation, track_frames, track_sequence
+from broccoli_jax.track.pipeline import (
+    OnlineTracker,
+    detect_and_observe,
+    observation,
+    track_frames,
+    track_sequence,
+)
 from broccoli_jax.track.state import (
                                      LostTracks,
                                      Measurements,
@@ -40,5 +46,6 @@ __all__ = ["LostTracks", "TrackerParams", "fit_size_calibration", "fit_tracker",
            "Measurements", "Observation", "TrackFrame", "TrackerConfig", "Tracks", "box_iou",
            "detect_and_observe", "effective_sample_size", "field_velocity_px", "greedy_assign",
            "observation", "particle_weights", "propagate", "run_sequence", "stack_frames",
-           "systematic_resample", "track_frames", "track_sequence", "tracker_init", "tracker_step",
+           "systematic_resample", "OnlineTracker", "track_frames", "track_sequence", "tracker_init",
+           "tracker_step",
            "window_features"]

@@ -19,7 +19,7 @@ from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.state import Measurements, Observation, TrackFrame
 from broccoli_jax.track.tracker import tracker_init, tracker_step
 
-__all__ = ["observation", "detect_and_observe", "track_frames", "track_sequence"]
+__all__ = ["observation", "detect_and_observe", "OnlineTracker", "track_frames", "track_sequence"]
 
 
 @jax.jit
@@ -54,10 +54,54 @@ def _observe(cloud, detector):
 _step = jax.jit(tracker_step)
 
 
+class OnlineTracker:
+    """Detect-and-track one frame at a time, for a robot's loop: ``step(cloud)`` detects
+    on frames 0, k, 2k, ... (``detect_every``), otherwise only predicts (thesis
+    §5.6.2.2), and returns that frame's TrackFrame (numpy). The state is the tracker's
+    pytree (``tracks``), so memory stays flat over a sequence of any length; every
+    frame runs the same compiled programs (one for detecting frames, one for the rest).
+
+    Args:
+      key: PRNG key (folded with the frame number).
+      model: a detector (``Detector``, ``CNNDetector``), or a model with its
+        ``detector_config`` (None: the one the model records).
+      config: the tracker's settings.
+      detect_every: run the detector every this many frames.
+      size: the head diameter carried onto the tracks, "bbox" (x extent) or "hull".
+    """
+
+    def __init__(self, key, model, *, detector_config=None,
+                 config: TrackerConfig = TrackerConfig(), detect_every: int = 1,
+                 size: str = "bbox"):
+        if detect_every < 1:
+            raise ValueError(f"detect_every must be >= 1, got {detect_every}")
+        self.key, self.config, self.detect_every, self.size = key, config, detect_every, size
+        self.detector = as_detector(model, detector_config)
+        self.tracks = tracker_init(config)
+        self.frame = 0  # frames stepped so far
+        self.measurements: Measurements | None = None  # the last frame's
+        self._capacity = None
+
+    def step(self, cloud) -> TrackFrame:
+        """Tracks one frame (a Cloud or f32[H, W, 3], the size of the first)."""
+        if self.frame % self.detect_every == 0:
+            obs, meas = _detect_and_observe(cloud, self.detector, size=self.size)
+            self._capacity = meas.valid.shape[0]
+        else:
+            obs = _observe(cloud, self.detector)
+            meas = Measurements.empty(self._capacity)
+        self.tracks, out = _step(jax.random.fold_in(self.key, self.frame), self.tracks, obs,
+                                 meas, config=self.config)
+        self.frame += 1
+        self.measurements = jax.tree.map(np.asarray, meas)
+        return jax.tree.map(np.asarray, out)
+
+
 def track_frames(key, frames: Iterable, model, *, detector_config=None,
                  config: TrackerConfig = TrackerConfig(), detect_every: int = 1,
                  size: str = "bbox") -> Iterator[tuple[TrackFrame, Measurements]]:
-    """Tracks a stream of frames; yields (TrackFrame, Measurements) per frame as numpy.
+    """Tracks a stream of frames through ``OnlineTracker``; yields (TrackFrame,
+    Measurements) per frame as numpy.
 
     Args:
       key: PRNG key (folded with the frame number).
@@ -68,20 +112,11 @@ def track_frames(key, frames: Iterable, model, *, detector_config=None,
         only predicts (thesis §5.6.2.2).
       size: the head diameter carried onto the tracks, "bbox" (x extent) or "hull".
     """
-    if detect_every < 1:
-        raise ValueError(f"detect_every must be >= 1, got {detect_every}")
-    detector = as_detector(model, detector_config)
-    tracks = tracker_init(config)
-    capacity = None
-    for i, cloud in enumerate(frames):
-        if i % detect_every == 0:
-            obs, meas = _detect_and_observe(cloud, detector, size=size)
-            capacity = meas.valid.shape[0]
-        else:
-            obs = _observe(cloud, detector)
-            meas = Measurements.empty(capacity)
-        tracks, out = _step(jax.random.fold_in(key, i), tracks, obs, meas, config=config)
-        yield jax.tree.map(np.asarray, out), jax.tree.map(np.asarray, meas)
+    online = OnlineTracker(key, model, detector_config=detector_config, config=config,
+                           detect_every=detect_every, size=size)
+    for cloud in frames:
+        out = online.step(cloud)
+        yield out, online.measurements
 
 
 def track_sequence(key, clouds, model, config: TrackerConfig = TrackerConfig(), *,
