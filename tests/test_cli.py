@@ -575,8 +575,16 @@ def test_detect_and_track_on_a_bag_equal_the_pcd_frames(labelled_folder, labelle
         if cmd == "detect":
             for p in sorted(a.glob("*.labels.npy")):
                 np.testing.assert_array_equal(np.load(p), np.load(b / p.name))
-        else:
-            assert (a / "field_map.csv").read_text() == (b / "field_map.csv").read_text()
+        else:  # the same field map; the bag's heads also say when they were first and last seen
+            import csv
+
+            ma = list(csv.DictReader((a / "field_map.csv").open()))
+            mb = list(csv.DictReader((b / "field_map.csv").open()))
+            stamp = ("first_stamp_ns", "last_stamp_ns")
+            assert ma and [{k: v for k, v in r.items() if k not in stamp} for r in mb] == [
+                {k: v for k, v in r.items() if k not in stamp} for r in ma]
+            assert all(r["first_stamp_ns"] == "" for r in ma)
+            assert all(int(r["first_stamp_ns"]) <= int(r["last_stamp_ns"]) for r in mb)
     capsys.readouterr()
     assert main(["detect", str(labelled_bag), "--topic", "/nope", "--out",
                  str(tmp_path / "x"), "--quiet"]) == 2

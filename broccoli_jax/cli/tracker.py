@@ -137,8 +137,9 @@ def _track_run(args, work: Path, out: Path) -> int:
 
         travel, tilt = travel
         radius = MERGE_RADIUS if args.merge_radius is None else args.merge_radius
+        stamps = [r.stamp_ns for r in refs] if frames.bag is not None else None
         heads = merge_heads(harvest_table(reported, frames=stems, travel_m=travel, min_frames=1,
-                                          tilt_deg=tilt), radius=radius)
+                                          tilt_deg=tilt, stamps_ns=stamps), radius=radius)
         csv_path = write_field_map_csv(work / "field_map.csv", heads)
         y = yield_counts(heads)
         map_png = save_field_map_png(heads, work / "field_map.png",

@@ -117,6 +117,9 @@ class HeadRecord:
         travel), metres; medians over the track's frames.
       tracks: how many tracks this head stands for (``merge_heads``; 1 for one track,
         whose id ``track_id`` is).
+      first_frame, last_frame: the names of the first and last frames it was reported
+        on; first_stamp_ns, last_stamp_ns: their stamps (ns) when the frames have them
+        (a ROS bag), else None.
     """
 
     track_id: int
@@ -127,6 +130,10 @@ class HeadRecord:
     field_x_m: float
     field_y_m: float
     tracks: int = 1
+    first_frame: str = ""
+    last_frame: str = ""
+    first_stamp_ns: int | None = None
+    last_stamp_ns: int | None = None
 
 
 def fit_size_calibration(measured, true, *, fit_scale: bool = False) -> tuple[float, float]:
@@ -157,7 +164,8 @@ def fit_size_calibration(measured, true, *, fit_scale: bool = False) -> tuple[fl
 def harvest_table(tracks, *, frames: Sequence, travel_m,
                   min_frames: int = 2, harvest: tuple[float, float] = HARVEST_RANGE,
                   calibration: tuple[float, float] = (1.0, 0.0),
-                  tilt_deg: float = 0.0) -> list[HeadRecord]:
+                  tilt_deg: float = 0.0, stamps_ns: Sequence[int] | None = None
+                  ) -> list[HeadRecord]:
     """Every track reported on at least ``min_frames`` frames, graded and placed.
 
     Args:
@@ -171,8 +179,11 @@ def harvest_table(tracks, *, frames: Sequence, travel_m,
         sensor pitched by ``tilt_deg`` = t about its x axis, as ``synth.camera_pose``).
       calibration: (scale, offset) applied to the track's median diameter before
         grading (``fit_size_calibration``); the default leaves it as measured.
+      stamps_ns: the frames' stamps (ns), for each head's first and last.
     """
     t = _reported(tracks, frames)
+    if stamps_ns is not None and len(stamps_ns) != len(frames):
+        raise ValueError(f"stamps_ns has {len(stamps_ns)} entries for {len(frames)} frames")
     travel = np.asarray(travel_m, np.float64)
     travel = travel * np.arange(len(frames)) if travel.ndim == 0 else travel
     if len(travel) != len(frames):
@@ -191,9 +202,13 @@ def harvest_table(tracks, *, frames: Sequence, travel_m,
                        - (c[known, 1] * ct + c[known, 2] * st)], -1)
         dm = (calibration[0] * float(np.median(d)) + calibration[1]) if len(d) else float("nan")
         fx, fy = (np.median(xy, 0) if len(xy) else (np.nan, np.nan))
+        first, last = int(t.frame[rows].min()), int(t.frame[rows].max())
         out.append(HeadRecord(track_id=int(tid), frames=len(rows), sized=len(d), diameter_m=dm,
                               grade=grade(dm, harvest=harvest), field_x_m=float(fx),
-                              field_y_m=float(fy)))
+                              field_y_m=float(fy), first_frame=str(frames[first]),
+                              last_frame=str(frames[last]),
+                              first_stamp_ns=None if stamps_ns is None else int(stamps_ns[first]),
+                              last_stamp_ns=None if stamps_ns is None else int(stamps_ns[last])))
     return out
 
 
@@ -236,10 +251,15 @@ def merge_heads(records: Sequence[HeadRecord], *, radius: float = MERGE_RADIUS,
         d = np.array([g.diameter_m for g in group], float)
         d = d[np.isfinite(d)]
         dm = float(np.median(d)) if len(d) else float("nan")
+        # The frames' stamps order them where they exist, else their names (zero-padded).
+        first = min(group, key=lambda g: (g.first_stamp_ns or 0, g.first_frame))
+        last = max(group, key=lambda g: (g.last_stamp_ns or 0, g.last_frame))
         out.append(dataclasses.replace(
             records[s], frames=sum(g.frames for g in group), sized=sum(g.sized for g in group),
             diameter_m=dm, grade=grade(dm, harvest=harvest),
-            tracks=sum(g.tracks for g in group)))
+            tracks=sum(g.tracks for g in group), first_frame=first.first_frame,
+            first_stamp_ns=first.first_stamp_ns, last_frame=last.last_frame,
+            last_stamp_ns=last.last_stamp_ns))
     return out
 
 

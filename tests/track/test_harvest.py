@@ -4,6 +4,7 @@ carries from the detections it associates."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 
 import jax
@@ -270,3 +271,27 @@ def test_the_arrays_and_the_rows_give_the_same_field_map():
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     only = ReportedTracks.from_frames(fr, track_ids=[6])
     assert set(only.track_id) == {6}
+
+
+def test_heads_keep_their_first_and_last_frames_and_stamps():
+    from broccoli_jax.track.harvest import merge_heads
+
+    heads = harvest_table(_rows(), frames=["a", "b", "c"], travel_m=0.15, min_frames=1,
+                          stamps_ns=[100, 200, 300])
+    by_id = {h.track_id: h for h in heads}
+    rows = _rows()
+    for tid, h in by_id.items():
+        seen = sorted("abc".index(r["frame"]) for r in rows if r["track_id"] == tid)
+        assert (h.first_frame, h.last_frame) == ("abc"[seen[0]], "abc"[seen[-1]])
+        assert (h.first_stamp_ns, h.last_stamp_ns) == (100 * (seen[0] + 1), 100 * (seen[-1] + 1))
+    plain = harvest_table(_rows(), frames=["a", "b", "c"], travel_m=0.15, min_frames=1)
+    assert all(h.first_stamp_ns is None for h in plain)
+    with pytest.raises(ValueError, match="stamps_ns has 2 entries for 3 frames"):
+        harvest_table(_rows(), frames=["a", "b", "c"], travel_m=0.15, stamps_ns=[1, 2])
+    # A merged head spans its tracks' frames.
+    a = _record(1, 0.1, 1.0, frames=5)
+    a = dataclasses.replace(a, first_frame="f3", last_frame="f7", first_stamp_ns=3, last_stamp_ns=7)
+    b = dataclasses.replace(_record(2, 0.1, 1.02, frames=2), first_frame="f1", last_frame="f9",
+                            first_stamp_ns=1, last_stamp_ns=9)
+    (m,) = merge_heads([a, b])
+    assert (m.first_frame, m.last_frame, m.first_stamp_ns, m.last_stamp_ns) == ("f1", "f9", 1, 9)
