@@ -12,7 +12,6 @@ cannot be decoded is reported with its index and stamp and skipped; the rest go 
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -296,7 +295,7 @@ def iter_bag(path, topic: str | None = None, *, errors: list | None = None,
     that cannot be read, a missing topic or one of another message type, several
     suitable topics and none named, and a depth topic without CameraInfo."""
     from broccoli_jax.io.depth import cloud_from_depth
-    from broccoli_jax.io.folder import FrameWarning
+    from broccoli_jax.io.folder import report_skipped
 
     path = Path(path)
     reader = _reader(path)
@@ -351,13 +350,8 @@ def iter_bag(path, topic: str | None = None, *, errors: list | None = None,
                         cloud = Cloud.from_xyz(
                             np.asarray(cloud_from_depth(z, intr, depth_scale=1.0).xyz), col)
                 except Exception as err:
-                    e = BagFrameError(path, i, stamp, f"cannot be decoded ({err})")
-                    if on_error is None:
-                        warnings.warn(f"skipping {e}", FrameWarning, stacklevel=2)
-                    else:
-                        on_error(e)
-                    if errors is not None:
-                        errors.append(e)
+                    report_skipped(BagFrameError(path, i, stamp, f"cannot be decoded ({err})"),
+                                   errors, on_error)
                     continue
                 yield BagFrame(index=i, stamp_ns=stamp, frame_id=str(msg.header.frame_id),
                                cloud=cloud)

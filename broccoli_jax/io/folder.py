@@ -75,14 +75,20 @@ def _read_each(paths, errors, on_error, read_kw):
         try:
             cloud = read_pcd(path, **read_kw)
         except PCDError as err:
-            if on_error is None:
-                warnings.warn(f"skipping {err}", FrameWarning, stacklevel=3)
-            else:
-                on_error(err)
-            if errors is not None:
-                errors.append(err)
+            report_skipped(err, errors, on_error)
             continue
         yield path, cloud
+
+
+def report_skipped(err, errors: list | None, on_error) -> None:
+    """A frame that cannot be read: a FrameWarning, or ``on_error(err)`` when given, and
+    ``err`` appended to ``errors`` when it is a list."""
+    if on_error is None:
+        warnings.warn(f"skipping {err}", FrameWarning, stacklevel=4)
+    else:
+        on_error(err)
+    if errors is not None:
+        errors.append(err)
 
 
 def list_inputs(inputs, *, pattern: str = "*.pcd") -> list[Path]:
