@@ -175,3 +175,17 @@ def test_list_and_iter_frames_take_a_bag(tmp_path):
         np.testing.assert_array_equal(c.xyz, want.xyz)
     assert [s for s, _ in bj.read_bag(path, "/kinect2/sd/points")] == [
         1_700_000_000_000_000_000 + i * 33_333_333 for i in range(3)]
+
+
+@pytest.mark.parametrize("ros, storage", KINDS)
+def test_truncated_bags_are_named_and_lose_no_frame_silently(tmp_path, ros, storage):
+    path = cloud_bag(_bag_path(tmp_path, ros, storage), _clouds(6), ros=ros, storage=storage)
+    data = path if ros == 1 else next(p for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
+    raw = data.read_bytes()
+    data.write_bytes(raw[: len(raw) * 2 // 3])
+    frames = []
+    with pytest.raises(BagError, match=rf"{path.name}: (not a readable ROS bag|the bag is "
+                       r"truncated or corrupt after \d+ messages)"):
+        for f in iter_bag(path):
+            frames.append(f)
+    assert len(frames) < 6  # what was read before the cut is all there was
