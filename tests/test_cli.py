@@ -185,7 +185,7 @@ def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, cap
 def test_cnn_train_head_crops_need_crops(labelled_folder, tmp_path, capsys):
     model = tmp_path / "cnn.npz"
     assert main(["train", "--method", "cnn", str(labelled_folder), "--out", str(model),
-                 "--head-crops", "0.5", "--quiet"]) == 2
+                 "--head-crops", "0.5", "--crop", "0", "--quiet"]) == 2
     assert "needs crop" in capsys.readouterr().err and not model.exists()
 
 
