@@ -56,9 +56,6 @@ def stage_times(method: str, cloud, *, repeats: int) -> dict:
 
 
 def run(out: Path, *, repeats: int = 7, methods=protocol.METHODS, progress=True) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.plot import plot_stage_times

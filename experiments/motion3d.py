@@ -78,10 +78,6 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.synth import get_preset

@@ -56,9 +56,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import jax
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.classify.mlp import fit_mlp

@@ -23,9 +23,6 @@ SETS = ("uk1", "uk2", "spain")
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
         features: str = "vfh") -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.evaluate import average_precisions, score_candidates_set

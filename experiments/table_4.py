@@ -37,9 +37,6 @@ def cell_text(c: dict) -> str:
 
 def probability_figure(model, cloud, path: Path, *, config=None) -> None:
     """Fig. 4.8: the CNN's broccoli probability on one frame, with its uncertain band."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.cnn.infer import probabilities
@@ -56,9 +53,6 @@ def probability_figure(model, cloud, path: Path, *, config=None) -> None:
 
 
 def run(args) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from broccoli_jax.detect import detector_config_for

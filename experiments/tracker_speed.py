@@ -71,9 +71,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import jax
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from tqdm.auto import tqdm
 

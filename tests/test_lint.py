@@ -36,3 +36,27 @@ def test_library_comments_carry_no_dates_hashes_or_history():
             if pattern.search(line):
                 bad.append(f"{path.relative_to(root)}:{n}: {line.strip()}")
     assert not bad, "\n".join(bad)
+
+
+def test_experiments_are_a_package_without_path_edits_or_backend_switches():
+    """Experiments import each other as a package (``python -m experiments.NAME``), share
+    what they share through ``experiments.protocol`` and ``report`` (no other
+    experiment's private names), and leave matplotlib's backend alone (a notebook that
+    calls ``run`` keeps its inline plots); so does the library."""
+    import re
+
+    bad = []
+    for path in sorted((ROOT / "experiments").glob("*.py")) + sorted(
+            (ROOT / "broccoli_jax").rglob("*.py")):
+        text = path.read_text()
+        rel = path.relative_to(ROOT)
+        if "sys.path" in text:
+            bad.append(f"{rel}: edits sys.path")
+        if re.search(r"matplotlib\.use\(", text):
+            bad.append(f"{rel}: switches matplotlib's backend")
+        if path.parent.name == "experiments":
+            bad += [f"{rel}: uses {m.group(0)}" for m in re.finditer(
+                r"\b(?!protocol\b|report\b)(?:table_\w+|fig_\w+|[a-z]+_[a-z_]+)\._\w+", text)
+                if m.group(0).split(".")[0] in {p.stem for p in path.parent.glob("*.py")}]
+    assert (ROOT / "experiments" / "__init__.py").is_file()
+    assert not bad, "\n".join(bad)
