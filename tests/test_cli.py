@@ -131,7 +131,20 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert "1 unreadable and skipped" in out.out and "frame_000002.pcd" in out.err
     lines = [json.loads(x) for x in (det_dir / "detections.jsonl").read_text().splitlines()]
     assert {"frame", "id", "score", "centroid", "diameter_m", "diameter_hull_m", "points",
-            "bbox"} <= set(lines[0])
+            "bbox", "touches_filter"} <= set(lines[0])
+    n_default = sum(x["touches_filter"] for x in lines)
+    # A filter short of the heads cuts more of them, and the command says so (the same
+    # program: the radius is a traced value).
+    assert main(["detect", str(labelled_folder), "--model", str(model), "--out",
+                 str(tmp_path / "near"), "--filter-radius", "0.7", "--quiet"]) == 0
+    near = capsys.readouterr().err
+    cut = [json.loads(x) for x in (tmp_path / "near" / "detections.jsonl").read_text().splitlines()]
+    n = sum(x["touches_filter"] for x in cut)
+    assert n > n_default and n / len(cut) > 0.5
+    assert f"warning: {n} of the {len(cut)} detections reach the sphere filter's radius" in near
+    assert main(["detect", str(labelled_folder), "--model", str(model), "--out",
+                 str(tmp_path / "nothing"), "--filter-radius", "0.2", "--quiet"]) == 0
+    assert "kept under 5% of the points of 6 frame(s)" in capsys.readouterr().err
     # One meaning for diameter_m everywhere: the x extent, as tracks.jsonl's; the hull
     # estimate has its own name and runs smaller on these heads.
     assert "diameter_bbox_m" not in lines[0]

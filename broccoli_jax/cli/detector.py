@@ -296,7 +296,9 @@ def cmd_detect(args) -> int:
     detector, source = _detector(args)
     config = detector.config
     frames = _Frames(args.input, args.topic)
-    lines, n_det, t_det, n_read = [], 0, [], 0
+    from broccoli_jax.detect.pipeline import filter_check
+
+    lines, n_det, t_det, n_read, n_touch, thin = [], 0, [], 0, 0, []
     folder = OutputFolder(out, overwrite=args.overwrite)
     with folder as work:
         for path, cloud in tqdm(frames, total=frames.total,
@@ -306,6 +308,12 @@ def cmd_detect(args) -> int:
             det = jax.device_get(detector.detect(cloud))
             t_det.append(time.perf_counter() - t0)
             rows, labels = detection_rows(path.stem, det)
+            kept, touching = filter_check(cloud, det, config)
+            for r, k in zip(rows, np.flatnonzero(np.asarray(det.positive)), strict=True):
+                r["touches_filter"] = bool(touching[k])
+            n_touch += sum(r["touches_filter"] for r in rows)
+            if kept < 0.05:
+                thin.append(path.stem)
             np.save(work / f"{path.stem}.labels.npy", labels)
             lines.extend(json.dumps(frames.row(path, r)) for r in rows)
             n_det += len(rows)
@@ -317,6 +325,16 @@ def cmd_detect(args) -> int:
     warm = f", {1e3 * float(np.median(t_det[1:])):.0f} ms per frame after the first" \
         if len(t_det) > 1 else ""
     print(f"{n_det} detections in {frames.summary()} ({source}, {_method_name(config)}{warm})")
+    radius = getattr(config, "filter_radius", None)
+    if n_touch:
+        print(f"warning: {n_touch} of the {n_det} detections reach the sphere filter's radius "
+              f"({radius:g} m; \"touches_filter\" in detections.jsonl): part of those heads "
+              "may lie beyond it. Is the camera higher than the filter assumes? Try a larger "
+              "--filter-radius", file=sys.stderr)
+    if thin:
+        print(f"warning: the sphere filter ({radius:g} m) kept under 5% of the points of "
+              f"{len(thin)} frame(s) (first: {thin[0]}): the crop may lie beyond it. Try a "
+              "larger --filter-radius, or 0 to turn it off", file=sys.stderr)
     print(f"wrote {out / 'detections.jsonl'} and one <frame>.labels.npy per frame")
     if folder.replaced:
         print(f"replaced the {len(folder.replaced)} files of an earlier run in {out}")

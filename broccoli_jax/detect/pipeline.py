@@ -27,9 +27,9 @@ from broccoli_jax.segment.edges import organized_edges
 from broccoli_jax.segment.table import Segments, segment_table
 from broccoli_jax.types import Cloud, shape_repr
 
-__all__ = ["Detections", "Candidates", "filtered_surface", "FEATURES", "FEATURE_LAYOUT", "vfh_features",
-           "feature_count", "feature_layout", "candidates", "check_model", "detect",
-           "detect_unchecked", "score_candidates"]
+__all__ = ["Detections", "Candidates", "filtered_surface", "filter_check", "FEATURES",
+           "FEATURE_LAYOUT", "vfh_features", "feature_count", "feature_layout", "candidates",
+           "check_model", "detect", "detect_unchecked", "score_candidates"]
 
 # The thesis's 263 used VFH bins (f1, f2, f3, viewpoint; the distance block is off),
 # each block divided by 100 so it sums to 1 (PCL fills each block to 100).
@@ -154,6 +154,30 @@ def check_cloud(cloud) -> None:
     elif np.median(np.abs(z[finite])) > 20.0:
         warnings.warn(f"the frame's median depth is {np.median(np.abs(z[finite])):.0f}: "
                       "millimetres? the detector takes metres (divide by 1000)", stacklevel=3)
+
+
+def filter_check(cloud, det, config, *, margin: float = 0.01) -> tuple:
+    """What the sphere filter did to a frame, outside any compiled program: (the share
+    of the frame's valid points it kept, bool[K] the detections whose points reach
+    within ``margin`` metres of its radius, so that part of the head may lie beyond
+    it). Without a filter: (1.0, all False). A frame whose crop sits farther than the
+    radius loses it silently; this is how a caller finds out."""
+    import numpy as np
+
+    xyz = np.asarray(cloud.xyz if isinstance(cloud, Cloud) else cloud, np.float64)
+    k = np.asarray(det.valid).shape[-1]
+    if config.filter_radius is None:
+        return 1.0, np.zeros(k, bool)
+    rng = np.linalg.norm(xyz, axis=-1)
+    valid = np.isfinite(rng)
+    r = float(config.filter_radius)
+    kept = float((rng[valid] <= r).mean()) if valid.any() else 0.0
+    seg = np.asarray(det.segments).reshape(-1)
+    seg = np.where((seg >= 0) & (seg <= k), seg, 0)
+    far = np.full(k + 1, -np.inf)
+    np.maximum.at(far, seg, np.where(np.isfinite(rng), rng, -np.inf).reshape(-1))
+    touching = (far[1:] >= r - margin) & np.asarray(det.valid)
+    return kept, touching
 
 
 def filtered_surface(cloud, *, config):

@@ -158,3 +158,22 @@ def test_detections_print_short_and_list_as_rows(uk1_frames, small_model, oes_co
     assert len(rows) == int(det.positive.sum())
     assert [r["row"] for r in rows] == list(np.flatnonzero(np.asarray(det.positive)))
     assert all(0 <= r["score"] <= 1 and r["points"] >= 200 for r in rows)
+
+
+def test_filter_check_reports_what_the_sphere_filter_cut():
+    import types
+
+    from broccoli_jax.detect.pipeline import filter_check
+
+    # A 4 x 5 frame at 0.5-0.9 m: segment 1 well inside a 0.84 m filter, segment 2
+    # reaching it, a NaN hole.
+    z = np.array([[0.5, 0.5, 0.6, 0.835, 0.9]] * 4, np.float32)
+    z[0, 0] = np.nan
+    xyz = np.stack([np.zeros_like(z), np.zeros_like(z), z], -1)
+    seg = np.array([[1, 1, 0, 2, 0]] * 4, np.int32)
+    det = types.SimpleNamespace(segments=seg, valid=np.array([True, True, False]))
+    kept, touching = filter_check(xyz, det, DetectorConfig(filter_radius=0.84))
+    assert kept == pytest.approx(15 / 19)  # the 0.9 m column is beyond it
+    assert touching.tolist() == [False, True, False]
+    kept, touching = filter_check(xyz, det, DetectorConfig(filter_radius=None))
+    assert kept == 1.0 and not touching.any()
