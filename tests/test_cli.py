@@ -51,6 +51,7 @@ def test_errors_are_reported_not_raised(tmp_path, capsys):
     assert (tmp_path / "x" / "keep.txt").read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_demo_runs_every_stage(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path), "--frames", "4", "--quiet"]) == 0
     text = capsys.readouterr().out
@@ -68,6 +69,7 @@ def test_console_script_installed():
     assert "synth" in res.stdout and "show" in res.stdout and "demo" in res.stdout
 
 
+@pytest.mark.slow
 def test_bench_small_frame(tmp_path, test_data, capsys):
     import json
 
@@ -108,6 +110,7 @@ def labelled_folder(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
     import json
 
@@ -172,6 +175,7 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert 0 <= figures["precision"] <= 1 and figures["n_gt"] > 0
 
 
+@pytest.mark.slow
 def test_train_with_shape_features_and_detect_with_them(labelled_folder, tmp_path, capsys):
     from broccoli_jax.classify import load_model
 
@@ -237,6 +241,7 @@ def test_cnn_train_recipes(labelled_folder, tmp_path, monkeypatch, capsys, argv,
     assert {k: seen[k] for k in want} == want
 
 
+@pytest.mark.slow
 def test_cnn_train_that_learns_nothing_exits_1(labelled_folder, tmp_path, monkeypatch, capsys):
     import broccoli_jax.cnn.train as train
 
@@ -255,6 +260,7 @@ def test_cnn_train_that_learns_nothing_exits_1(labelled_folder, tmp_path, monkey
     assert model.is_file()  # kept for a look, but the run failed
 
 
+@pytest.mark.slow
 def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     import json
 
@@ -312,6 +318,7 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert "--method cnn needs --model" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
     import json
     import shutil
@@ -455,6 +462,7 @@ def test_option_ranges_are_checked_as_the_line_is_read(argv, message, capsys):
     assert e.value.code == 2 and message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_frames_without_labels_are_named_by_evaluate_and_train(tmp_path, test_data, capsys):
     import json
 
@@ -487,7 +495,9 @@ def test_show_adds_png_and_names_the_file_it_wrote(tmp_path, test_data, capsys, 
     assert not (test_data / "mosd" / "test30.png").exists()
 
 
-@pytest.mark.parametrize("after_s", [1.5, 5.0, 10.0])  # importing; compiling or detecting
+# Interrupted while importing; while compiling or detecting (the check tier).
+@pytest.mark.parametrize("after_s", [1.5, pytest.param(5.0, marks=pytest.mark.slow),
+                                     pytest.param(10.0, marks=pytest.mark.slow)])
 def test_ctrl_c_ends_a_command_within_a_second_with_nothing_written(tmp_path, test_data,
                                                                     after_s):
     import signal
@@ -573,6 +583,7 @@ def _without_stamps(path):
     return rows, stamps
 
 
+@pytest.mark.slow
 def test_detect_and_track_on_a_bag_equal_the_pcd_frames(labelled_folder, labelled_bag, tmp_path,
                                                         capsys):
     for cmd, extra in (("detect", []), ("track", ["--particles", "20", "--capacity", "12",
@@ -610,6 +621,7 @@ def test_detect_and_track_on_a_bag_equal_the_pcd_frames(labelled_folder, labelle
     assert png.stat().st_size > 1000 and "uk1 frame_000002" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_mot_file_scores_as_the_library_through_motmetrics(labelled_folder, tmp_path, capsys,
                                                             monkeypatch):
     """The MOTChallenge file of a run, read by py-motmetrics' own reader and scored by its

@@ -93,6 +93,7 @@ def test_edited_values_and_new_models_compile_nothing_in_detect(frames):
     assert (np.asarray(tight.segments) > 0).sum() < (np.asarray(base.segments) > 0).sum()
 
 
+@pytest.mark.slow
 def test_a_static_field_compiles_anew(frames):
     model = _svm(CONFIG, 0)
     jax.block_until_ready(detect(frames[0], model, CONFIG))
@@ -108,6 +109,7 @@ def _cnn_model(seed=0):
                                                     "method": "cnn", "seed": seed}))
 
 
+@pytest.mark.slow
 def test_edited_values_and_new_models_compile_nothing_in_cnn_detect(frames):
     model = _cnn_model()
     jax.block_until_ready(cnn_detect(frames[0], model, CNN))
@@ -119,6 +121,7 @@ def test_edited_values_and_new_models_compile_nothing_in_cnn_detect(frames):
     assert {"probability_threshold", "score_threshold", "filter_radius"} <= set(_edits(CNN))
 
 
+@pytest.mark.slow
 def test_edited_values_compile_nothing_in_batch_evaluation(frames):
     model = _svm(CONFIG, 0)
     evaluate_frames(frames, model, config=CONFIG, batch=3)
@@ -129,6 +132,7 @@ def test_edited_values_compile_nothing_in_batch_evaluation(frames):
     assert c.traces == 0 and c.compiles == 0, c
 
 
+@pytest.mark.slow
 def test_edited_tracker_values_compile_nothing(frames):
     model = _svm(CONFIG, 0)
     tc = TrackerConfig(capacity=4, particles=8, samples=4, reid_frames=2)
@@ -147,6 +151,7 @@ def test_edited_tracker_values_compile_nothing(frames):
             "reid_max_chi2"} <= set(_edits(tc))
 
 
+@pytest.mark.slow
 def test_score_threshold_sweep_is_one_program_and_equals_the_values_one_by_one(frames):
     cloud, model = frames[0], _svm(CONFIG, 0)
     thresholds, others = np.linspace(0.0, 1.0, 16), np.linspace(0.2, 0.8, 16)
@@ -165,6 +170,7 @@ def test_score_threshold_sweep_is_one_program_and_equals_the_values_one_by_one(f
     assert (np.diff(counts) <= 0).all()  # a higher threshold keeps no more detections
 
 
+@pytest.mark.slow
 def test_filter_radius_sweep_is_one_program_and_equals_the_values_one_by_one(frames):
     cloud, model = frames[0], _svm(CONFIG, 0)
     radii, others = np.linspace(0.6, 0.95, 16), np.linspace(0.65, 0.9, 16)
@@ -178,6 +184,7 @@ def test_filter_radius_sweep_is_one_program_and_equals_the_values_one_by_one(fra
         np.testing.assert_array_equal(row, np.asarray(one))
 
 
+@pytest.mark.slow
 def test_tracker_noise_sweep_equals_the_values_one_by_one(frames):
     from broccoli_jax.track import detect_and_observe, run_sequence, tracker_init
     from broccoli_jax.track.state import stack_frames
@@ -204,6 +211,7 @@ def test_tracker_noise_sweep_equals_the_values_one_by_one(frames):
         np.testing.assert_allclose(out[n], np.asarray(boxes(float(noises[n]))), atol=1e-4)
 
 
+@pytest.mark.slow
 def test_a_second_cnn_training_of_the_same_shapes_compiles_nothing():
     from broccoli_jax.cnn.train import TrainConfig, prepare, train_cnn
 
@@ -221,6 +229,7 @@ def test_a_second_cnn_training_of_the_same_shapes_compiles_nothing():
     assert rec["epochs_run"] == 1 and np.isfinite(rec["history"]["loss"][0])
 
 
+@pytest.mark.slow
 def test_mlp_heads_refit_and_detect_without_compiling(frames):
     from broccoli_jax.classify.mlp import fit_mlp
     from broccoli_jax.detect import Detector

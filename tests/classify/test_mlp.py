@@ -56,6 +56,7 @@ def test_save_load_roundtrip_and_errors(tmp_path):
         fit_mlp(jax.random.key(0), x, np.zeros(len(x), int))
 
 
+@pytest.mark.slow
 def test_score_is_differentiable_through_soft_vfh_to_the_points():
     from broccoli_jax.describe.vfh import vfh_points
     from broccoli_jax.detect.pipeline import vfh_features

@@ -25,6 +25,7 @@ def _project(xyz):
     return k.fx * xyz[..., 0] / xyz[..., 2] + k.cx, k.fy * xyz[..., 1] / xyz[..., 2] + k.cy
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("angle", [0.0, 0.7, -2.5, np.pi])
 def test_rotated_points_project_onto_their_new_pixels(frame, angle):
     xyz, nrm, label = frame

@@ -22,6 +22,7 @@ def _scene():
     return prob, gt
 
 
+@pytest.mark.slow
 def test_breakdown_counts_fragments_spurious_and_missed_heads():
     brk = cnn_errors.breakdown
     prob, gt = _scene()
@@ -70,6 +71,7 @@ def model_and_frames(tmp_path_factory):
     return model, [write_pcd(tmp / f"f{i}.pcd", c) for i, c in enumerate(crops(2))]
 
 
+@pytest.mark.slow
 def test_command_line_on_a_model_and_frames(model_and_frames, capsys):
     model, frames = model_and_frames
     main = cnn_errors.main

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from experiments import field_heads
 
@@ -14,6 +15,7 @@ def test_heads_are_the_distinct_nonzero_labels():
     assert field_heads.heads([F([[0, 0]])]) == set()
 
 
+@pytest.mark.slow
 def test_script_prints_a_row_per_preset(capsys):
     assert field_heads.main(["--frames", "4", "--presets", "uk1"]) == 0
     row = capsys.readouterr().out.splitlines()[1].split()

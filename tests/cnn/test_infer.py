@@ -34,6 +34,7 @@ def _model(config=TINY, seed=0):
                                                     "method": "cnn"}))
 
 
+@pytest.mark.slow
 def test_instances_are_components_of_at_least_min_points_scored_by_mean_probability():
     h, w = 40, 50
     rows, cols = np.mgrid[:h, :w]
@@ -66,6 +67,7 @@ def test_model_file_round_trip(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow
 def test_refuses_pickles_svm_files_and_mismatched_weights(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(pickle.dumps({"params": 1}))
@@ -85,6 +87,7 @@ def test_refuses_pickles_svm_files_and_mismatched_weights(tmp_path):
         load_cnn(path)
 
 
+@pytest.mark.slow
 def test_detect_under_vmap_matches_frame_by_frame(tiny_frames):
     model = _model()
     xyz = jnp.stack([jnp.asarray(c.xyz) for c in tiny_frames[:3]])

@@ -28,6 +28,7 @@ _distinct = st.integers(1, 3).flatmap(lambda h: st.integers(1, 3).flatmap(
                      elements=st.floats(-1e3, 1e3, width=32, allow_subnormal=False))))
 
 
+@pytest.mark.slow
 @given(_distinct)
 def test_pool_and_unpool_against_numpy(x):
     pooled, idx = max_pool_with_indices(jnp.asarray(x))
@@ -64,6 +65,7 @@ def test_thesis_sized_encoder_is_vgg16():
     assert params["classify"]["kernel"].shape == (1, 1, 64, 2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", [(20, 24), (37, 50)])
 def test_any_grid_size_is_padded_and_cropped_back(shape):
     cfg = CNNConfig(width=2, encoder_convs=(1, 1, 1))
@@ -94,6 +96,7 @@ def test_config_round_trip_and_validation():
         CNNConfig(width=0)
 
 
+@pytest.mark.slow
 def test_folded_batch_norm_equals_the_normalised_network():
     # Three levels with a bridge (encoder ends at 8 channels, the decoder starts at 4).
     cfg = CNNConfig(width=2, encoder_convs=(1, 2, 1), decoder_convs=2)

@@ -57,6 +57,7 @@ def _params_equal(a, b):
                for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
 
 
+@pytest.mark.slow
 def test_training_lowers_the_loss(data):
     model, rec = train_cnn(KEY, *data, config=TINY, tc=TrainConfig(epochs=12, learning_rate=3e-3,
                                                                batch_size=3, patience=50))
@@ -76,6 +77,7 @@ def test_early_stopping_when_validation_stops_improving(data):
     assert rec["epochs_run"] == 3  # the first epoch sets the best; two more without gain
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batch_norm", [False, True])
 def test_resumed_run_equals_an_uninterrupted_one(data, tmp_path, batch_norm):
     tc = dict(learning_rate=3e-3, batch_size=3, patience=50, batch_norm=batch_norm)
@@ -313,6 +315,7 @@ def test_head_crops_share_and_the_uniform_draw_of_earlier_runs():
                                   T.crop_origin(k, none, crop=16))
 
 
+@pytest.mark.slow
 def test_head_crops_put_a_head_in_every_training_crop(data):
     d = data[0]
     has_head = (d.instance > 0).any((1, 2))

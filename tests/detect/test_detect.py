@@ -20,6 +20,7 @@ from broccoli_jax.detect import (
 )
 
 
+@pytest.mark.slow
 def test_detections_describe_their_segments(uk1_frames, small_model, oes_config):
     cloud = uk1_frames[8]
     det = jax.device_get(detect(cloud, small_model, oes_config))
@@ -54,6 +55,7 @@ def test_finds_the_heads_of_a_frame(uk1_frames, small_model, oes_config):
     assert total >= 4 and hits / total > 0.6
 
 
+@pytest.mark.slow
 def test_vmap_equals_frame_by_frame_and_compiles_once(uk1_frames, small_model, oes_config):
     batch = Cloud(xyz=np.stack([np.asarray(c.xyz) for c in uk1_frames[6:8]]),
                   rgb=np.stack([np.asarray(c.rgb) for c in uk1_frames[6:8]]),
@@ -86,6 +88,7 @@ def test_model_and_config_must_agree(uk1_frames, small_model, oes_config):
         detect(np.zeros((10, 3)), small_model, oes_config)
 
 
+@pytest.mark.slow
 def test_training_labels_are_iou_with_a_head(uk1_frames, oes_config):
     cloud = uk1_frames[3]
     feats, valid, best = jax.device_get(segment_samples(cloud, config=oes_config))
@@ -104,6 +107,7 @@ def test_training_labels_are_iou_with_a_head(uk1_frames, oes_config):
     assert ((x[:, :45].sum(1) > 0.999) & (x[:, :45].sum(1) < 1.06)).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["oes", "fec", "eac", "orgs"])
 def test_default_models_load_and_detect(method, uk1_frames):
     model, config = default_model(method)
@@ -113,6 +117,7 @@ def test_default_models_load_and_detect(method, uk1_frames):
     assert int(det.valid.sum()) > 0
 
 
+@pytest.mark.slow
 def test_shape_features_extend_the_vfh_rows(uk1_frames, small_model, oes_config):
     from broccoli_jax.describe import segment_shape
     from broccoli_jax.detect import feature_count, train_detector
@@ -139,6 +144,7 @@ def test_shape_features_extend_the_vfh_rows(uk1_frames, small_model, oes_config)
         oes_config.replace(features="rgb")
 
 
+@pytest.mark.slow
 def test_unorganised_and_millimetre_clouds_are_refused_or_warned(uk1_frames, small_model,
                                                                  oes_config):
     xyz = np.asarray(uk1_frames[0].xyz)

@@ -17,6 +17,7 @@ def _dome(rng, r, n):
     return np.stack([rho * np.cos(a) + rng.uniform(-.2, .2), rho * np.sin(a), z], -1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("directions", [64, 256])
 def test_hull_size_is_close_to_qhulls(directions):
     rng = np.random.default_rng(0)
@@ -55,6 +56,7 @@ def test_exact_on_a_polytope():
     assert diam[0] == pytest.approx(want, rel=1e-5) and width[0] == pytest.approx(0.1, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_list_path_equals_grid_path():
     """Segments covering at most half the grid are sized from a compacted list of their
     points, the others on the whole grid: the two give the same sizes, bit for bit."""

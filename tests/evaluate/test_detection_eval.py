@@ -26,6 +26,7 @@ def setup():
     return frames[5:], config, model
 
 
+@pytest.mark.slow
 def test_batches_agree_with_a_direct_count(setup):
     frames, config, model = setup
     rec = evaluate_frames(frames, model, config=config, batch=3)  # 4 frames: 3 + 1 padded
@@ -57,6 +58,7 @@ def test_batches_agree_with_a_direct_count(setup):
     assert p == pytest.approx(n_tp / max(n_det, 1)) and r == pytest.approx(n_tp / n_gt)
 
 
+@pytest.mark.slow
 def test_frames_in_turn_and_vmapped_agree(setup):
     """``parallel=1`` (a CPU's default: frames in turn in one compiled loop) and
     ``parallel=4`` (all four under vmap, an accelerator's) give the same record."""

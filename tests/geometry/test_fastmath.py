@@ -4,6 +4,7 @@ short-axis helpers against the reductions they replace."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -144,6 +145,7 @@ def test_profile_script_reports_the_operations(capsys):
     assert ms == sorted(ms, reverse=True) and len(rows) > 3
 
 
+@pytest.mark.slow
 def test_profile_script_profiles_the_tracker_step(capsys):
     """``--program tracker`` (README, "Particles and running times"): the bench's step,
     whose windows' VFH shows as its own stage."""

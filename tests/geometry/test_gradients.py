@@ -39,6 +39,7 @@ def _reference(xyz):
     return nrm, curv
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_normals_and_curvature_jvp_match_finite_differences(seed):
     xyz = _surface(seed=seed)
@@ -59,6 +60,7 @@ def test_normals_and_curvature_jvp_match_finite_differences(seed):
     assert np.linalg.norm(np.asarray(tc) - fc) < 0.05 * np.linalg.norm(fc)
 
 
+@pytest.mark.slow
 def test_gradient_is_finite_with_missing_points_and_depth_changes():
     xyz = _surface().astype(np.float32)
     xyz[3:6, 4:9] = np.nan                 # no return
@@ -74,6 +76,7 @@ def test_gradient_is_finite_with_missing_points_and_depth_changes():
     assert np.abs(g[finite]).max() > 0   # the gradient does flow
 
 
+@pytest.mark.slow
 def test_direct_covariance_is_the_integer_one():
     """The derivative's function computes the same covariance as the exact sums."""
     xyz = jnp.asarray(_surface(), jnp.float32)

@@ -115,6 +115,7 @@ def test_against_float64_reference(test30):
     assert np.median(rel) < 0.03, np.median(rel)
 
 
+@pytest.mark.slow
 def test_tilted_plane():
     """A plane seen by a pinhole camera: the analytic normal everywhere, no curvature."""
     h, w, f = 120, 160, 200.0
@@ -157,6 +158,7 @@ def test_smallest_eigenpair_against_eigh(seed, scale):
         assert angles_deg(np.asarray(vec), v[:, 0] * np.sign(np.asarray(vec) @ v[:, 0])) < 0.5
 
 
+@pytest.mark.slow
 def test_compiles_once_and_vmaps(test30):
     batch = jnp.stack([test30, test30[::-1]])
     chex.clear_trace_counter()
@@ -172,6 +174,7 @@ def test_compiles_once_and_vmaps(test30):
         np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_same_normals_inside_a_loop_body(test30):
     """Frames mapped in one compiled loop (``lax.map``, as the batch evaluation runs them
     on a CPU) and under ``vmap`` get the normals a frame gets alone. Before the fixed

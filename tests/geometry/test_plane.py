@@ -6,6 +6,7 @@ from __future__ import annotations
 import chex
 import jax
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -114,6 +115,7 @@ def test_no_hypothesis_keeps_every_point():
     np.testing.assert_array_equal(np.asarray(out), xyz)
 
 
+@pytest.mark.slow
 def test_compiles_once_and_vmaps():
     batch = np.stack([tabletop(s, 60, 80)[0] for s in range(3)])
     chex.clear_trace_counter()
@@ -130,6 +132,7 @@ def test_compiles_once_and_vmaps():
         np.testing.assert_allclose(np.asarray(pl.normal), np.asarray(both[1].normal[i]), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_detector_option_removes_the_table(test_data):
     """``DetectorConfig(support_plane=...)``: the table's points are gone before the
     clustering, and the setting survives the model file's JSON."""

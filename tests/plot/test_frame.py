@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from broccoli_jax import Cloud
 from broccoli_jax.plot import label_colours, save_frame_png
@@ -22,6 +23,7 @@ def test_save_frame_png_all_nan(tmp_path):
     assert path.stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_stage_pictures(tmp_path, test_data):
     from broccoli_jax import read_pcd
     from broccoli_jax.plot import edge_map, normal_map, save_stages_png, stage_arrays

@@ -63,6 +63,7 @@ def crease_scene(h=60, w=80):
     return np.stack([x, y, z], -1).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_what_each_rule_separates():
     xyz = crease_scene()
     surf = normals(xyz)
@@ -87,6 +88,7 @@ def test_what_each_rule_separates():
     assert (sizes >= 50).sum() == 2
 
 
+@pytest.mark.slow
 def test_orgs_grows_only_through_smooth_points():
     xyz = crease_scene()
     surf = normals(xyz)
@@ -102,6 +104,7 @@ def test_orgs_grows_only_through_smooth_points():
         assert label[r, c] in nb
 
 
+@pytest.mark.slow
 def test_cluster_compiles_once_and_vmaps(test_data):
     xyz = np.asarray(read_pcd(test_data / "mosd" / "test30.pcd").xyz)
     batch = np.stack([xyz, xyz[::-1]])

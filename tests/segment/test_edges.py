@@ -48,6 +48,7 @@ def test_matches_pcl(shared_data, name, frame):
     assert (a & b).sum() >= 0.85 * b.sum(), ((a & b).sum(), b.sum())
 
 
+@pytest.mark.slow
 def test_step_scene():
     """A box in front of a wall: occluding on the box's rim, occluded on the wall beside it,
     NaN boundary around a hole with nothing behind it."""
@@ -72,6 +73,7 @@ def test_step_scene():
     assert (e[0] == 0).all() and (e[:, 0] == 0).all()  # PCL never labels the outer ring
 
 
+@pytest.mark.slow
 def test_compiles_once_and_vmaps(test_data):
     xyz = np.asarray(read_pcd(test_data / "mosd" / "test30.pcd").xyz)
     n = np.asarray(normals(xyz).normals)
@@ -150,6 +152,7 @@ def _depth_labels_numpy(z, *, threshold=0.02, max_search=50):
     return labels, walking  # walking: points still walking before steps 1 and 5
 
 
+@pytest.mark.slow
 def test_depth_walk_matches_numpy_at_every_list_size():
     """The walk past NaN neighbours runs on the shortest list that holds the walking
     points (1/256, 1/64 or 1/16 of the grid) or on the grid, for its first 4 steps and

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -10,6 +11,7 @@ from hypothesis.extra.numpy import arrays
 from broccoli_jax.segment.overlap import MOSD, InstanceScheme, instance_map, iou_matrix
 
 
+@pytest.mark.slow
 def test_mosd_scheme_merges_object_parts():
     lab = np.array([[0, 1, 5, 21], [3, 29, 31, 31], [0, 0, 47, 7]])
     gt, ids, dropped = instance_map(lab, scheme=MOSD, capacity=4)

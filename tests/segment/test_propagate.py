@@ -53,6 +53,7 @@ def grids(draw):
             rng.random((h, w)) < p)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(grids())
 def test_same_partition_as_scipy(g):
@@ -62,6 +63,7 @@ def test_same_partition_as_scipy(g):
     assert int(sweeps) < 64
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(grids(), st.integers(0, 2**32 - 1), st.booleans(), st.booleans())
 def test_same_partition_as_scipy_with_diagonals(g, seed, with_dr, with_dl):
@@ -102,6 +104,7 @@ def test_real_frame_euclidean_connectivity(test_data):
     assert int(sweeps) <= 10, int(sweeps)  # measured: 5
 
 
+@pytest.mark.slow
 def test_compiles_once_and_vmaps():
     rng = np.random.default_rng(0)
     masks = rng.random((3, 3, 20, 30)) < 0.6  # [frame, (valid, right, down), H, W]
@@ -119,6 +122,7 @@ def test_compiles_once_and_vmaps():
         np.testing.assert_array_equal(batched[t], per_frame[t])
 
 
+@pytest.mark.slow
 def test_segment_table_against_numpy():
     rng = np.random.default_rng(1)
     h, w = 30, 40
@@ -147,6 +151,7 @@ def test_segment_table_against_numpy():
     assert set(np.unique(np.asarray(small.label))) <= {0, 1, 2}
 
 
+@pytest.mark.slow
 def test_centroid_precision_far_from_origin():
     """float32 segment sums of 200k points far from the origin keep sub-millimetre means."""
     h, w = 424, 512
@@ -179,6 +184,7 @@ def test_fec_matches_pcl(shared_data, name, frame):
         assert len(ours) == 1 and (label == ours[0]).sum() == mask.sum(), k
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["noise", "blobs"])
 def test_both_paths_match_scipy(kind):
     """Noise-like masks (more runs than the compact lists hold: the pixel-level path) and
@@ -252,6 +258,7 @@ def _scipy_connected_to_seeds(valid, seeds):
 @given(st.sampled_from([(1, 1), (1, 17), (13, 1), (16, 16), (24, 40), (48, 64)]),
        st.one_of(st.floats(0.0, 0.07), st.floats(0.0, 0.9)), st.floats(0.0, 0.3),
        st.integers(0, 2**32 - 1))
+@pytest.mark.slow
 def test_connected_to_seeds_is_scipys_hysteresis(shape, density, seed_rate, seed):
     """Densities under and over 1/16 of the grid (the list path and the grid path), with
     pixels on the last row and column, whose forward neighbours are off the grid."""
@@ -262,6 +269,7 @@ def test_connected_to_seeds_is_scipys_hysteresis(shape, density, seed_rate, seed
     np.testing.assert_array_equal(got, _scipy_connected_to_seeds(valid, seeds))
 
 
+@pytest.mark.slow
 def test_connected_to_seeds_on_long_thin_curves():
     """Edge-like input, sparse enough for the list path: 1-pixel curves across a 424 x 512
     grid (diagonal steps, gaps), every other one seeded at its end, and a serpentine

@@ -47,6 +47,7 @@ def _best_depth_threshold_f1(clouds):
     return np.array(scores)
 
 
+@pytest.mark.slow
 def test_shapes_and_types(sequence):
     preset, _, clouds = sequence
     intr = preset.intrinsics
@@ -55,6 +56,7 @@ def test_shapes_and_types(sequence):
         assert c.rgb.dtype == np.uint8 and c.label.dtype == np.int32
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_depth_threshold_cannot_separate_heads(name):
     """Leaves reach above the heads: even the best depth threshold, chosen per frame with
@@ -136,6 +138,7 @@ def test_field_variety(sequence):
     assert len(np.unique(nearest)) == len(preset.rows)
 
 
+@pytest.mark.slow
 def test_heads_cut_by_the_border():
     preset = get_preset("uk1")
     clouds = list(iter_sequence(3, preset, frames=30))
@@ -149,6 +152,7 @@ def test_heads_cut_by_the_border():
     assert cut >= 3
 
 
+@pytest.mark.slow
 def test_reproducible_from_key():
     import jax
 
@@ -176,6 +180,7 @@ def test_depth_noise_grows_with_square_of_range():
     assert stds[1] / stds[0] == pytest.approx(4.0, rel=0.08)
 
 
+@pytest.mark.slow
 def test_write_sequence_folder(tmp_path):
     out = write_sequence(tmp_path / "uk1", 2, "uk1", frames=4, progress=False)
     frames = list_frames(out)

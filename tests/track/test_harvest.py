@@ -68,6 +68,7 @@ def test_harvest_table_per_frame_travel_and_errors():
                for h in harvest_table(unsized, frames=["a", "b", "c"], travel_m=0.1))
 
 
+@pytest.mark.slow
 def test_tracker_carries_the_confirming_detections_diameter(moving_domes):
     obs, meas, _, speed = moving_domes
     diam = jnp.broadcast_to(jnp.array([0.11, 0.13, 0.0, 0.30]), meas.valid.shape)

@@ -30,6 +30,7 @@ def twenty_frames():
     return obs, meas, *_truth(labels)
 
 
+@pytest.mark.slow
 def test_resampled_weights_are_uniform_but_carry_the_score():
     """Forward: 1/P. Gradient: the score-function estimate, unbiased for d/dtheta of
     E[f(x_a)] with a ~ w(theta); checked against the exact derivative of the mean."""
@@ -58,6 +59,7 @@ def test_resampled_weights_are_uniform_but_carry_the_score():
     assert float(plain) == 0.0
 
 
+@pytest.mark.slow
 def test_forward_pass_is_unchanged_by_params(twenty_frames):
     obs, meas, *_ = twenty_frames
     a = run_sequence(jax.random.key(3), tracker_init(CONFIG), obs, meas, config=CONFIG)[1]
@@ -67,6 +69,7 @@ def test_forward_pass_is_unchanged_by_params(twenty_frames):
     np.testing.assert_array_equal(np.asarray(a.id), np.asarray(b.id))
 
 
+@pytest.mark.slow
 def test_grad_of_a_whole_20_frame_sequence(twenty_frames):
     obs, meas, tb, tv = twenty_frames
     params = TrackerParams.from_config(CONFIG)
@@ -91,6 +94,7 @@ def test_box_iou_gradient_and_prediction_loss():
     assert float(loss) == pytest.approx(((1 - 1 / 3) + 1.0) / 2)   # the lost one scores 1
 
 
+@pytest.mark.slow
 def test_fit_lowers_the_training_loss(twenty_frames):
     obs, meas, tb, tv = twenty_frames
     start = CONFIG.replace(position_noise=8.0, likelihood_power=1.0)

@@ -40,6 +40,7 @@ def test_window_features_are_the_vfh_of_the_sampled_points():
     assert int(count) == np.isfinite(nrm[r, c]).all(-1).sum()
 
 
+@pytest.mark.slow
 def test_weights_peak_where_the_reference_was_taken():
     xyz, _, boxes = dome_scene([(60, 48)], radius=16)
     nrm = np.asarray(normals(xyz).normals)
@@ -58,6 +59,7 @@ def test_weights_peak_where_the_reference_was_taken():
     assert float(particle_weights(xyz, nrm, off, ref[None], samples=12, min_points=10)[0, 0]) == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("window_batch", [1, 2, 7, 10, 11, 14])
 def test_batched_weights_equal_all_at_once(window_batch):
     # 3 tracks x 5 particles: batches of whole tracks (7, 10, 11: the last one padded),

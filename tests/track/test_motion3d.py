@@ -73,6 +73,7 @@ def _loss(descending, motion, seed):
                                  tb[between], tv[between])), tracks
 
 
+@pytest.mark.slow
 def test_3d_model_predicts_a_descending_sensor_better(descending):
     l2 = np.mean([_loss(descending, "2d", s)[0] for s in range(3)])
     l3 = np.mean([_loss(descending, "3d", s)[0] for s in range(3)])

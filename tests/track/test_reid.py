@@ -52,6 +52,7 @@ def _run(occluded_domes, **changes):
     return before, after, int(tracks.next_id), fr
 
 
+@pytest.mark.slow
 def test_without_reid_the_head_gets_a_new_id(occluded_domes):
     before, after, _, _ = _run(occluded_domes)
     assert len(before) == 1 and len(after) == 1 and before != after
@@ -69,6 +70,7 @@ def test_reid_revives_the_lost_track(occluded_domes):
                    for f in hidden)
 
 
+@pytest.mark.slow
 def test_reid_needs_the_appearance_and_the_time_window(occluded_domes):
     b0, a0, _, _ = _run(occluded_domes)
     # an appearance bar no window passes: a new id, as without re-identification

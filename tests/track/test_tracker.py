@@ -75,6 +75,7 @@ def test_velocity_is_learned_and_tracks_leave_at_the_border(tracked):
     assert (fr.box[fr.alive][:, 2] <= region[2]).all()  # reported boxes stay on the data
 
 
+@pytest.mark.slow
 def test_scan_equals_stepping_and_compiles_once(moving_domes, tracked):
     obs, meas, _, _ = moving_domes
     _, fr_scan, _, _ = tracked
