@@ -43,6 +43,7 @@ def test_detections_describe_their_segments(uk1_frames, small_model, oes_config)
     np.testing.assert_allclose(det.decision[det.valid], d, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_finds_the_heads_of_a_frame(uk1_frames, small_model, oes_config):
     # A weak test of usefulness: on held-out frames, most detections are on heads.
     hits = total = 0

@@ -88,6 +88,7 @@ print(json.dumps(summary(rec)))
 """
 
 
+@pytest.mark.slow
 def test_two_host_devices_give_the_same_numbers(setup, tmp_path):
     frames, config, model = setup
     want = summary(evaluate_frames(frames, model, config=config, batch=3))

@@ -128,6 +128,7 @@ def test_frames_without_detection_only_predict(moving_domes):
     assert tracking_summary(fr, truths, min_hits=CFG.min_hits)["recall"] > 0.7
 
 
+@pytest.mark.slow
 def test_capacity_bounds_births():
     """More detections than free slots: the table fills, nothing overflows."""
     import jax.numpy as jnp
