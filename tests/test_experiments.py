@@ -20,7 +20,7 @@ def _percent_cells(md: str) -> list[float]:
 
 def test_table_3_2_small(tmp_path):
     res = table_3_2.run(8, ["oes"], tmp_path, cache=False, progress=False)
-    assert set(res) == {f"oes {c}" for c in table_3_2.COMBOS}
+    assert set(res) == {f"oes {c}" for c in protocol.COMBOS}
     md = (tmp_path / "table_3_2.md").read_text()
     assert "| OES | UK v Spain |" in md and "| 98.9 | 86.8 | 92.5 |" in md  # thesis beside ours
     assert all(0.0 <= v <= 100.0 for v in _percent_cells(md))
