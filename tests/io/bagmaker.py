@@ -98,29 +98,22 @@ def write_bag(path: Path, messages, *, ros: int = 2, storage: str = "sqlite3") -
     """Writes ``messages`` [(topic, msgtype, stamp_ns, message)] in order; ``ros`` 1 writes
     a ``.bag`` file, 2 a bag folder with ``storage`` sqlite3 or mcap."""
     ts = _typestore(ros)
-    conns = {}
     if ros == 1:
         from rosbags.rosbag1 import Writer
 
-        w = Writer(path)
-        w.open()
-        try:
-            for topic, msgtype, stamp, msg in messages:
-                if topic not in conns:
-                    conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
-                w.write(conns[topic], stamp, ts.serialize_ros1(msg, msgtype))
-        finally:
-            w.close()
-        return path
-    from rosbags.rosbag2 import StoragePlugin, Writer
+        w, serialize = Writer(path), ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
-    w = Writer(path, version=9, storage_plugin=StoragePlugin[storage.upper()])
+        w = Writer(path, version=9, storage_plugin=StoragePlugin[storage.upper()])
+        serialize = ts.serialize_cdr
+    conns = {}
     w.open()
     try:
         for topic, msgtype, stamp, msg in messages:
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
-            w.write(conns[topic], stamp, ts.serialize_cdr(msg, msgtype))
+            w.write(conns[topic], stamp, serialize(msg, msgtype))
     finally:
         w.close()
     return path
