@@ -175,8 +175,11 @@ def _bench_stream(args) -> int:
     print(f"online detect-and-track, {s['frames']} synthetic uk1 512x424 frames, detector "
           f"every {args.detect_every} ({_machine()}, {time.strftime('%Y-%m-%d')})")
     print(_table([{"per frame ms, median": s["median_ms"], "p95": s["p95_ms"],
-                   "RSS MB after warm-up": s["rss_mb_after_warmup"], "RSS MB at the end":
-                   s["rss_mb_end"], "drift MB": s["rss_mb_drift"]}]))
+                   "detecting frames": s["detect_median_ms"],
+                   "predicting frames": s["predict_median_ms"],
+                   "RSS MB after warm-up": s["rss_mb_after_warmup"], "at the end":
+                   s["rss_mb_end"], "drift MB": s["rss_mb_drift"],
+                   "drift MB, 2nd half": s["rss_mb_drift_second_half"]}]))
     if args.json:
         with atomic_write(args.json) as f:
             f.write(json.dumps({"stream": {**s, "detect_every": args.detect_every}},

@@ -218,19 +218,34 @@ def stream_times(online, clouds, *, warmup: int = 2, every: int = 10) -> dict:
     """Per-frame latency of an ``OnlineTracker`` fed ``clouds`` one at a time (an
     iterable: frames are made as they are needed): median and p95 ms of ``step``
     after ``warmup`` frames (the first detecting and the first predicting frame
-    compile), and the resident memory every ``every`` frames (MB), whose drift after
-    the warm-up says whether a long run holds memory flat."""
+    compile), also apart for the frames that detect and those that only predict, and
+    the resident memory every ``every`` frames (MB). Memory drift is given over the
+    whole run after the warm-up and over its second half: allocator pools fill over the
+    first frames and then stay, where a leak keeps growing in the second half too."""
     import numpy as np
 
-    ms, rss = [], []
+    ms, rss, detecting = [], [], []
+    period = getattr(online, "detect_every", 1)
     for i, cloud in enumerate(clouds):
         t0 = time.perf_counter()
         jax.block_until_ready(online.step(cloud))
         if i >= warmup:
             ms.append(1e3 * (time.perf_counter() - t0))
+            detecting.append(i % period == 0)
         if i % every == 0 or i == warmup:
             rss.append((i, rss_mb()))
-    after = [m for i, m in rss if i >= warmup]
-    return {"frames": len(ms) + warmup, "median_ms": float(np.median(ms)),
-            "p95_ms": float(np.percentile(ms, 95)), "rss_mb_after_warmup": after[0],
-            "rss_mb_end": after[-1], "rss_mb_drift": after[-1] - after[0], "rss_mb": rss}
+    if not ms:
+        raise ValueError(f"stream_times needs more than {warmup} frames")
+    ms, detecting = np.asarray(ms), np.asarray(detecting)
+    after = [(i, m) for i, m in rss if i >= warmup]
+    half = [m for i, m in after if i >= (warmup + len(ms)) // 2] or [after[-1][1]]
+
+    def med(x):
+        return float(np.median(x)) if len(x) else float("nan")
+
+    return {"frames": len(ms) + warmup, "median_ms": med(ms),
+            "p95_ms": float(np.percentile(ms, 95)), "detect_median_ms": med(ms[detecting]),
+            "predict_median_ms": med(ms[~detecting]),
+            "rss_mb_after_warmup": after[0][1], "rss_mb_end": after[-1][1],
+            "rss_mb_drift": after[-1][1] - after[0][1],
+            "rss_mb_drift_second_half": half[-1] - half[0], "rss_mb": rss}
