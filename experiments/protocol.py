@@ -79,7 +79,7 @@ def cnn_cache_digest(config, tc, data, *, budget: bool = True, **fields) -> str:
 
 # Fields added since results were cached, with their defaults: they name a result only
 # when they are not at their defaults, so results cached before them are still found.
-LATER_DETECTOR_FIELDS = {"features": "vfh", "support_plane": None}
+LATER_DETECTOR_FIELDS = {"features": "vfh", "support_plane": None, "decimate": 1}
 
 
 LATER_TRAIN_FIELDS = {"head_crops": 0.0}
@@ -116,22 +116,31 @@ def candidates_for(name: str, frames, config, *, scheme=None, cache: Path | None
     return cset
 
 
-def preset_set(name: str, preset: str, frames, method: str, out: Path, *, cache: bool,
-               progress: bool, features: str = "vfh"):
-    """CandidateSet of a rendered field of ``preset`` (its own sphere filter), cached
-    under ``name``; ``features`` as ``DetectorConfig.features``."""
+def detector_config(preset: str, method: str = "oes", *, features: str = "vfh",
+                    realtime: bool = False):
+    """The experiments' detector for a preset: its own sphere filter
+    (``detector_config_for``), ``features`` as ``DetectorConfig.features``, and with
+    ``realtime`` the decimated grid (``DetectorConfig.realtime``)."""
     from broccoli_jax.detect import detector_config_for
 
     config = detector_config_for(preset, method=method).replace(features=features)
+    return config.realtime() if realtime else config
+
+
+def preset_set(name: str, preset: str, frames, method: str, out: Path, *, cache: bool,
+               progress: bool, features: str = "vfh", realtime: bool = False):
+    """CandidateSet of a rendered field of ``preset`` (``detector_config``), cached
+    under ``name``."""
+    config = detector_config(preset, method, features=features, realtime=realtime)
     return candidates_for(name, frames, config, cache=cache_dir(out) if cache else None,
                           progress=progress)
 
 
 def synthetic_sets(data: dict, method: str, out: Path, *, cache: bool, progress: bool,
-                   features: str = "vfh") -> dict:
+                   features: str = "vfh", realtime: bool = False) -> dict:
     """{preset: CandidateSet} of rendered presets, each with its own sphere filter."""
     return {p: preset_set(p, p, frames, method, out, cache=cache, progress=progress,
-                          features=features)
+                          features=features, realtime=realtime)
             for p, frames in data.items()}
 
 
@@ -203,15 +212,14 @@ def tracker_config(preset: str, **changes):
                          **changes)
 
 
-def observations(frames, preset: str, *, progress: bool):
+def observations(frames, preset: str, *, progress: bool, realtime: bool = False):
     """Observation stacked over frames (the detector config's filter and normals)."""
     import jax
     from tqdm.auto import tqdm
 
-    from broccoli_jax.detect import detector_config_for
     from broccoli_jax.track import observation, stack_frames
 
-    cfg = detector_config_for(preset)
+    cfg = detector_config(preset, realtime=realtime)
     obs = [jax.device_get(observation(c.xyz, cfg))
            for c in tqdm(frames, desc=f"normals {preset}", disable=not progress)]
     return stack_frames(obs)
@@ -240,12 +248,13 @@ def measurements(cset, idx, model, *, config=None):
 
 
 def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,
-                 progress: bool, cache: dict | None = None):
+                 progress: bool, cache: dict | None = None, realtime: bool = False):
     """The nine train x test combinations of the tables' protocol (``run`` and the
     scripts that study them): yields (train, test, Observation [F], Measurements [F, K],
     F truths), with the SVM of ``sets[train]`` (CandidateSets) fitted with C and gamma.
     ``cache``: a dict kept between calls on the same ``data`` (several methods), so that
-    the truths and each test set's observations are computed once."""
+    the truths and each test set's observations are computed once. ``realtime``: the
+    observations of the decimated grid's normals (``DetectorConfig.realtime``)."""
     import jax
 
     cache = {} if cache is None else cache
@@ -254,9 +263,10 @@ def combinations(data: dict, sets: dict, frames: int, *, C: float, gamma: float,
     truth = cache["truth"]
     cut = int(round(0.75 * frames))
     for test in SETS:
-        if ("obs", test) not in cache:
-            cache[("obs", test)] = observations(data[test], test, progress=progress)
-        obs_all = cache[("obs", test)]
+        if ("obs", test, realtime) not in cache:
+            cache[("obs", test, realtime)] = observations(data[test], test, progress=progress,
+                                                          realtime=realtime)
+        obs_all = cache[("obs", test, realtime)]
         for train in SETS:
             tr = np.arange(frames)[:cut] if train == test else np.arange(frames)
             te = np.arange(frames)[cut:] if train == test else np.arange(frames)

@@ -74,9 +74,11 @@ def md_table(head: list[str], rows: list[list]) -> str:
 
 
 def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
-                   options: argparse.ArgumentParser | None = None) -> int:
+                   realtime: bool = False, options: argparse.ArgumentParser | None = None
+                   ) -> int:
     """The command line the synthetic-field experiments share; ``features``: ``run``
-    takes ``features=`` (``DetectorConfig.features``) and the command ``--features``.
+    takes ``features=`` (``DetectorConfig.features``) and the command ``--features``;
+    ``realtime``: ``run`` takes ``realtime=`` and the command ``--realtime``.
     ``options``: a parser (``add_help=False``) of an experiment's own options, listed in
     ``--help`` with the rest and passed to ``run`` as keywords (their ``dest`` names)."""
 
@@ -95,8 +97,14 @@ def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
         ap.add_argument("--features", choices=FEATURE_SETS, default="vfh",
                         help="the classifier's features: the thesis's VFH, or VFH and the "
                         "segment's size and shape (writes the table as NAME_shape)")
+    if realtime:
+        ap.add_argument("--realtime", action="store_true",
+                        help="the real-time detector (DetectorConfig.realtime: every 2nd "
+                        "row and column); writes the table as NAME_realtime")
     args = ap.parse_args(argv)
     extra = {"features": args.features} if features else {}
+    if realtime:
+        extra["realtime"] = args.realtime
     if options is not None:
         extra.update({k: getattr(args, k) for k in vars(options.parse_args([]))})
     run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet,

@@ -3,10 +3,12 @@ Spain v Spain, Spain v UK (UK = uk1 + uk2; 75/25 split on the same set, 100%/100
 across sets), at confidence 0.5 and IoU 0.5, with the thesis's numbers beside ours.
 
     python -m experiments.table_3_2 [--frames 300] [--methods oes fec eac orgs]
-        [--features vfh+shape]
+        [--features vfh+shape] [--realtime]
 
 ``--features vfh+shape`` (past the thesis) adds the segment size and shape block to
-VFH and writes ``table_3_2_shape``.
+VFH and writes ``table_3_2_shape``; ``--realtime`` runs the real-time detector
+(``DetectorConfig.realtime``, every 2nd row and column) and writes
+``table_3_2_realtime``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from experiments import protocol, report, thesis
 
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
-        features: str = "vfh") -> dict:
+        features: str = "vfh", realtime: bool = False) -> dict:
     from broccoli_jax.evaluate import CandidateSet, precision_recall_f1, score_candidates_set
 
     data = {p: protocol.render(p, frames, progress=progress) for p in ("uk1", "uk2", "spain")}
@@ -26,7 +28,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     for method in methods:
         C, gamma = protocol.hyperparameters(method, features=features)
         sets = protocol.synthetic_sets(data, method, out, cache=cache, progress=progress,
-                                     features=features)
+                                     features=features, realtime=realtime)
         named = {"UK": CandidateSet.concat([sets["uk1"], sets["uk2"]]), "Spain": sets["spain"]}
         for combo in protocol.COMBOS:
             train, test = combo.split(" v ")
@@ -45,21 +47,25 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                      v["n_gt"]])
     suffix = report.feature_suffix(features)
     text = report.header("Table 3.2: precision, recall, F1 (synthetic fields)"
-                         + (", VFH + shape features" if suffix else ""))
+                         + (", VFH + shape features" if suffix else "")
+                         + (", real-time detector" if realtime else ""))
     text += (f"\n{frames} frames per synthetic preset (seeds {protocol.SEEDS}); confidence 0.5, "
              f"IoU 0.5; ground-truth heads of >= {protocol.MIN_GT_POINTS} visible points. "
              "Ours on synthetic fields, the thesis's on the real UK/Spain sets: a "
              "stand-in, not the same data."
              + (" Features: VFH and the segment's size and shape (describe.segment_shape; "
-                "past the thesis, which classifies VFH alone)." if suffix else "") + "\n\n")
+                "past the thesis, which classifies VFH alone)." if suffix else "")
+             + (" The real-time detector: every 2nd row and column (DetectorConfig."
+                "realtime), its labels carried back to the full grid." if realtime else "")
+             + "\n\n")
     text += report.md_table(["method", "train v test", "P", "R", "F1", "thesis P", "thesis R",
                              "thesis F1", "heads"], rows)
-    report.publish(out, f"table_3_2{suffix}", text, results)
+    report.publish(out, f"table_3_2{suffix}{'_realtime' if realtime else ''}", text, results)
     return results
 
 
 def main(argv=None) -> int:
-    return report.synthetic_main(__doc__, run, argv, features=True)
+    return report.synthetic_main(__doc__, run, argv, features=True, realtime=True)
 
 
 if __name__ == "__main__":

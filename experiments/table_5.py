@@ -7,7 +7,10 @@ Same set: the SVM is trained on the first 75% of the sequence and tracks the las
 and tracks all of the other. Boxes are scored per frame at IoU >= 0.5 (§5.6.2).
 
     python -m experiments.table_5 [--frames 300] [--methods oes fec eac orgs]
-        [--reid-frames N] [--features vfh+shape]
+        [--reid-frames N] [--features vfh+shape] [--realtime]
+
+``--realtime``: the real-time detector (``DetectorConfig.realtime``) and its
+observations; writes ``table_5..._realtime``.
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ def evaluate(key, obs, meas, truths, config, *, travel_m=None, tilt_deg: float =
 
 
 def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool = True,
-        reid_frames: int = 0, features: str = "vfh", report_score: float | None = None) -> dict:
+        reid_frames: int = 0, features: str = "vfh", report_score: float | None = None,
+        realtime: bool = False) -> dict:
     """Tables 5.1-5.4; ``report_score`` None keeps TrackerConfig's default (0 is the
     thesis's rule, every track reported; the output's name says a value given)."""
     import jax
@@ -55,9 +59,10 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     for method in methods:
         C, gamma = protocol.hyperparameters(method, features=features)
         sets = protocol.synthetic_sets(data, method, out, cache=cache, progress=progress,
-                                     features=features)
-        for train, test, obs, meas, truths in protocol.combinations(data, sets, frames, C=C, gamma=gamma,
-                                                           progress=progress, cache=shared):
+                                     features=features, realtime=realtime)
+        for train, test, obs, meas, truths in protocol.combinations(
+                data, sets, frames, C=C, gamma=gamma, progress=progress, cache=shared,
+                realtime=realtime):
             if ("protocol.travel", test) not in shared:
                 shared[("protocol.travel", test)] = protocol.travel(protocol.field_of(test, frames))
             way, tilt = shared[("protocol.travel", test)]
@@ -133,7 +138,10 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
     if suffix:
         text += (f"\nDetector features: {features} (VFH and the segment's size and shape; "
                  "past the thesis).\n")
-    name = "table_5" + ("_reid" if reid_frames else "") + suffix
+    if realtime:
+        text += ("\nDetector: the real-time one (every 2nd row and column, "
+                 "DetectorConfig.realtime), and the tracker's observations from its grid.\n")
+    name = "table_5" + ("_reid" if reid_frames else "") + suffix + ("_realtime" if realtime else "")
     if report_score is not None:
         name += f"_score{report_score:g}"
     report.publish(out, name, text, results)
@@ -149,7 +157,7 @@ def main(argv=None) -> int:
     own.add_argument("--report-score", type=float, default=None,
                      help="TrackerConfig.report_score (default: its default; 0 is the "
                           "thesis's rule); writes table_5..._score<X>")
-    return report.synthetic_main(__doc__, run, argv, features=True, options=own)
+    return report.synthetic_main(__doc__, run, argv, features=True, realtime=True, options=own)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Trains the default models shipped in broccoli_jax/detect/models/ (one per clustering).
 
     .venv/bin/python scripts/train_default_models.py [--frames 100] [--seed 1000]
-        [--methods oes ...] [--features vfh|vfh+shape] [--out DIR]
+        [--methods oes ...] [--features vfh|vfh+shape] [--realtime] [--out DIR]
 
 Training frames: the first ``--frames`` frames of each synthetic preset (uk1, uk2,
 spain) rendered with ``--seed`` (the experiments use other seeds), each preset with
@@ -10,6 +10,8 @@ the thesis's values (our features are scaled differently from the thesis's, so i
 gamma does not carry over). The stored detector config is uk1's. ``--features
 vfh+shape`` fits the same way on VFH and the shape block (not shipped: the experiments
 take the C and gamma it prints, ``experiments/protocol.py``), into ``--out``.
+``--realtime`` trains on the decimated grid (``DetectorConfig.realtime``) and writes
+``METHOD_realtime.npz``.
 """
 
 from __future__ import annotations
@@ -29,12 +31,18 @@ from broccoli_jax.synth import iter_sequence
 OUT = Path(__file__).resolve().parents[1] / "broccoli_jax" / "detect" / "models"
 
 
+def _config(preset, method, args):
+    config = detector_config_for(preset, method=method).replace(features=args.features)
+    return config.realtime() if args.realtime else config
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs"])
     ap.add_argument("--features", choices=FEATURE_SETS, default="vfh")
+    ap.add_argument("--realtime", action="store_true", help="the decimated-grid detector")
     ap.add_argument("--out", type=Path, default=OUT, help="folder for the models")
     args = ap.parse_args()
     presets = ("uk1", "uk2", "spain")
@@ -44,11 +52,11 @@ def main() -> None:
         t0 = time.perf_counter()
         xs, ys = [], []
         for p in presets:
-            cfg = detector_config_for(p, method=method).replace(features=args.features)
+            cfg = _config(p, method, args)
             x, y, _ = training_set(frames[p], config=cfg, progress=True)
             xs.append(x)
             ys.append(y)
-        config = detector_config_for("uk1", method=method).replace(features=args.features)
+        config = _config("uk1", method, args)
         meta = {"method": method, "detector_config": config.to_dict(),
                 "feature_layout": feature_layout(config), "positive_iou": 0.5,
                 "instance_scheme": {"first": 1, "divisor": 1}, "library_version": __version__,
@@ -56,7 +64,8 @@ def main() -> None:
                               f"each, seed {args.seed}"}
         model = fit_svm(np.concatenate(xs), np.concatenate(ys), grid_search=True, meta=meta)
         args.out.mkdir(parents=True, exist_ok=True)
-        path = save_model(args.out / f"{method}.npz", model)
+        path = save_model(args.out / f"{method}{'_realtime' if args.realtime else ''}.npz",
+                          model)
         m = model.meta
         print(f"{method}: {m['n_train']} segments ({m['n_positive']} broccoli), "
               f"{m['n_support']} support vectors, C {m['C']:.4g}, gamma {m['gamma']:.4g}, "

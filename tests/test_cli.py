@@ -319,6 +319,40 @@ def test_cnn_train_resume_detect_evaluate(labelled_folder, tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_realtime_train_detect_and_track(labelled_folder, tmp_path, capsys):
+    """``--realtime``: the model trained with it carries the decimated grid and detects
+    with it without the flag; a full-grid model is refused with it; the shipped real-time
+    model detects and tracks; outputs are on the full grid."""
+    import json
+
+    from broccoli_jax.classify import load_model
+
+    model = tmp_path / "rt.npz"
+    assert main(["train", str(labelled_folder), "--out", str(model), "--realtime",
+                 "--quiet"]) == 0
+    assert load_model(model).meta["detector_config"]["decimate"] == 2
+    capsys.readouterr()
+    assert main(["detect", str(labelled_folder), "--model", str(model), "--out",
+                 str(tmp_path / "det"), "--quiet"]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "det" / "detections.jsonl").read_text()
+             .splitlines()]
+    assert lines and all(0 <= x["bbox"][2] < 424 and 0 <= x["bbox"][3] < 512 for x in lines)
+    lab = np.load(sorted((tmp_path / "det").glob("*.labels.npy"))[0], allow_pickle=False)
+    assert lab.shape == (424, 512)
+    full = tmp_path / "full.npz"
+    assert main(["train", str(labelled_folder), "--out", str(full), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(labelled_folder), "--model", str(full), "--realtime",
+                 "--out", str(tmp_path / "refused"), "--quiet"]) == 2
+    assert "trained on the full grid; --realtime needs" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()
+    assert main(["track", str(labelled_folder), "--realtime", "--out", str(tmp_path / "trk"),
+                 "--detect-every", "2", "--quiet"]) == 0
+    assert "default oes real-time model" in capsys.readouterr().out
+    assert (tmp_path / "trk" / "tracks.jsonl").read_text().strip()
+
+
+@pytest.mark.slow
 def test_track_folder_writes_tracks_and_map(labelled_folder, tmp_path, capsys):
     import json
     import shutil

@@ -117,7 +117,9 @@ def cmd_bench(args) -> int:
           f"CPU form) over {args.batch} frames; "
           f"cnn_w8_* = the width-8 CNN (random weights), its _fps likewise; track_* = one "
           f"tracker step with 8 tracks x 100 particles alive, its filter part, that part as "
-          f"a loop over tracks, and their ratio")
+          f"a loop over tracks, and their ratio; detect_realtime = the real-time OES detector "
+          f"(every 2nd row and column), track_realtime and track_every2 = ms a frame "
+          f"detecting every 2nd frame and tracking every frame (8 x 100), real-time and exact")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
         with atomic_write(args.json) as f:
@@ -200,13 +202,39 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
         out.update(_bench_track(xyz, repeats=repeats))
     if "shape" in methods:
         out.update(_bench_shape(xyz, repeats=repeats))
-    for method in (m for m in methods if m not in ("cnn", "track", "shape")):
+    if "realtime" in methods:
+        out.update(_bench_realtime(xyz, batch, repeats=repeats))
+    for method in (m for m in methods if m not in ("cnn", "track", "shape", "realtime")):
         model, config = default_model(method)
         one = functools.partial(detect, model=model, config=config)
         out[f"detect_{method}"] = median_ms(one, xyz, repeats=repeats)
         if method == "oes":
             fps = batch_fps(one, batch, repeats=max(3, repeats // 2))
             out["detect_oes_vmap_fps"], out["detect_oes_map_fps"] = fps["vmap"], fps["map"]
+    return out
+
+
+def _bench_realtime(xyz, batch, *, repeats: int) -> dict:
+    """The real-time OES detector (shipped real-time model, ``DetectorConfig.realtime``)
+    per frame and batched; and detect-and-track per frame with the detector every 2nd
+    frame (``OnlineTracker``, 8 track slots x 100 particles), real-time and exact, the
+    mean of a detecting and a predicting frame's medians (the same frame over and
+    over, so its heads are tracked throughout)."""
+    import jax
+
+    from broccoli_jax.cnn.detector import default_detector
+    from broccoli_jax.evaluate.timing import batch_fps, median_ms, stream_times
+    from broccoli_jax.track import OnlineTracker, TrackerConfig
+
+    rt = default_detector("oes", realtime=True)
+    out = {"detect_realtime": median_ms(rt.detect, xyz, repeats=repeats),
+           "detect_realtime_vmap_fps": batch_fps(rt.detect, batch,
+                                                 repeats=max(3, repeats // 2))["vmap"]}
+    for name, det in (("track_realtime", rt), ("track_every2", default_detector("oes"))):
+        online = OnlineTracker(jax.random.key(0), det, detect_every=2,
+                               config=TrackerConfig(capacity=8, particles=100))
+        t = stream_times(online, [xyz] * (2 + 2 * repeats), every=1000)
+        out[name] = 0.5 * (t["detect_median_ms"] + t["predict_median_ms"])
     return out
 
 
@@ -295,10 +323,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    "N synthetic frames: per-frame latency (median, p95) and memory")
     s.add_argument("--detect-every", type=positive_int, default=2,
                    help="with --stream: the detector's period in frames (default 2)")
-    s.add_argument("--methods", nargs="+", default=["oes", "fec", "eac", "orgs", "cnn", "track"],
-                   choices=("oes", "fec", "eac", "orgs", "cnn", "track", "shape"),
-                   help="detectors to time (cnn: width 8, random weights), the tracker, and "
-                   "shape: OES's features with and without the size and shape block")
+    s.add_argument("--methods", nargs="+",
+                   default=["oes", "fec", "eac", "orgs", "cnn", "track", "realtime"],
+                   choices=("oes", "fec", "eac", "orgs", "cnn", "track", "shape", "realtime"),
+                   help="detectors to time (cnn: width 8, random weights), the tracker, "
+                   "shape: OES's features with and without the size and shape block, and "
+                   "realtime: the real-time OES detector and detect-and-track with the "
+                   "detector every 2nd frame, real-time and exact")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_bench)

@@ -50,7 +50,7 @@ def _demo_run(args, preset, work: Path, out: Path) -> None:
         clouds.append(cloud)
         rows.append({"frame": path.stem, **_frame_stats(cloud)})
     t_read = time.perf_counter() - t0
-    t_detect, dets, scores = _demo_detect(clouds, rows, preset.name)
+    t_detect, dets, scores = _demo_detect(clouds, rows, preset.name, realtime=args.realtime)
     print()
     step = max(1, len(rows) // 8)
     print(_table(rows[::step], title=f"one frame in {step}, read back from {out / 'frames'}"))
@@ -61,7 +61,8 @@ def _demo_run(args, preset, work: Path, out: Path) -> None:
         {"stage": "synth + write PCD", "total s": t_render, "per frame ms":
          1e3 * t_render / len(rows)},
         {"stage": "read PCD", "total s": t_read, "per frame ms": 1e3 * t_read / len(rows)},
-        {"stage": "detect (OES + SVM)", "total s": t_detect,
+        {"stage": "detect (OES + SVM" + (", real-time)" if args.realtime else ")"),
+         "total s": t_detect,
          "per frame ms": 1e3 * t_detect / len(rows)},
     ], title="stages (the first frame includes JIT compilation)"))
     print(f"\n{len(seen)} distinct heads seen (ids {seen[:12]}{' ...' if len(seen) > 12 else ''}) "
@@ -82,16 +83,18 @@ def _demo_run(args, preset, work: Path, out: Path) -> None:
                               title=f"default OES detector, {rows[best]['frame']} (green: on a "
                                     "head, red: off, yellow: missed head points)")
     print(f"its detections: {out / Path(png).name}")
-    print(f"\ndefault OES model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
+    kind = "OES real-time" if args.realtime else "OES"
+    print(f"\ndefault {kind} model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
           f"score 0.5): precision {scores['precision']:.3f}, recall {scores['recall']:.3f}, "
           f"F1 {scores['f1']:.3f}, AP@0.5 {scores['ap50']:.3f} over {scores['n_gt']} heads")
-    _demo_track(clouds, preset, work, out, seed=args.seed,
+    _demo_track(clouds, preset, work, out, seed=args.seed, realtime=args.realtime,
                 travel_m=np.asarray(meta["camera_y_m"][:len(clouds)], np.float64))
 
 
-def demo_tracking(clouds, preset, *, seed: int):
+def demo_tracking(clouds, preset, *, seed: int, realtime: bool = False):
     """The demo's tracking of ``clouds`` (frames of the synth Preset ``preset``): the
-    default OES detector, its filter set for the preset, on every frame, then the
+    default OES detector (``realtime``: the real-time one), its filter set for the
+    preset, on every frame, then the
     particle filter in one compiled scan keyed by ``seed`` (``track.track_sequence``).
     Returns (TrackFrame [F, T, ...] on the host, the detector's measurements [F, ...],
     the TrackerConfig, seconds the run took with its compilation)."""
@@ -101,15 +104,17 @@ def demo_tracking(clouds, preset, *, seed: int):
     from broccoli_jax.detect import detector_config_for
     from broccoli_jax.track import TrackerConfig, field_velocity_px, track_sequence
 
-    detector = dataclasses.replace(default_detector("oes"),
-                                   config=detector_config_for(preset, method="oes"))
+    config = detector_config_for(preset, method="oes")
+    detector = dataclasses.replace(default_detector("oes", realtime=realtime),
+                                   config=config.realtime() if realtime else config)
     tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
     t0 = time.perf_counter()
     frames, meas = track_sequence(jax.random.key(seed), clouds, detector, tc)
     return frames, meas, tc, time.perf_counter() - t0
 
 
-def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m) -> None:
+def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m,
+                realtime: bool = False) -> None:
     """Tracks the demo's frames (``demo_tracking``) and prints detector-alone against
     tracked figures, MOTA/IDF1, the head count of the tracks and that of the field map
     (tracks merged by place along the row; ``travel_m`` f[F] is the sensor's travel,
@@ -117,7 +122,7 @@ def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m) -
     from broccoli_jax.evaluate.tracking import detector_counts, frame_truth, tracking_summary
     from broccoli_jax.plot.tracks import save_track_map_png
 
-    frames, meas, tc, seconds = demo_tracking(clouds, preset, seed=seed)
+    frames, meas, tc, seconds = demo_tracking(clouds, preset, seed=seed, realtime=realtime)
     truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
     det = detector_counts(meas, truths)
     s = tracking_summary(frames, truths, min_hits=tc.min_hits, travel_m=travel_m,
@@ -139,8 +144,9 @@ def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m) -
     print(f"map of the tracked heads along the row: {out / Path(png).name}")
 
 
-def _demo_detect(clouds, rows, preset):
-    """Runs the default OES detector on every frame; adds per-frame counts to ``rows``.
+def _demo_detect(clouds, rows, preset, *, realtime: bool = False):
+    """Runs the default OES detector (``realtime``: the real-time one) on every frame;
+    adds per-frame counts to ``rows``.
 
     Returns (seconds, the detections of each frame, the evaluation summary).
     """
@@ -149,8 +155,9 @@ def _demo_detect(clouds, rows, preset):
     from broccoli_jax.detect import default_model, detect, detector_config_for
     from broccoli_jax.evaluate import evaluate_frames, summary
 
-    model, _ = default_model("oes")
+    model, _ = default_model("oes", realtime=realtime)
     config = detector_config_for(preset, method="oes")
+    config = config.realtime() if realtime else config
     dets = []
     t0 = time.perf_counter()
     for cloud, row in zip(clouds, rows, strict=True):
@@ -172,5 +179,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--preset", default="uk1")
     s.add_argument("--frames", type=positive_int, default=24)
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--realtime", action="store_true",
+                   help="the real-time detector (every 2nd row and column)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)

@@ -79,8 +79,9 @@ def _detector(args):
         if args.method == "cnn":
             raise ModelError("--method cnn needs --model: train one with `broccoli-jax train "
                              "--method cnn FRAMES --out MODEL`")
-        detector = default_detector(args.method or "oes")
-        source = f"default {detector.method} model"
+        realtime = getattr(args, "realtime", False)
+        detector = default_detector(args.method or "oes", realtime=realtime)
+        source = f"default {detector.method}{' real-time' if realtime else ''} model"
     else:
         detector = load_detector(args.model)
         source = str(args.model)
@@ -89,6 +90,10 @@ def _detector(args):
                 f"a model trained on {detector.method!r} segments"
             raise ModelError(f"{args.model}: {kind}; use it with --method {detector.method}, "
                              f"not --method {args.method}")
+        if getattr(args, "realtime", False) and detector.config.decimate == 1:
+            raise ModelError(f"{args.model}: a model trained on the full grid; --realtime "
+                             "needs one trained with `broccoli-jax train --realtime` (a "
+                             "real-time model detects in real time without the flag)")
     return dataclasses.replace(detector, config=_overrides(detector.config, args)), source
 
 
@@ -179,6 +184,8 @@ def cmd_train(args) -> int:
 
     config = _overrides(DetectorConfig().with_method(args.method or "oes"), args)
     config = config.replace(features=args.features)
+    if args.realtime:
+        config = config.realtime()
     frames = _Frames(args.inputs, args.topic)
     t0 = time.perf_counter()
     try:
@@ -211,6 +218,10 @@ def cmd_train_cnn(args) -> int:
 
     from broccoli_jax.cnn.infer import CNNDetectorConfig, save_cnn
     from broccoli_jax.cnn.model import CNNConfig
+
+    if args.realtime:
+        raise ValueError("--realtime is the feature detectors' (fec, eac, orgs, oes); the "
+                         "CNN runs on the full grid")
     from broccoli_jax.cnn.train import TrainConfig, prepare, split_indices, train_cnn
     from broccoli_jax.evaluate.detection import evaluate_frames
     from broccoli_jax.evaluate.metrics import summary
@@ -400,6 +411,10 @@ def _common(s, *, model: bool):
         s.add_argument("--tta", action="store_true",
                        help="--method cnn: average the probabilities of each frame and of it "
                        "turned 180 degrees (2x the network's time; not in the thesis)")
+    s.add_argument("--realtime", action="store_true",
+                   help="the real-time detector: every 2nd row and column "
+                   "(DetectorConfig.realtime; train: the model carries it; detect, "
+                   "track: the shipped real-time model, or refuse a full-grid --model)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

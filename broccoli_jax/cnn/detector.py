@@ -109,9 +109,10 @@ def load_detector(path):
     return as_detector(loader(path))
 
 
-def default_detector(method: str = "oes") -> Detector:
-    """The shipped detector for ``method`` (``detect.default_model``) as one object."""
-    model, config = default_model(method)
+def default_detector(method: str = "oes", *, realtime: bool = False) -> Detector:
+    """The shipped detector for ``method`` (``detect.default_model``) as one object;
+    ``realtime``: the one on the decimated grid."""
+    model, config = default_model(method, realtime=realtime)
     return Detector(model=model, config=config).check()
 
 

@@ -77,6 +77,12 @@ class CNNDetectorConfig(SurfaceConfig):
 
     method = "cnn"
 
+    def __post_init__(self):
+        super().__post_init__()
+        if self.decimate != 1:
+            raise ValueError("the CNN detector runs on the full grid (decimate=1); "
+                             f"decimate={self.decimate} is the feature detector's")
+
     def replace(self, **changes) -> CNNDetectorConfig:
         return dataclasses.replace(self, **changes)
 

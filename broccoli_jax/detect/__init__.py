@@ -18,12 +18,16 @@ from broccoli_jax.detect.pipeline import (
     detect_unchecked,
     feature_count,
     feature_layout,
+    full_grid_detections,
+    full_grid_labels,
+    observed_surface,
     score_candidates,
     vfh_features,
 )
 from broccoli_jax.detect.size import fibonacci_directions, segment_sizes
 from broccoli_jax.detect.training import (
     DEFAULT_MODELS,
+    REALTIME_MODELS,
     default_model,
     segment_samples,
     train_detector,
@@ -31,9 +35,9 @@ from broccoli_jax.detect.training import (
 )
 
 __all__ = [
-    "DEFAULT_MODELS", "FEATURES", "FEATURE_LAYOUT", "FEATURE_SETS", "METHOD_DEFAULTS",
+    "DEFAULT_MODELS", "REALTIME_MODELS", "FEATURES", "FEATURE_LAYOUT", "FEATURE_SETS", "METHOD_DEFAULTS",
     "Candidates", "Detector", "DetectorConfig", "Detections", "candidates", "default_model", "detect",
-    "detect_unchecked",
+    "detect_unchecked", "full_grid_detections", "full_grid_labels", "observed_surface",
     "detector_config_for", "feature_count", "feature_layout", "fibonacci_directions",
     "score_candidates", "segment_samples", "segment_sizes", "train_detector", "training_set",
     "vfh_features",

@@ -9,7 +9,8 @@ from broccoli_jax.geometry.surface import SurfaceConfig
 from broccoli_jax.segment.clusterings import METHODS, ClusterConfig
 from broccoli_jax.types import config_dataclass, is_concrete, static
 
-__all__ = ["DetectorConfig", "FEATURE_SETS", "METHOD_DEFAULTS", "detector_config_for"]
+__all__ = ["DetectorConfig", "FEATURE_SETS", "METHOD_DEFAULTS", "REALTIME_DISTANCE",
+           "REALTIME_SIZE", "detector_config_for"]
 
 # Per-clustering parameters tuned on the synthetic fields (the thesis prints none but
 # FEC's). FEC and OES use 7 mm between neighbours rather than PCL's 1 cm / 5 cm: at
@@ -25,6 +26,14 @@ METHOD_DEFAULTS = {
 
 
 FEATURE_SETS = ("vfh", "vfh+shape")
+
+# ``DetectorConfig.realtime(2)``'s scaling, chosen on synthetic frames (tests and
+# docs/performance.md measure it): a segment may bridge neighbours 1.5 times as far
+# apart as on the full grid (2 times merged heads into leaves), and its size limits are
+# 0.7 of a quarter (a decimated segment loses more of its rim, a small head below a
+# quarter of the limit).
+REALTIME_DISTANCE = 1.5
+REALTIME_SIZE = 0.7
 
 
 @config_dataclass
@@ -80,6 +89,31 @@ class DetectorConfig(SurfaceConfig):
 
     def replace(self, **changes) -> DetectorConfig:
         return dataclasses.replace(self, **changes)
+
+    def realtime(self, factor: int = 2) -> DetectorConfig:
+        """The same detector on every ``factor``-th row and column (``decimate``), its
+        pixel-sized settings scaled to that grid: the normals' window
+        (``smoothing_size / factor``, at least 3), the clusterings' size limits
+        (``REALTIME_SIZE`` x points / factor^2) and the distance between neighbours (x
+        ``REALTIME_DISTANCE`` x factor / 2: neighbours on the grid lie ``factor`` times
+        farther apart). OES's absorbing passes stay: its edge rings are as many pixels
+        wide on either grid. Metric settings stay. A model must be trained with the
+        config it detects with (its segments differ)."""
+        if self.decimate != 1:
+            raise ValueError(f"already decimated (decimate={self.decimate})")
+        if factor == 1:
+            return self
+        c = self.cluster
+        scale = REALTIME_DISTANCE * factor / 2
+
+        def size(n):
+            return None if n is None else max(1, round(REALTIME_SIZE * n / factor**2))
+
+        cluster = c.replace(min_size=size(c.min_size), max_size=size(c.max_size),
+                            fec_distance=c.fec_distance * scale,
+                            oes_distance=c.oes_distance * scale)
+        return self.replace(decimate=factor, cluster=cluster,
+                            smoothing_size=max(3.0, self.smoothing_size / factor))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -31,9 +31,11 @@ from broccoli_jax.detect.pipeline import (
     check_cloud,
     check_model,
     detect_unchecked,
-    filtered_surface,
+    full_grid_detections,
+    observed_surface,
     score_candidates,
 )
+from broccoli_jax.geometry.grid import to_full_grid
 
 __all__ = ["Detector", "DetectorMixin"]
 
@@ -41,13 +43,16 @@ __all__ = ["Detector", "DetectorMixin"]
 @jax.jit
 def _detect_and_observe(cloud, model, config):
     cand = candidates(cloud, config=config)
-    return score_candidates(cand, model, config=config), cand.xyz, cand.normals
+    det = full_grid_detections(score_candidates(cand, model, config=config), cloud,
+                               config=config)
+    xyz, nrm = (to_full_grid(x, det.segments.shape, config.decimate)
+                for x in (cand.xyz, cand.normals))
+    return det, xyz, nrm
 
 
 @jax.jit
 def _observe(cloud, config):
-    xyz, surf = filtered_surface(cloud, config=config)
-    return xyz, surf.normals
+    return observed_surface(cloud, config=config)
 
 
 class DetectorMixin:
@@ -95,7 +100,8 @@ class Detector(DetectorMixin):
         return detect_unchecked(cloud, self.model, self.config)
 
     def detect_and_observe(self, cloud):
-        """(Detections, filtered xyz f32[H, W, 3], normals f32[H, W, 3])."""
+        """(Detections, filtered xyz f32[H, W, 3], normals f32[H, W, 3]), on the frame's
+        full grid whatever ``config.decimate``."""
         return _detect_and_observe(cloud, self.model, self.config)
 
     def observe(self, cloud):

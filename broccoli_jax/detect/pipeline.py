@@ -20,14 +20,16 @@ from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.size import segment_sizes
 from broccoli_jax.geometry.fastmath import in_turn_on_cpu
 from broccoli_jax.geometry.filter import sphere_filter
+from broccoli_jax.geometry.grid import decimate, to_full_grid
 from broccoli_jax.geometry.plane import remove_support_plane
 from broccoli_jax.geometry.surface import normals
-from broccoli_jax.segment.clusterings import cluster_labels
+from broccoli_jax.segment.clusterings import absorb_unlabelled, cluster_labels
 from broccoli_jax.segment.edges import organized_edges
 from broccoli_jax.segment.table import Segments, segment_table
 from broccoli_jax.types import Cloud, shape_repr
 
-__all__ = ["Detections", "Candidates", "filtered_surface", "filter_check", "FEATURES",
+__all__ = ["Detections", "Candidates", "filtered_surface", "observed_surface",
+           "full_grid_labels", "full_grid_detections", "label_boxes", "filter_check", "FEATURES",
            "FEATURE_LAYOUT", "vfh_features", "feature_count", "feature_layout", "candidates",
            "check_model", "detect", "detect_unchecked", "score_candidates"]
 
@@ -56,15 +58,16 @@ def vfh_features(signatures):
 
 @struct.dataclass
 class Candidates:
-    """What the detector computes before the classifier: per-frame stages and, per
-    candidate segment (capacity K), its VFH features."""
+    """What the detector computes before the classifier: per-frame stages on the
+    working grid (h, w: the frame's H, W, or decimated, ``SurfaceConfig.decimate``) and,
+    per candidate segment (capacity K), its VFH features."""
 
     def __repr__(self) -> str:
         return shape_repr(self)
 
-    xyz: jnp.ndarray  # f32[H, W, 3] after the sphere filter
-    normals: jnp.ndarray  # f32[H, W, 3]
-    curvature: jnp.ndarray  # f32[H, W]
+    xyz: jnp.ndarray  # f32[h, w, 3] after the sphere filter
+    normals: jnp.ndarray  # f32[h, w, 3]
+    curvature: jnp.ndarray  # f32[h, w]
     segments: Segments
     features: jnp.ndarray  # f32[K, 263], or f32[K, 269] with the shape block
 
@@ -181,17 +184,82 @@ def filter_check(cloud, det, config, *, margin: float = 0.01) -> tuple:
 
 
 def filtered_surface(cloud, *, config):
-    """(xyz after the config's sphere filter and support-plane removal, its Surface):
-    the first two stages, as every detector and the tracker's observation model read
-    them. ``config``: a ``SurfaceConfig`` (either detector's config)."""
+    """(xyz after the config's sphere filter and support-plane removal, its Surface) on
+    the working grid (``config.decimate``; the full grid at 1): the first two stages, as
+    every detector reads them. ``config``: a ``SurfaceConfig`` (either detector's)."""
     xyz = _xyz(cloud)
     if config.filter_radius is not None:
         xyz = sphere_filter(xyz, config.filter_radius)
+    xyz = decimate(xyz, config.decimate)
     if config.support_plane is not None:
         xyz, _ = remove_support_plane(xyz, margin=config.support_plane)
     return xyz, normals(xyz, method=config.normals_method,
                         max_depth_change_factor=config.max_depth_change_factor,
                         smoothing_size=config.smoothing_size)
+
+
+def observed_surface(cloud, *, config):
+    """(xyz f32[H, W, 3], normals f32[H, W, 3]) of ``filtered_surface`` on the frame's
+    full grid, as the tracker's observation model reads them (a decimated grid's
+    points repeated over the pixels they stand for)."""
+    xyz, surf = filtered_surface(cloud, config=config)
+    return _on_full_grid(xyz, cloud, config), _on_full_grid(surf.normals, cloud, config)
+
+
+def _on_full_grid(x, cloud, config):
+    return to_full_grid(x, _xyz(cloud).shape[:2], config.decimate)
+
+
+# Passes of ``absorb_unlabelled`` on the full grid after the labels come back.
+FULL_GRID_PASSES = 2
+
+
+def full_grid_labels(label, cloud, *, config):
+    """A working-grid label map i32[h, w] on the frame's full grid i32[H, W]: each
+    pixel takes its working pixel's label where the frame has a point the filter
+    keeps (0 elsewhere); then unlabelled points join a 4-neighbour's segment within the
+    clustering's full-grid neighbour distance (``FULL_GRID_PASSES`` passes): a block
+    whose kept pixel fell on an edge or a hole leaves its other pixels unlabelled, the
+    rim of every segment and a large share of a small head's pixels. The identity at
+    ``decimate=1``."""
+    if config.decimate == 1:
+        return label
+    xyz = _xyz(cloud)
+    if config.filter_radius is not None:
+        xyz = sphere_filter(xyz, config.filter_radius)
+    up = jnp.where(jnp.isfinite(xyz).all(-1), _on_full_grid(label, cloud, config), 0)
+    cc = config.cluster
+    step = (cc.oes_distance if cc.method == "oes" else cc.fec_distance) / config.decimate
+    return absorb_unlabelled(up, xyz, threshold=step, passes=FULL_GRID_PASSES)
+
+
+def label_boxes(label, capacity: int):
+    """(size i32[K], bbox_px i32[K, 4]) of segments 1..K of a label map i32[H, W]:
+    points, and the inclusive image box (row0, col0, row1, col1); -1 boxes where empty."""
+    k = capacity
+    h, w = label.shape
+    lab = label.ravel()
+    rows = jnp.where(lab > 0, lab - 1, k)
+    size = jnp.zeros(k + 1, jnp.int32).at[rows].add(1)[:k]
+    r, c = jnp.divmod(jnp.arange(h * w, dtype=jnp.int32), w)
+    big = jnp.int32(2**30)
+    lo = [jax.ops.segment_min(jnp.where(lab > 0, v, big), rows, num_segments=k + 1)[:k]
+          for v in (r, c)]
+    hi = [jax.ops.segment_max(jnp.where(lab > 0, v, -1), rows, num_segments=k + 1)[:k]
+          for v in (r, c)]
+    return size, jnp.where((size > 0)[:, None], jnp.stack(lo + hi, -1), -1)
+
+
+def full_grid_detections(det: Detections, cloud, *, config) -> Detections:
+    """Detections found on a decimated working grid, on the frame's full grid: the
+    label map carried back (``full_grid_labels``), and ``size`` and ``bbox_px`` those of
+    the full-grid map (``label_boxes``). Centroids, diameters and features stay the
+    working grid's (metric). The identity at ``decimate=1``."""
+    if config.decimate == 1:
+        return det
+    label = full_grid_labels(det.segments, cloud, config=config)
+    size, box = label_boxes(label, det.valid.shape[-1])
+    return det.replace(segments=label, size=size, bbox_px=box)
 
 
 def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidates:
@@ -238,6 +306,11 @@ def check_model(model: SVMModel, config: DetectorConfig) -> None:
     if meta_method is not None and meta_method != config.method:
         raise ModelError(f"the model was trained on {meta_method!r} segments; the config "
                          f"clusters with {config.method!r}")
+    trained = (model.meta.get("detector_config") or {}).get("decimate", 1)
+    if trained != config.decimate:
+        raise ModelError(f"the model was trained on segments of a grid decimated by "
+                         f"{trained} (DetectorConfig.decimate); the config decimates by "
+                         f"{config.decimate}")
     if model.n_features != feature_count(config):
         raise ModelError(f"the model takes {model.n_features} features, the detector makes "
                          f"{feature_count(config)} (features={config.features!r})")
@@ -252,7 +325,8 @@ def detect_unchecked(cloud, model: SVMModel, config: DetectorConfig) -> Detectio
     # ``evaluate.frames_program`` takes them. Only the candidates: a vmap over a
     # value the candidates do not read (the score threshold) batches only what reads it.
     cand = in_turn_on_cpu(lambda cloud, config: candidates(cloud, config=config))(cloud, config)
-    return score_candidates(cand, model, config=config)
+    return full_grid_detections(score_candidates(cand, model, config=config), cloud,
+                                config=config)
 
 
 def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) -> Detections:

@@ -15,12 +15,12 @@ import numpy as np
 from broccoli_jax._version import __version__
 from broccoli_jax.classify.svm import THESIS_C, THESIS_GAMMA, SVMModel, fit_svm, load_model
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.pipeline import candidates, feature_layout
+from broccoli_jax.detect.pipeline import candidates, feature_layout, full_grid_labels
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
 __all__ = ["segment_samples", "training_set", "train_detector", "default_model",
-           "DEFAULT_MODELS"]
+           "DEFAULT_MODELS", "REALTIME_MODELS"]
 
 
 @functools.partial(jax.jit, static_argnames=("scheme",))
@@ -32,7 +32,8 @@ def segment_samples(cloud: Cloud, *, config: DetectorConfig = DetectorConfig(),
       (features f32[K, 263], valid bool[K], best_iou f32[K]).
     """
     cand = candidates(cloud, config=config)
-    iou, _, _, _ = ground_truth_overlap(cand.segments.label, cand.segments.valid, cloud.label,
+    label = full_grid_labels(cand.segments.label, cloud, config=config)
+    iou, _, _, _ = ground_truth_overlap(label, cand.segments.valid, cloud.label,
                                         capacity=config.cluster.capacity, scheme=scheme)
     return cand.features, cand.segments.valid, jnp.max(iou, axis=1)
 
@@ -78,14 +79,20 @@ def train_detector(frames: Iterable[Cloud], *, config: DetectorConfig = Detector
 
 
 DEFAULT_MODELS = {m: f"{m}.npz" for m in ("fec", "eac", "orgs", "oes")}
+# Trained with ``DetectorConfig.realtime()`` (``--realtime``): the model carries it.
+REALTIME_MODELS = {"oes": "oes_realtime.npz"}
 
 
-def default_model(method: str = "oes") -> tuple[SVMModel, DetectorConfig]:
+def default_model(method: str = "oes", *, realtime: bool = False
+                  ) -> tuple[SVMModel, DetectorConfig]:
     """The shipped model for ``method`` (trained on the synthetic presets by
-    ``scripts/train_default_models.py``) and the detector config it was trained with."""
-    if method not in DEFAULT_MODELS:
-        raise ValueError(f"method must be one of {tuple(DEFAULT_MODELS)}, got {method!r}")
-    path = resources.files("broccoli_jax.detect") / "models" / DEFAULT_MODELS[method]
+    ``scripts/train_default_models.py``) and the detector config it was trained with;
+    ``realtime``: the one trained on the decimated grid (``DetectorConfig.realtime``)."""
+    models = REALTIME_MODELS if realtime else DEFAULT_MODELS
+    if method not in models:
+        raise ValueError(f"method must be one of {tuple(models)}"
+                         + (" with realtime" if realtime else "") + f", got {method!r}")
+    path = resources.files("broccoli_jax.detect") / "models" / models[method]
     with resources.as_file(path) as p:
         model = load_model(p, method=method)
     return model, DetectorConfig.from_dict(model.meta["detector_config"])

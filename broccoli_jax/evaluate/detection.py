@@ -23,7 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from broccoli_jax.classify.svm import SVMModel
 from broccoli_jax.cnn.detector import as_detector, run_detector, run_detector_unchecked
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.pipeline import candidates
+from broccoli_jax.detect.pipeline import candidates, full_grid_labels, label_boxes
 from broccoli_jax.evaluate.metrics import (
     DetectionRecord,
     match_greedy,
@@ -244,11 +244,13 @@ class CandidateSet:
 def _frame_candidates(cloud, *, config, scheme, min_gt_points):
     cand = candidates(cloud, config=config)
     valid = cand.segments.valid
-    iou, ignored, n_gt, _ = ground_truth_overlap(cand.segments.label, valid, cloud.label,
+    label = full_grid_labels(cand.segments.label, cloud, config=config)
+    iou, ignored, n_gt, _ = ground_truth_overlap(label, valid, cloud.label,
                                                  capacity=config.cluster.capacity,
                                                  scheme=scheme, min_gt_points=min_gt_points)
-    return (cand.features, valid, iou, ignored, n_gt, cand.segments.bbox_px,
-            cand.segments.centroid)
+    box = cand.segments.bbox_px if config.decimate == 1 else \
+        label_boxes(label, config.cluster.capacity)[1]
+    return cand.features, valid, iou, ignored, n_gt, box, cand.segments.centroid
 
 
 @functools.lru_cache(maxsize=8)

@@ -37,9 +37,9 @@ class SurfaceConfig:
     before the normals, the integral-image normals, and what the segments are measured
     with. ``DetectorConfig`` and ``cnn.CNNDetectorConfig`` extend it.
 
-    Static: ``normals_method``, ``smoothing_size`` (it sets the shape of the normals'
-    derivative reads), ``hull_directions``, and whether ``filter_radius`` and
-    ``support_plane`` are ``None``; the other values are traced.
+    Static: ``decimate``, ``normals_method``, ``smoothing_size`` (it sets the shape of
+    the normals' derivative reads), ``hull_directions``, and whether ``filter_radius``
+    and ``support_plane`` are ``None``; the other values are traced.
 
     Attributes:
       filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
@@ -54,6 +54,11 @@ class SurfaceConfig:
       normals_method, max_depth_change_factor, smoothing_size: as ``normals``'.
       hull_directions: support directions for the convex-hull size estimate.
       viewpoint: sensor position for VFH (metres).
+      decimate: past the thesis: work on every ``decimate``-th row and column
+        (``geometry.grid``; PCL's organised decimation), a quarter of the work at 2.
+        Pixel-sized settings (``smoothing_size``, the clusterings' sizes) are then
+        counted on that grid; ``DetectorConfig.realtime`` scales them. Label maps come
+        back on the full grid. 1 (the thesis): the full grid.
     """
 
     filter_radius: float | None = 0.84
@@ -63,8 +68,11 @@ class SurfaceConfig:
     smoothing_size: float = static(10.0)
     hull_directions: int = static(64)
     viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    decimate: int = static(1)
 
     def __post_init__(self):
+        if not (isinstance(self.decimate, int) and self.decimate >= 1):
+            raise ValueError(f"decimate must be an integer >= 1, got {self.decimate!r}")
         for name in ("filter_radius", "support_plane", "max_depth_change_factor"):
             v = getattr(self, name)
             if is_concrete(v) and not v > 0:

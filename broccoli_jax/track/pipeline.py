@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from broccoli_jax.cnn.detector import as_detector
-from broccoli_jax.detect.pipeline import filtered_surface
+from broccoli_jax.detect.pipeline import observed_surface
 from broccoli_jax.track.config import TrackerConfig
 from broccoli_jax.track.state import Measurements, Observation, TrackFrame
 from broccoli_jax.track.tracker import tracker_init, tracker_step
@@ -25,9 +25,9 @@ __all__ = ["observation", "detect_and_observe", "OnlineTracker", "track_frames",
 @jax.jit
 def observation(cloud, config) -> Observation:
     """The filter's view of a frame: the detector config's sphere filter and normals
-    (a DetectorConfig or CNNDetectorConfig)."""
-    xyz, surf = filtered_surface(cloud, config=config)
-    return Observation(xyz=xyz, normals=surf.normals)
+    (a DetectorConfig or CNNDetectorConfig), on the frame's full grid."""
+    xyz, nrm = observed_surface(cloud, config=config)
+    return Observation(xyz=xyz, normals=nrm)
 
 
 def detect_and_observe(cloud, model, config=None, *, size: str = "bbox"
