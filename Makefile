@@ -40,6 +40,7 @@ PY := $(BIN)/python -m experiments
 experiments: $(STAMP)
 	$(PY).table_3_2 --frames $(FRAMES)
 	$(PY).table_3_2 --frames $(FRAMES) --methods oes fec --features vfh+shape
+	$(PY).table_3_2 --frames $(FRAMES) --methods oes --realtime
 	$(PY).table_3_3 --frames $(FRAMES)
 	$(PY).table_3_3 --frames $(FRAMES) --methods oes fec --features vfh+shape
 	$(PY).classifier_ceiling
@@ -55,6 +56,7 @@ experiments: $(STAMP)
 	$(PY).table_5 --frames $(FRAMES) --methods oes --reid-frames 20
 	$(PY).table_5 --frames $(FRAMES) --methods oes --features vfh+shape
 	$(PY).table_5 --frames $(FRAMES) --methods oes --features vfh+shape --reid-frames 20
+	$(PY).table_5 --frames $(FRAMES) --methods oes --realtime
 	$(PY).fig_5_5 --frames $(FRAMES)
 	$(PY).tracker_speed
 	$(PY).fit_tracker

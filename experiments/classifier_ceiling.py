@@ -40,14 +40,14 @@ WAYS = ("svm", "perfect", "boosting", "svm, band out", "svm, half", "svm + cut")
 
 
 def load_sets(folder: Path) -> dict:
-    """{(preset, features): CandidateSet} of the OES sets cached in ``folder``."""
+    """{(preset, features): CandidateSet} of the full-grid OES sets cached in ``folder``."""
     from broccoli_jax.evaluate import CandidateSet
 
     sets = {}
     for path in sorted(folder.glob("*_oes_*.npz")):
         c = CandidateSet.load(path)
         preset, width = path.name.split("_")[0], c.features.shape[-1]
-        if preset in protocol.SEEDS and width in FEATURES:
+        if preset in protocol.SEEDS and width in FEATURES and c.decimate == 1:
             sets[(preset, FEATURES[width])] = c
     return sets
 

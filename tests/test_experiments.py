@@ -33,17 +33,25 @@ def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
     monkeypatch.setitem(protocol.SHAPE_HYPERPARAMETERS, "oes", (5.0, 10.0))
     args = ["--frames", "6", "--methods", "oes", "--out", str(tmp_path), "--quiet"]
     assert table_3_2.main(args) == 0 and table_3_2.main(args + ["--features", "vfh+shape"]) == 0
+    assert table_3_2.main(args + ["--realtime"]) == 0
     md = (tmp_path / "table_3_2_shape.md").read_text()
     assert "VFH + shape features" in md and "| OES | UK v UK |" in md
-    # Each feature set is cached under its own name; the VFH sets keep the names they had
-    # before the option existed (the "features" field is left out of their digest).
+    rt = (tmp_path / "table_3_2_realtime.md").read_text()
+    assert "real-time detector" in rt and "| OES | UK v UK |" in rt
+    # Each feature set and grid is cached under its own name; the VFH sets keep the
+    # names they had before the options existed (fields at their defaults are left out
+    # of their digest).
     names = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
-    assert len(names) == 6
+    assert len(names) == 9
+    from broccoli_jax.evaluate import CandidateSet
+
+    grids = [CandidateSet.load(tmp_path / "cache" / n).decimate for n in names]
+    assert sorted(grids) == [1] * 6 + [2] * 3  # a set records its grid
     from broccoli_jax.detect import detector_config_for
 
     frames = protocol.render("uk1", 6, progress=False)
     old = detector_config_for("uk1").to_dict()
-    del old["features"], old["support_plane"]  # neither existed when the sets were cached
+    del old["features"], old["support_plane"], old["decimate"]  # none existed then
     digest = protocol.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
                                   "min_gt": protocol.MIN_GT_POINTS}, frames)
     assert f"uk1_oes_6_{digest}.npz" in names

@@ -197,6 +197,7 @@ class CandidateSet:
       bbox: i32[F, K, 4] image boxes (row0, col0, row1, col1) and centroid: f32[F, K, 3]
         metres, of each candidate; None in sets saved before they were kept. The
         tracker's experiments read them.
+      decimate: the grid the segments were found on (``DetectorConfig.decimate``).
     """
 
     features: np.ndarray
@@ -207,6 +208,7 @@ class CandidateSet:
     method: str
     bbox: np.ndarray | None = None
     centroid: np.ndarray | None = None
+    decimate: int = 1
 
     _FIELDS = ("features", "valid", "iou", "ignored", "n_gt")
     _OPTIONAL = ("bbox", "centroid")
@@ -216,29 +218,36 @@ class CandidateSet:
         idx = np.asarray(frames)
         opt = {k: None if getattr(self, k) is None else getattr(self, k)[idx]
                for k in self._OPTIONAL}
-        return CandidateSet(*(getattr(self, f)[idx] for f in self._FIELDS), self.method, **opt)
+        return CandidateSet(*(getattr(self, f)[idx] for f in self._FIELDS), self.method, **opt,
+                            decimate=self.decimate)
 
     @staticmethod
     def concat(sets) -> CandidateSet:
         sets = list(sets)
         if len({s.method for s in sets}) != 1:
             raise ValueError("candidate sets of different methods")
+        if len({s.decimate for s in sets}) != 1:
+            raise ValueError("candidate sets of different grids (decimate)")
         opt = {k: None if any(getattr(s, k) is None for s in sets)
                else np.concatenate([getattr(s, k) for s in sets]) for k in CandidateSet._OPTIONAL}
         return CandidateSet(*(np.concatenate([getattr(s, f) for s in sets])
-                              for f in CandidateSet._FIELDS), sets[0].method, **opt)
+                              for f in CandidateSet._FIELDS), sets[0].method, **opt,
+                            decimate=sets[0].decimate)
 
     def save(self, path) -> None:
         with atomic_write(path) as f:
             arrays = {k: getattr(self, k) for k in self._FIELDS + self._OPTIONAL
                       if getattr(self, k) is not None}
-            np.savez_compressed(f, method=np.array(self.method), **arrays)
+            np.savez_compressed(f, method=np.array(self.method),
+                                decimate=np.array(self.decimate), **arrays)
 
     @staticmethod
     def load(path) -> CandidateSet:
         with np.load(path, allow_pickle=False) as z:
             opt = {k: z[k] if k in z.files else None for k in CandidateSet._OPTIONAL}
-            return CandidateSet(*(z[f] for f in CandidateSet._FIELDS), str(z["method"]), **opt)
+            decimate = int(z["decimate"]) if "decimate" in z.files else 1
+            return CandidateSet(*(z[f] for f in CandidateSet._FIELDS), str(z["method"]), **opt,
+                                decimate=decimate)
 
 
 def _frame_candidates(cloud, *, config, scheme, min_gt_points):
@@ -276,7 +285,8 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
     if not parts:
         raise ValueError("no frames")
     cols = [np.concatenate([p[i] for p in parts]) for i in range(7)]
-    return CandidateSet(*cols[:5], method=config.method, bbox=cols[5], centroid=cols[6])
+    return CandidateSet(*cols[:5], method=config.method, bbox=cols[5], centroid=cols[6],
+                        decimate=config.decimate)
 
 
 @jax.jit
