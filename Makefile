@@ -44,6 +44,7 @@ experiments: $(STAMP)
 	$(PY).table_3_3 --frames $(FRAMES)
 	$(PY).table_3_3 --frames $(FRAMES) --methods oes fec --features vfh+shape
 	$(PY).classifier_ceiling
+	$(PY).soil_filter
 	$(PY).fig_3_15
 	$(PY).table_4 --frames $(FRAMES) --minutes $(CNN_MINUTES)
 	$(PY).cnn_pooled --frames $(FRAMES) --minutes $(CNN_MINUTES) --tta

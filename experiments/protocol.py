@@ -79,7 +79,8 @@ def cnn_cache_digest(config, tc, data, *, budget: bool = True, **fields) -> str:
 
 # Fields added since results were cached, with their defaults: they name a result only
 # when they are not at their defaults, so results cached before them are still found.
-LATER_DETECTOR_FIELDS = {"features": "vfh", "support_plane": None, "decimate": 1}
+LATER_DETECTOR_FIELDS = {"features": "vfh", "support_plane": None, "decimate": 1,
+                         "soil_margin": None}
 
 
 LATER_TRAIN_FIELDS = {"head_crops": 0.0}

@@ -148,6 +148,14 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
     assert main(["detect", str(labelled_folder), "--model", str(model), "--out",
                  str(tmp_path / "nothing"), "--filter-radius", "0.2", "--quiet"]) == 0
     assert "kept under 5% of the points of 6 frame(s)" in capsys.readouterr().err
+    # The soil filter instead of the sphere: the heads stay, none reaches its cut.
+    assert main(["detect", str(labelled_folder), "--model", str(model), "--out",
+                 str(tmp_path / "soil"), "--filter-radius", "0", "--soil-margin", "0.03",
+                 "--quiet"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    soil = [json.loads(x) for x in (tmp_path / "soil" / "detections.jsonl").read_text()
+            .splitlines()]
+    assert len(soil) >= 0.8 * len(lines) and not any(x["touches_filter"] for x in soil)
     # One meaning for diameter_m everywhere: the x extent, as tracks.jsonl's; the hull
     # estimate has its own name and runs smaller on these heads.
     assert "diameter_bbox_m" not in lines[0]
@@ -486,6 +494,7 @@ def test_train_checks_its_out_before_training_and_version(tmp_path, capsys):
 @pytest.mark.parametrize("argv,message", [
     (["detect", "x", "--out", "y", "--threshold", "2"], "--threshold: must be in [0, 1], got 2"),
     (["detect", "x", "--out", "y", "--filter-radius", "-1"], "--filter-radius: must be >= 0"),
+    (["detect", "x", "--out", "y", "--soil-margin", "-0.1"], "--soil-margin: must be >= 0"),
     (["evaluate", "x", "--batch", "0"], "--batch: must be >= 1, got 0"),
     (["bench", "--repeats", "0"], "--repeats: must be >= 1, got 0"),
     (["track", "x", "--out", "y", "--particles", "ten"], "--particles: 'ten' is not a number"),

@@ -51,7 +51,8 @@ def test_table_3_2_shape_features_small(tmp_path, monkeypatch):
 
     frames = protocol.render("uk1", 6, progress=False)
     old = detector_config_for("uk1").to_dict()
-    del old["features"], old["support_plane"], old["decimate"]  # none existed then
+    for later in ("features", "support_plane", "decimate", "soil_margin"):  # none existed then
+        del old[later]
     digest = protocol.cache_digest({"name": "uk1", "n": 6, "config": old, "scheme": [1, 1],
                                   "min_gt": protocol.MIN_GT_POINTS}, frames)
     assert f"uk1_oes_6_{digest}.npz" in names
@@ -371,6 +372,24 @@ def test_motion3d_small(tmp_path):
     res = json.loads((tmp_path / "motion3d.json").read_text())
     assert len(res) == 8 and all(0 <= v["loss"] <= 1 for v in res.values())
     assert (tmp_path / "motion3d.png").stat().st_size > 10_000
+
+
+def test_soil_filter_small(tmp_path):
+    from experiments import soil_filter
+
+    assert soil_filter.main(["--frames", "4", "--out", str(tmp_path), "--quiet"]) == 0
+    res = json.loads((tmp_path / "soil_filter.json").read_text())
+    depth = {"uk1": 0.86, "uk2": 0.86, "spain": 0.91}
+    assert set(res) == {f"{p}{s}" for p in depth for s in ("", "+0.05", "-0.05")}
+    for name, v in res.items():
+        base = name.split("+")[0].split("-")[0]
+        shift = float(name[len(base):] or 0)
+        assert v["soil_depth"] == pytest.approx(depth[base] + shift)
+        # The same frames under either filter: the same heads to find.
+        assert v["sphere"]["n_gt"] == v["soil"]["n_gt"]
+        assert all(0 <= v[k]["f1"] <= 1 for k in ("sphere", "soil"))
+    md = (tmp_path / "soil_filter.md").read_text()
+    assert "| uk1+0.05 | 0.91 |" in md and "Reproduce:" in md
 
 
 def test_a_training_setting_added_later_names_a_model_only_when_set():

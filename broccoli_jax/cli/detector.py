@@ -47,6 +47,8 @@ def _overrides(config, args):
         changes["filter_radius"] = None if args.filter_radius <= 0 else args.filter_radius
     if getattr(args, "support_plane", None) is not None:
         changes["support_plane"] = None if args.support_plane <= 0 else args.support_plane
+    if getattr(args, "soil_margin", None) is not None:
+        changes["soil_margin"] = None if args.soil_margin <= 0 else args.soil_margin
     if getattr(args, "threshold", None) is not None:
         changes["score_threshold"] = args.threshold
     if getattr(args, "tta", False):
@@ -337,15 +339,21 @@ def cmd_detect(args) -> int:
         if len(t_det) > 1 else ""
     print(f"{n_det} detections in {frames.summary()} ({source}, {_method_name(config)}{warm})")
     radius = getattr(config, "filter_radius", None)
+    soil = getattr(config, "soil_margin", None)
+    which = " and ".join(([f"the sphere filter's radius ({radius:g} m)"] if radius else [])
+                         + ([f"the soil filter's cut ({soil:g} m above the soil)"] if soil
+                            else []))
+    hint = ("Is the camera higher than the filter assumes? Try a larger --filter-radius, "
+            "or --filter-radius 0 --soil-margin 0.03 (a filter that finds the soil)"
+            if radius else "Try a smaller --soil-margin")
     if n_touch:
-        print(f"warning: {n_touch} of the {n_det} detections reach the sphere filter's radius "
-              f"({radius:g} m; \"touches_filter\" in detections.jsonl): part of those heads "
-              "may lie beyond it. Is the camera higher than the filter assumes? Try a larger "
-              "--filter-radius", file=sys.stderr)
+        print(f"warning: {n_touch} of the {n_det} detections reach {which} "
+              f"(\"touches_filter\" in detections.jsonl): part of those heads may lie "
+              f"beyond it. {hint}", file=sys.stderr)
     if thin:
-        print(f"warning: the sphere filter ({radius:g} m) kept under 5% of the points of "
-              f"{len(thin)} frame(s) (first: {thin[0]}): the crop may lie beyond it. Try a "
-              "larger --filter-radius, or 0 to turn it off", file=sys.stderr)
+        print(f"warning: the distance filters ({which}) kept under 5% of the points of "
+              f"{len(thin)} frame(s) (first: {thin[0]}): the crop may lie beyond them. "
+              f"{hint}", file=sys.stderr)
     print(f"wrote {out / 'detections.jsonl'} and one <frame>.labels.npy per frame")
     if folder.replaced:
         print(f"replaced the {len(folder.replaced)} files of an earlier run in {out}")
@@ -399,6 +407,12 @@ def _common(s, *, model: bool):
     s.add_argument("--filter-radius", type=nonnegative, default=None,
                    help="sphere filter radius in metres (0 = off; default: the model's, "
                    "0.84 for train)")
+    s.add_argument("--soil-margin", type=nonnegative, default=None, metavar="MARGIN",
+                   help="find each frame's soil (a plane through its farthest points) and "
+                   "drop it and the points within MARGIN metres above it; follows the "
+                   "camera's height and tilt, no radius to set (0 = off; default: the "
+                   "model's, off for train; with --filter-radius 0 it replaces the sphere; "
+                   "not in the thesis)")
     s.add_argument("--support-plane", type=nonnegative, default=None, metavar="MARGIN",
                    help="fit the frame's dominant plane (a table) and drop the points "
                    "within MARGIN metres above it and all beyond it (0 = off; default: "

@@ -21,7 +21,7 @@ from broccoli_jax.detect.size import segment_sizes
 from broccoli_jax.geometry.fastmath import in_turn_on_cpu
 from broccoli_jax.geometry.filter import sphere_filter
 from broccoli_jax.geometry.grid import decimate, to_full_grid
-from broccoli_jax.geometry.plane import remove_support_plane
+from broccoli_jax.geometry.plane import remove_support_plane, soil_filter
 from broccoli_jax.geometry.surface import normals
 from broccoli_jax.segment.clusterings import absorb_unlabelled, cluster_labels
 from broccoli_jax.segment.edges import organized_edges
@@ -160,37 +160,56 @@ def check_cloud(cloud) -> None:
 
 
 def filter_check(cloud, det, config, *, margin: float = 0.01) -> tuple:
-    """What the sphere filter did to a frame, outside any compiled program: (the share
-    of the frame's valid points it kept, bool[K] the detections whose points reach
-    within ``margin`` metres of its radius, so that part of the head may lie beyond
-    it). Without a filter: (1.0, all False). A frame whose crop sits farther than the
-    radius loses it silently; this is how a caller finds out."""
+    """What the distance filters did to a frame, outside any compiled program: (the
+    share of the frame's valid points they kept, bool[K] the detections whose points
+    reach within ``margin`` metres of the sphere's radius or of the soil filter's cut,
+    so that part of the head may lie beyond it). Without a filter: (1.0, all False). A
+    frame whose crop sits beyond a filter loses it silently; this is how a caller finds
+    out."""
     import numpy as np
 
     xyz = np.asarray(cloud.xyz if isinstance(cloud, Cloud) else cloud, np.float64)
     k = np.asarray(det.valid).shape[-1]
-    if config.filter_radius is None:
+    valid = np.isfinite(xyz).all(-1)
+    keep = valid.copy()
+    # For each pixel: how far inside each filter it lies (metres); a detection touches
+    # a filter when one of its points lies within ``margin`` of the cut.
+    inside = np.full(valid.shape, np.inf)
+    if config.filter_radius is not None:
+        depth = np.float64(config.filter_radius) - np.linalg.norm(xyz, axis=-1)
+        keep &= depth >= 0
+        inside = np.minimum(inside, depth)
+    if config.soil_margin is not None:
+        from broccoli_jax.geometry.plane import soil_plane
+
+        plane = jax.device_get(soil_plane(jnp.asarray(xyz, jnp.float32)))
+        if plane.valid:
+            height = xyz @ np.asarray(plane.normal, np.float64) + float(plane.offset)
+            above = height - float(config.soil_margin)
+            keep &= above > 0
+            inside = np.minimum(inside, above)
+    if not np.isfinite(inside[valid]).any():
         return 1.0, np.zeros(k, bool)
-    rng = np.linalg.norm(xyz, axis=-1)
-    valid = np.isfinite(rng)
-    r = float(config.filter_radius)
-    kept = float((rng[valid] <= r).mean()) if valid.any() else 0.0
+    kept = float(keep[valid].mean()) if valid.any() else 0.0
     seg = np.asarray(det.segments).reshape(-1)
     seg = np.where((seg >= 0) & (seg <= k), seg, 0)
-    far = np.full(k + 1, -np.inf)
-    np.maximum.at(far, seg, np.where(np.isfinite(rng), rng, -np.inf).reshape(-1))
-    touching = (far[1:] >= r - margin) & np.asarray(det.valid)
+    least = np.full(k + 1, np.inf)
+    np.minimum.at(least, seg, np.where(valid, inside, np.inf).reshape(-1))
+    touching = (least[1:] <= margin) & np.asarray(det.valid)
     return kept, touching
 
 
 def filtered_surface(cloud, *, config):
-    """(xyz after the config's sphere filter and support-plane removal, its Surface) on
-    the working grid (``config.decimate``; the full grid at 1): the first two stages, as
-    every detector reads them. ``config``: a ``SurfaceConfig`` (either detector's)."""
+    """(xyz after the config's sphere filter, soil filter and support-plane removal, its
+    Surface) on the working grid (``config.decimate``; the full grid at 1): the first two
+    stages, as every detector reads them. ``config``: a ``SurfaceConfig`` (either
+    detector's)."""
     xyz = _xyz(cloud)
     if config.filter_radius is not None:
         xyz = sphere_filter(xyz, config.filter_radius)
     xyz = decimate(xyz, config.decimate)
+    if config.soil_margin is not None:
+        xyz, _ = soil_filter(xyz, margin=config.soil_margin)
     if config.support_plane is not None:
         xyz, _ = remove_support_plane(xyz, margin=config.support_plane)
     return xyz, normals(xyz, method=config.normals_method,

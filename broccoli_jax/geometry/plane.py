@@ -28,7 +28,8 @@ from broccoli_jax.geometry.fastmath import dot3, norm3
 from broccoli_jax.geometry.filter import quadratic_filter
 from broccoli_jax.geometry.surface import smallest_eigenpair
 
-__all__ = ["Plane", "fit_plane", "plane_filter", "remove_support_plane"]
+__all__ = ["Plane", "fit_plane", "plane_filter", "remove_support_plane", "soil_plane",
+           "soil_filter"]
 
 
 @struct.dataclass
@@ -164,4 +165,83 @@ def remove_support_plane(xyz, *, margin: float = 0.01, hypotheses: int = 256):
     """``plane_filter(xyz, fit_plane(xyz, threshold=margin), margin=margin)``: the
     dominant plane and what lies beyond it dropped. Returns (xyz f32[H, W, 3], Plane)."""
     plane = fit_plane(xyz, threshold=margin, hypotheses=hypotheses)
+    return plane_filter(xyz, plane, margin=margin), plane
+
+
+# The soil's fit (``soil_plane``): hypotheses from the farthest share of the points
+# (the soil, where any is visible), each scored by its inliers less BEYOND_WEIGHT times
+# the points beyond it: a leaf's plane has the soil and the lower leaves beyond it, the
+# soil's has nothing but noise.
+SOIL_FAR_SHARE = 0.3
+SOIL_THRESHOLD = 0.02  # m: furrows and clods
+BEYOND_WEIGHT = 4.0
+SOIL_RADIUS = 12.0  # px: the hypotheses' triangles
+
+
+@functools.partial(jax.jit, static_argnames=("hypotheses", "stride"))
+def soil_plane(xyz, *, far_share: float = SOIL_FAR_SHARE, threshold: float = SOIL_THRESHOLD,
+               hypotheses: int = 512, stride: int = 4) -> Plane:
+    """The soil under a crop seen from above, frame by frame (so it follows the camera's
+    height and tilt): pixel-triple planes (``fit_plane``'s) through the ``far_share`` of
+    the points farthest from the sensor (a range quantile), scored on every
+    ``stride``-th row and column by their inliers within ``threshold`` metres less
+    ``BEYOND_WEIGHT`` x the points farther than ``threshold`` beyond them; the best
+    refitted by least squares on its far inliers. ``far_share`` and ``threshold`` are
+    traced.
+
+    Args:
+      xyz: f32[H, W, 3] points in the sensor frame, metres (NaN = no return).
+    Returns:
+      Plane (``d >= 0``: the sensor's height above the soil along its normal).
+    """
+    xyz = jnp.asarray(xyz, jnp.float32)
+    h, w, _ = xyz.shape
+    finite = jnp.isfinite(xyz).all(-1)
+    rng = norm3(xyz)
+    cut = jnp.nanquantile(rng[::stride, ::stride], 1.0 - far_share)
+    far = finite & (rng >= cut)
+    # Triangles centred on far points (Halton positions in their raster list), so that
+    # a frame whose soil shows in a few patches still gets hypotheses on it.
+    far_px = jnp.nonzero(far.ravel(), size=h * w, fill_value=0)[0]
+    n_far = jnp.maximum(jnp.sum(far), 1)
+    pick = far_px[jnp.floor(jnp.asarray(_halton(hypotheses, 7), jnp.float32) * n_far)
+                  .astype(jnp.int32)]
+    cy, cx = jnp.divmod(pick, w)
+    ang = jnp.asarray(_halton(hypotheses, 5) * 2 * np.pi)[:, None] + jnp.asarray(
+        [0.0, 2 * np.pi / 3, 4 * np.pi / 3])[None]
+    rows = jnp.clip(jnp.round(cy[:, None] + SOIL_RADIUS * jnp.sin(ang)), 0, h - 1).astype(jnp.int32)
+    cols = jnp.clip(jnp.round(cx[:, None] + SOIL_RADIUS * jnp.cos(ang)), 0, w - 1).astype(jnp.int32)
+    p = xyz[rows, cols]
+    ok = far[rows, cols].all(-1)
+    nrm = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = norm3(nrm)
+    ok = ok & jnp.isfinite(length) & (length > 1e-12)
+    nrm = jnp.where(ok[:, None], nrm / jnp.where(ok, length, 1.0)[:, None], 0.0)
+    off = jnp.where(ok, -dot3(nrm, p[:, 0]), 0.0)
+    # Orient each toward the sensor (d >= 0): a point beyond has n . p + d < 0.
+    sign = jnp.where(off < 0, -1.0, 1.0)
+    nrm, off = nrm * sign[:, None], off * sign
+    sub = xyz[::stride, ::stride].reshape(-1, 3)
+    sub_ok = finite[::stride, ::stride].ravel()
+    dist = dot3(sub[None], nrm[:, None]) + off[:, None]  # [M, N] signed, + toward the sensor
+    inl = jnp.sum(sub_ok & (jnp.abs(dist) < threshold), -1)
+    beyond = jnp.sum(sub_ok & (dist < -threshold), -1)
+    score = jnp.where(ok, inl - BEYOND_WEIGHT * beyond, -jnp.inf)
+    best = jnp.argmax(score)
+    normal, offset = _refit(xyz, far, nrm[best], off[best], threshold)
+    flip = offset < 0
+    normal, offset = jnp.where(flip, -normal, normal), jnp.where(flip, -offset, offset)
+    valid = ok.any()
+    count = jnp.sum(_inliers(xyz, finite, normal, offset, threshold))
+    share = count / jnp.maximum(jnp.sum(finite), 1).astype(jnp.float32)
+    return Plane(normal=normal, offset=offset, inliers=jnp.where(valid, share, 0.0), valid=valid)
+
+
+def soil_filter(xyz, *, margin: float = 0.03, far_share: float = SOIL_FAR_SHARE,
+                threshold: float = SOIL_THRESHOLD, hypotheses: int = 512):
+    """Past the thesis's fixed sphere (eq. 3.1): drops the soil found in this frame
+    (``soil_plane``) and everything within ``margin`` metres above it or beyond it, so
+    a camera carried higher or tilted keeps the crop. Returns (xyz f32[H, W, 3], the
+    soil Plane)."""
+    plane = soil_plane(xyz, far_share=far_share, threshold=threshold, hypotheses=hypotheses)
     return plane_filter(xyz, plane, margin=margin), plane

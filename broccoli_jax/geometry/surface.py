@@ -38,13 +38,19 @@ class SurfaceConfig:
     with. ``DetectorConfig`` and ``cnn.CNNDetectorConfig`` extend it.
 
     Static: ``decimate``, ``normals_method``, ``smoothing_size`` (it sets the shape of
-    the normals' derivative reads), ``hull_directions``, and whether ``filter_radius``
-    and ``support_plane`` are ``None``; the other values are traced.
+    the normals' derivative reads), ``hull_directions``, and whether ``filter_radius``,
+    ``soil_margin`` and ``support_plane`` are ``None``; the other values are traced.
 
     Attributes:
       filter_radius: the thesis's sphere filter (eq. 3.1, A = I, v = 0, c = -r^2):
         points farther than this from the sensor become NaN. Set it just short of the
         soil (the synthetic presets: soil depth - 2 cm); ``None`` keeps every point.
+      soil_margin: past the thesis: a margin in metres; the frame's soil is found
+        (``geometry.soil_filter``: a plane through its farthest points with nothing
+        beyond it) and the points within the margin above it, and all beyond it,
+        become NaN: a filter that follows the camera's height and tilt, with no radius
+        to set per field. Applied after the sphere filter when both are set. ``None``
+        (the thesis) fits no soil.
       support_plane: past the thesis: a margin in metres; the frame's dominant plane
         is fitted (``fit_plane``, inliers within the margin) and the points within the
         margin above it, and all beyond it, become NaN. For scenes whose objects stand
@@ -62,6 +68,7 @@ class SurfaceConfig:
     """
 
     filter_radius: float | None = 0.84
+    soil_margin: float | None = None
     support_plane: float | None = None
     normals_method: str = static("covariance")
     max_depth_change_factor: float = 0.02
@@ -73,7 +80,7 @@ class SurfaceConfig:
     def __post_init__(self):
         if not (isinstance(self.decimate, int) and self.decimate >= 1):
             raise ValueError(f"decimate must be an integer >= 1, got {self.decimate!r}")
-        for name in ("filter_radius", "support_plane", "max_depth_change_factor"):
+        for name in ("filter_radius", "soil_margin", "support_plane", "max_depth_change_factor"):
             v = getattr(self, name)
             if is_concrete(v) and not v > 0:
                 raise ValueError(f"{name} must be > 0, got {v}")

@@ -184,3 +184,28 @@ def test_filter_check_reports_what_the_sphere_filter_cut():
     assert touching.tolist() == [False, True, False]
     kept, touching = filter_check(xyz, det, DetectorConfig(filter_radius=None))
     assert kept == 1.0 and not touching.any()
+
+
+def test_filter_check_reports_what_the_soil_filter_cut():
+    import types
+
+    from broccoli_jax.detect.pipeline import filter_check
+    from tests.geometry.test_plane import crop_field
+
+    xyz, n, d, soil = crop_field(5)
+    height = xyz.astype(np.float64) @ n + d  # metres above the soil
+    seg = np.zeros(xyz.shape[:2], np.int32)
+    seg[(height > 0.12) & (height < 0.2)] = 1  # the canopy, far above the cut
+    low = np.zeros_like(seg, bool)
+    low[soil] = True
+    low[40:60] = False
+    seg[low & (np.arange(seg.shape[1]) > 130)] = 2  # a patch of soil itself
+    det = types.SimpleNamespace(segments=seg, valid=np.array([True, True, False]))
+    config = DetectorConfig(filter_radius=None, soil_margin=0.03)
+    kept, touching = filter_check(xyz, det, config)
+    fin = np.isfinite(xyz).all(-1)
+    assert kept == pytest.approx((height[fin] > 0.03).mean(), abs=0.01)
+    assert touching.tolist() == [False, True, False]
+    # With a sphere too, a segment reaching either cut touches.
+    kept2, touching = filter_check(xyz, det, config.replace(filter_radius=0.5))
+    assert kept2 < kept and touching[0]

@@ -149,3 +149,64 @@ def test_detector_option_removes_the_table(test_data):
     height = np.asarray(base) @ np.asarray(pl.normal) + float(pl.offset)
     assert kept.sum() < 0.2 * np.isfinite(np.asarray(base)[..., 0]).sum()
     assert (height[kept] > 0.01 - 1e-5).all()
+
+
+def crop_field(seed: int, h: int = 120, w: int = 160, canopy: float = 0.6):
+    """A camera looking down (tilted up to 8 degrees) at soil ``d`` metres away, with a
+    flat canopy ``0.15`` m above the soil covering ``canopy`` of the view (more points
+    than the soil: the dominant plane, as crop rows are) and domes on it: (xyz, soil
+    normal, soil offset, bool[H, W] the soil's pixels)."""
+    rng = np.random.default_rng(seed)
+    tilt = np.radians(rng.uniform(0, 8))
+    turn = rng.uniform(0, 2 * np.pi)
+    n = -np.array([np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn), np.cos(tilt)])
+    d = rng.uniform(0.7, 1.1)
+    f = 1.1 * w
+    v, u = np.mgrid[0:h, 0:w]
+    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1)
+    t_soil = -d / (ray @ n)
+    t_leaf = -(d - 0.15) / (ray @ n)
+    leaf = np.zeros((h, w), bool)
+    leaf[:, : int(canopy * w)] = True  # a canopy band over most of the view
+    t = np.where(leaf, t_leaf, t_soil)
+    for _ in range(3):  # domes on the canopy, up to 8 cm higher
+        r0, c0, rad = rng.integers(20, h - 20), rng.integers(20, int(canopy * w)), 12
+        dome = (v - r0) ** 2 + (u - c0) ** 2 < rad ** 2
+        t = np.where(dome, t - 0.08 * np.sqrt(np.clip(1 - ((v - r0) ** 2 + (u - c0) ** 2)
+                                                      / rad ** 2, 0, 1)), t)
+    xyz = ray * (t + rng.normal(0, 0.002, (h, w)))[..., None]
+    holes = rng.random((h, w)) < 0.05
+    xyz[holes] = np.nan
+    return xyz.astype(np.float32), n, d, ~leaf & ~holes
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_soil_plane_finds_the_soil_under_a_dominant_canopy(seed):
+    from broccoli_jax.geometry import soil_plane
+
+    xyz, n, d, soil = crop_field(seed)
+    top = jax.device_get(fit_plane(xyz, threshold=0.02))
+    assert abs(float(top.offset) - (d - 0.15)) < 0.03  # the dominant plane: the canopy
+    plane = jax.device_get(soil_plane(xyz))
+    assert bool(plane.valid)
+    assert angle_deg(np.asarray(plane.normal), n) < 2.0
+    assert abs(float(plane.offset) - d) < 0.01
+    # Least squares on the true soil pixels (numpy) agrees with it.
+    p = xyz[soil].astype(np.float64)
+    c = p.mean(0)
+    ls = np.linalg.svd(p - c, full_matrices=False)[2][-1]
+    assert angle_deg(np.asarray(plane.normal), ls) < 1.0
+
+
+def test_soil_filter_drops_the_soil_and_the_margin_above_it():
+    from broccoli_jax.geometry import soil_filter
+
+    xyz, n, d, soil = crop_field(3)
+    out, plane = jax.device_get(soil_filter(xyz, margin=0.03))
+    height = xyz.astype(np.float64) @ n + d  # metres above the true soil
+    kept = np.isfinite(out).all(-1)
+    fin = np.isfinite(xyz).all(-1)
+    assert not kept[soil].any()  # all of the soil goes
+    assert kept[fin & (height > 0.05)].all()  # the canopy and domes stay
+    np.testing.assert_array_equal(out[kept], xyz[kept])
