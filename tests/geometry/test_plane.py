@@ -19,18 +19,24 @@ def angle_deg(a, b):
     return float(np.degrees(np.arccos(np.clip(abs(np.dot(a, b)), 0.0, 1.0))))
 
 
+def _view(rng, h, w, *, tilt_deg, depth):
+    """A plane tilted by a random angle in ``tilt_deg`` and turned at random, ``depth``
+    metres away, and the rays of a pinhole camera (f = 1.1 w): (n, d, ray f[H, W, 3])."""
+    tilt = np.radians(rng.uniform(*tilt_deg))
+    turn = rng.uniform(0, 2 * np.pi)
+    n = -np.array([np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn), np.cos(tilt)])
+    d = rng.uniform(*depth)
+    v, u = np.mgrid[0:h, 0:w]
+    f = 1.1 * w
+    return n, d, np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1)
+
+
 def tabletop(seed: int, h: int = 120, w: int = 160):
     """A pinhole view (f = 1.1 w) of a plane ``n . p + d = 0`` with 2 mm noise along the
     rays, two boxes standing on it and holes: (xyz f32[H, W, 3], n, d, bool[H, W] the
     plane's pixels)."""
     rng = np.random.default_rng(seed)
-    tilt = np.radians(rng.uniform(20, 60))
-    turn = rng.uniform(0, 2 * np.pi)
-    n = -np.array([np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn), np.cos(tilt)])
-    d = rng.uniform(0.6, 1.2)
-    f = 1.1 * w
-    v, u = np.mgrid[0:h, 0:w]
-    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1)
+    n, d, ray = _view(rng, h, w, tilt_deg=(20, 60), depth=(0.6, 1.2))
     t = -d / (ray @ n)
     xyz = ray * (t + rng.normal(0, 0.002, (h, w)))[..., None]
     on_plane = np.ones((h, w), bool)
@@ -157,13 +163,8 @@ def crop_field(seed: int, h: int = 120, w: int = 160, canopy: float = 0.6):
     than the soil: the dominant plane, as crop rows are) and domes on it: (xyz, soil
     normal, soil offset, bool[H, W] the soil's pixels)."""
     rng = np.random.default_rng(seed)
-    tilt = np.radians(rng.uniform(0, 8))
-    turn = rng.uniform(0, 2 * np.pi)
-    n = -np.array([np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn), np.cos(tilt)])
-    d = rng.uniform(0.7, 1.1)
-    f = 1.1 * w
+    n, d, ray = _view(rng, h, w, tilt_deg=(0, 8), depth=(0.7, 1.1))
     v, u = np.mgrid[0:h, 0:w]
-    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1)
     t_soil = -d / (ray @ n)
     t_leaf = -(d - 0.15) / (ray @ n)
     leaf = np.zeros((h, w), bool)
