@@ -27,11 +27,11 @@ METHOD_DEFAULTS = {
 
 FEATURE_SETS = ("vfh", "vfh+shape")
 
-# ``DetectorConfig.realtime(2)``'s scaling, chosen on synthetic frames (tests and
-# docs/performance.md measure it): a segment may bridge neighbours 1.5 times as far
-# apart as on the full grid (2 times merged heads into leaves), and its size limits are
-# 0.7 of a quarter (a decimated segment loses more of its rim, a small head below a
-# quarter of the limit).
+# ``DetectorConfig.realtime(2)``'s scaling, chosen by how many synthetic heads some
+# segment matches at IoU 0.5: a segment may bridge neighbours 1.5 times as far apart as
+# on the full grid (2 times merged small heads into leaves), and its size limits are
+# 0.7 of a quarter (a decimated segment loses more of its rim; at a quarter, small
+# heads fell below the limit). docs/performance.md measures the detector it gives.
 REALTIME_DISTANCE = 1.5
 REALTIME_SIZE = 0.7
 
