@@ -393,7 +393,8 @@ def test_soil_filter_small(tmp_path):
 
 
 def test_a_training_setting_added_later_names_a_model_only_when_set():
-    """Models cached before ``head_crops`` and ``support_plane`` existed keep their names."""
+    """Models cached before ``head_crops``, ``support_plane``, ``decimate`` and
+    ``soil_margin`` existed keep their names."""
     import dataclasses
     import types
 
@@ -404,8 +405,10 @@ def test_a_training_setting_added_later_names_a_model_only_when_set():
     config, tc = CNNDetectorConfig(), TrainConfig(crop=64)
     s = trained_settings(config.to_dict(), dataclasses.asdict(tc))
     before = {k: v for k, v in s["train_config"].items() if k != "head_crops"}
-    det = {k: v for k, v in s["detector_config"].items() if k != "support_plane"}
+    det = {k: v for k, v in s["detector_config"].items()
+           if k not in ("support_plane", "decimate", "soil_margin")}
     old = protocol.cache_digest({"config": det, "train": before}, frames)
     assert protocol.cnn_cache_digest(config, tc, frames) == old
     assert protocol.cnn_cache_digest(config, dataclasses.replace(tc, head_crops=0.5), frames) != old
     assert protocol.cnn_cache_digest(config.replace(support_plane=0.01), tc, frames) != old
+    assert protocol.cnn_cache_digest(config.replace(soil_margin=0.03), tc, frames) != old
