@@ -87,7 +87,8 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
     assert main(["bench", str(path), str(other), "--repeats", "1", "--batch", "2",
                  "--json", str(out),
                  "--render", "--render-frames", "2", "--render-repeats", "1", "--presets",
-                 "uk2", "--io", "--methods", "oes", "cnn", "track", "shape", "--quiet"]) == 0
+                 "uk2", "--io", "--methods", "oes", "cnn", "track", "shape", "realtime",
+                 "--quiet"]) == 0
     report = json.loads(out.read_text())
     stages = report["128x96"]
     for key in ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
@@ -95,7 +96,8 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
                 "detect_oes_vmap_fps", "detect_oes_map_fps", "cnn_w8_network", "detect_cnn_w8",
                 "detect_cnn_w8_vmap_fps", "detect_cnn_w8_map_fps", "track_step_8x100",
                 "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio",
-                "oes_features_vfh", "oes_features_vfh+shape"):
+                "oes_features_vfh", "oes_features_vfh+shape", "detect_realtime",
+                "detect_realtime_vmap_fps", "track_realtime", "track_every2"):
         assert stages[key] > 0, key
         per_frame = [stages["frames"][str(p)][key] for p in (path, other)]
         assert stages[key] == pytest.approx(np.median(per_frame), abs=1e-3), key
