@@ -77,6 +77,16 @@ def _triples(h: int, w: int, hypotheses: int, radius: float) -> np.ndarray:
     return np.stack([rows, cols], -1).astype(np.int32)
 
 
+def _triple_planes(p):
+    """The planes through point triples p f32[M, 3, 3]: (unit normal f32[M, 3], offset
+    f32[M], bool[M] defined: finite and not collinear); 0 where undefined."""
+    nrm = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = norm3(nrm)
+    ok = jnp.isfinite(length) & (length > 1e-12)
+    nrm = jnp.where(ok[:, None], nrm / jnp.where(ok, length, 1.0)[:, None], 0.0)
+    return nrm, jnp.where(ok, -dot3(nrm, p[:, 0]), 0.0), ok
+
+
 def _inliers(xyz, finite, normal, offset, threshold):
     """bool[...]: the finite points within ``threshold`` metres of (normal, offset)."""
     return finite & (jnp.abs(dot3(xyz, normal) + offset) < threshold)
@@ -121,12 +131,7 @@ def fit_plane(xyz, *, threshold: float = 0.01, hypotheses: int = 256, radius: fl
     finite = jnp.isfinite(xyz).all(-1)
     tri = _triples(h, w, hypotheses, radius)
     p = xyz[tri[..., 0], tri[..., 1]]  # [M, 3, 3]
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    nrm = jnp.cross(e1, e2)
-    length = norm3(nrm)
-    ok = jnp.isfinite(length) & (length > 1e-12)
-    nrm = jnp.where(ok[:, None], nrm / jnp.where(ok, length, 1.0)[:, None], 0.0)
-    off = jnp.where(ok, -dot3(nrm, p[:, 0]), 0.0)
+    nrm, off, ok = _triple_planes(p)
 
     sub = xyz[::stride, ::stride].reshape(-1, 3)
     sub_ok = finite[::stride, ::stride].ravel()
@@ -213,11 +218,8 @@ def soil_plane(xyz, *, far_share: float = SOIL_FAR_SHARE, threshold: float = SOI
     cols = jnp.clip(jnp.round(cx[:, None] + SOIL_RADIUS * jnp.cos(ang)), 0, w - 1).astype(jnp.int32)
     p = xyz[rows, cols]
     ok = far[rows, cols].all(-1)
-    nrm = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    length = norm3(nrm)
-    ok = ok & jnp.isfinite(length) & (length > 1e-12)
-    nrm = jnp.where(ok[:, None], nrm / jnp.where(ok, length, 1.0)[:, None], 0.0)
-    off = jnp.where(ok, -dot3(nrm, p[:, 0]), 0.0)
+    nrm, off, defined = _triple_planes(p)
+    ok = ok & defined
     # Orient each toward the sensor (d >= 0): a point beyond has n . p + d < 0.
     sign = jnp.where(off < 0, -1.0, 1.0)
     nrm, off = nrm * sign[:, None], off * sign
