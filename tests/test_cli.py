@@ -49,6 +49,9 @@ def test_errors_are_reported_not_raised(tmp_path, capsys):
     (tmp_path / "x" / "keep.txt").write_text("mine")
     assert main(["synth", "--frames", "1", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert (tmp_path / "x" / "keep.txt").read_text() == "mine"
+    assert main(["detect", str(tmp_path / "missing.pcd"), "--model", "m.npz", "--classifier",
+                 "points", "--out", str(tmp_path / "d")]) == 2
+    assert "--classifier picks a shipped model; --model gives one" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -96,8 +99,10 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
                 "detect_oes_vmap_fps", "detect_oes_map_fps", "cnn_w8_network", "detect_cnn_w8",
                 "detect_cnn_w8_vmap_fps", "detect_cnn_w8_map_fps", "track_step_8x100",
                 "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio",
-                "oes_features_vfh", "oes_features_vfh+shape", "detect_realtime",
-                "detect_realtime_vmap_fps", "track_realtime", "track_every2"):
+                "oes_features_vfh", "oes_features_vfh+shape", "oes_features_points",
+                "oes_points_classifier", "detect_realtime",
+                "detect_realtime_vmap_fps", "track_realtime", "track_every2", "detect_points",
+                "detect_realtime_points", "track_realtime_points"):
         assert stages[key] > 0, key
         per_frame = [stages["frames"][str(p)][key] for p in (path, other)]
         assert stages[key] == pytest.approx(np.median(per_frame), abs=1e-3), key
@@ -201,6 +206,25 @@ def test_train_with_shape_features_and_detect_with_them(labelled_folder, tmp_pat
                  "--out", str(out), "--quiet"]) == 0
     assert (out / "frame_000001.labels.npy").is_file()
     assert "(" + str(model) + ", oes, VFH + size and shape features" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_train_a_point_classifier_and_detect_with_it(labelled_folder, tmp_path, capsys):
+    from broccoli_jax.classify import PointNetModel
+    from broccoli_jax.cnn import load_detector
+
+    model = tmp_path / "points.npz"
+    assert main(["train", str(labelled_folder), "--features", "points", "--steps", "30",
+                 "--out", str(model), "--quiet"]) == 0
+    assert "with a point classifier on" in capsys.readouterr().out
+    det = load_detector(model)
+    assert isinstance(det.model, PointNetModel) and det.config.features == "points"
+    assert det.model.meta["steps"] == 30
+    out = tmp_path / "det"
+    assert main(["detect", str(labelled_folder / "frame_000001.pcd"), "--model", str(model),
+                 "--out", str(out), "--quiet"]) == 0
+    assert (out / "frame_000001.labels.npy").is_file()
+    assert "(" + str(model) + ", oes, a point classifier" in capsys.readouterr().out
 
 
 def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, capsys):
@@ -703,3 +727,16 @@ def test_mot_file_scores_as_the_library_through_motmetrics(labelled_folder, tmp_
     assert ours["mota"] == pytest.approx(float(theirs["mota"].iloc[0]), abs=1e-9)
     assert ours["idf1"] == pytest.approx(float(theirs["idf1"].iloc[0]), abs=1e-9)
     assert np.isfinite(ours["mota"]) and ours["idf1"] > 0
+
+
+def test_the_demo_runs_each_shipped_classifier_with_its_own_filter():
+    from broccoli_jax.cli.demo import _demo_detector
+    from broccoli_jax.detect import default_model, detector_config_for
+
+    for realtime in (False, True):
+        svm = _demo_detector("spain", realtime=realtime, features="vfh")
+        want = detector_config_for("spain")
+        assert svm.config == (want.realtime() if realtime else want)
+        points = _demo_detector("spain", realtime=realtime, features="points")
+        assert points.config == default_model("oes", features="points", realtime=realtime)[1]
+        assert points.config.filter_radius is None and points.config.soil_margin == 0.03

@@ -412,3 +412,23 @@ def test_a_training_setting_added_later_names_a_model_only_when_set():
     assert protocol.cnn_cache_digest(config, dataclasses.replace(tc, head_crops=0.5), frames) != old
     assert protocol.cnn_cache_digest(config.replace(support_plane=0.01), tc, frames) != old
     assert protocol.cnn_cache_digest(config.replace(soil_margin=0.03), tc, frames) != old
+
+
+def test_out_of_range_small(tmp_path):
+    from broccoli_jax.synth import OUT_OF_RANGE
+    from experiments import out_of_range
+
+    assert out_of_range.main(["--frames", "2", "--steps", "20", "--out", str(tmp_path),
+                              "--quiet"]) == 0
+    res = json.loads((tmp_path / "out_of_range.json").read_text())
+    assert list(res) == list(protocol.SETS) + list(OUT_OF_RANGE)
+    for v in res.values():
+        # One segmentation for both classifiers: the same heads to find.
+        assert {c["n_gt"] for c in v.values()} == {v["SVM on VFH"]["n_gt"]}
+        assert set(v) == set(out_of_range.FEATURES) | set(out_of_range.SHIPPED)
+    # The shipped classifier trained with the experiment's one config: its segments.
+    from broccoli_jax.detect import default_model
+
+    assert default_model("oes", features="points")[1] == out_of_range.config("points")
+    md = (tmp_path / "out_of_range.md").read_text()
+    assert f"| high | outside | {res['high']['SVM on VFH']['n_gt']} |" in md

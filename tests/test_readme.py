@@ -240,11 +240,17 @@ def _json(name: str) -> dict:
 
 def test_readme_results_equal_their_reports():
     t = _thesis()
-    t32 = _json("table_3_2.json")
+    t32, points = _json("table_3_2.json"), _json("table_3_2_points.json")
     want = [[combo, " / ".join(_pct(t32[f"oes {combo}"][k]) for k in ("precision", "recall", "f1")),
+             _pct(points[f"oes {combo}"]["f1"]),
              " / ".join(f"{v:.1f}" for v in t.TABLE_3_2[("oes", combo)])]
             for combo in ("UK v UK", "UK v Spain", "Spain v Spain", "Spain v UK")]
     assert _table_after("**Chapter 3, Table 3.2, OES**") == want
+    oor = _json("out_of_range.json")
+    want = [[f, *(_pct(oor[f][c]["f1"]) for c in ("SVM on VFH", "point classifier",
+                                                 "shipped point classifier"))]
+            for f in ("high", "low", "small", "large", "dense", "noisy", "tilted")]
+    assert _table_after("**Past the thesis: fields outside the presets' ranges**") == want
     t4 = _json("table_4.json")
     want = [[p, _pct(t4[f"cnn {p} {p}"]["f1"]), _pct(t4[f"cnn {p} {p}"]["map"]),
              f"{t.TABLE_4_1[('cnn', p, p)]:.1f}"] for p in ("uk1", "uk2", "spain")]

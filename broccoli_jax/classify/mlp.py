@@ -136,10 +136,28 @@ def fit_mlp(key, x, y, *, hidden: tuple[int, ...] = (64,), steps: int = 1500,
                     hidden=tuple(hidden), info=json.dumps(info, sort_keys=True))
 
 
+def flat_params(params: dict) -> dict:
+    """A flax parameter tree as flat arrays named ``param/<module>/<leaf>``."""
+    return {"param/" + "/".join(str(getattr(k, "key", k)) for k in kp): np.asarray(v)
+            for kp, v in jax.tree_util.tree_flatten_with_path(params)[0]}
+
+
+def nested_params(data: dict) -> dict:
+    """``flat_params``' arrays (among others in ``data``) back as a parameter tree."""
+    params: dict = {}
+    for k, v in data.items():
+        if k.startswith("param/"):
+            node = params
+            *parents, leaf = k.split("/")[1:]
+            for name in parents:
+                node = node.setdefault(name, {})
+            node[leaf] = jnp.asarray(v)
+    return params
+
+
 def save_mlp(path, model: MLPModel) -> Path:
     """Writes the head as one ``.npz`` of arrays (flattened parameter names) + JSON."""
-    flat = {"param/" + "/".join(str(getattr(k, "key", k)) for k in kp): np.asarray(v)
-            for kp, v in jax.tree_util.tree_flatten_with_path(model.params)[0]}
+    flat = flat_params(model.params)
     meta = {"format": MLP_FORMAT, "version": 1, "hidden": list(model.hidden), **model.meta}
     return write_model_file(path, {"mean": np.asarray(model.mean),
                                    "scale": np.asarray(model.scale), **flat}, meta)
@@ -152,14 +170,7 @@ def load_mlp(path) -> MLPModel:
     data, meta = read_model_file(path)
     if meta.get("format") != MLP_FORMAT:
         raise ModelError(f"{path}: format {meta.get('format')!r}, expected {MLP_FORMAT!r}")
-    params: dict = {}
-    for k, v in data.items():
-        if k.startswith("param/"):
-            node = params
-            *parents, leaf = k.split("/")[1:]
-            for name in parents:
-                node = node.setdefault(name, {})
-            node[leaf] = jnp.asarray(v)
+    params = nested_params(data)
     hidden = tuple(meta.pop("hidden"))
     for k in ("format", "version"):
         meta.pop(k)

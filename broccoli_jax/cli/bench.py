@@ -119,7 +119,8 @@ def cmd_bench(args) -> int:
           f"tracker step with 8 tracks x 100 particles alive, its filter part, that part as "
           f"a loop over tracks, and their ratio; detect_realtime = the real-time OES detector "
           f"(every 2nd row and column), track_realtime and track_every2 = ms a frame "
-          f"detecting every 2nd frame and tracking every frame (8 x 100), real-time and exact")
+          f"detecting every 2nd frame and tracking every frame (8 x 100), real-time and exact; "
+          f"*_points = the same with the shipped point classifiers")
     print(_table([{"stage": k, **{r["frame"]: r[k] for r in rows}} for k in stages]))
     if args.json:
         with atomic_write(args.json) as f:
@@ -219,7 +220,9 @@ def _bench_realtime(xyz, batch, *, repeats: int) -> dict:
     per frame and batched; and detect-and-track per frame with the detector every 2nd
     frame (``OnlineTracker``, 8 track slots x 100 particles), real-time and exact, the
     mean of a detecting and a predicting frame's medians (the same frame over and
-    over, so its heads are tracked throughout)."""
+    over, so its heads are tracked throughout). The same with the shipped point
+    classifiers: ``detect_points`` and ``detect_realtime_points`` (per frame), and
+    ``track_realtime_points``."""
     import jax
 
     from broccoli_jax.cnn.detector import default_detector
@@ -227,10 +230,15 @@ def _bench_realtime(xyz, batch, *, repeats: int) -> dict:
     from broccoli_jax.track import OnlineTracker, TrackerConfig
 
     rt = default_detector("oes", realtime=True)
+    rt_points = default_detector("oes", realtime=True, features="points")
     out = {"detect_realtime": median_ms(rt.detect, xyz, repeats=repeats),
            "detect_realtime_vmap_fps": batch_fps(rt.detect, batch,
-                                                 repeats=max(3, repeats // 2))["vmap"]}
-    for name, det in (("track_realtime", rt), ("track_every2", default_detector("oes"))):
+                                                 repeats=max(3, repeats // 2))["vmap"],
+           "detect_points": median_ms(default_detector("oes", features="points").detect, xyz,
+                                      repeats=repeats),
+           "detect_realtime_points": median_ms(rt_points.detect, xyz, repeats=repeats)}
+    for name, det in (("track_realtime", rt), ("track_every2", default_detector("oes")),
+                      ("track_realtime_points", rt_points)):
         online = OnlineTracker(jax.random.key(0), det, detect_every=2,
                                config=TrackerConfig(capacity=8, particles=100))
         t = stream_times(online, [xyz] * (2 + 2 * repeats), every=1000)
@@ -239,11 +247,15 @@ def _bench_realtime(xyz, batch, *, repeats: int) -> dict:
 
 
 def _bench_shape(xyz, *, repeats: int) -> dict:
-    """The OES detector's stages up to its features (filter to VFH), with VFH alone and
-    with the size and shape block (``features="vfh+shape"``): the lower of two
-    alternating rounds' medians of each."""
+    """The OES detector's stages up to its features (filter to VFH), with VFH alone,
+    with the size and shape block (``features="vfh+shape"``) and the point lattice in
+    place of VFH (``"points"``): the lower of two alternating rounds' medians of each;
+    and the point classifier on those rows (``oes_points_classifier``; random weights
+    of the default widths: its time does not depend on them)."""
     import jax
 
+    from broccoli_jax.classify.pointnet import init_pointnet
+    from broccoli_jax.describe.lattice import LATTICE_SIDE
     from broccoli_jax.detect import candidates, default_model
     from broccoli_jax.evaluate.timing import median_ms
 
@@ -252,12 +264,16 @@ def _bench_shape(xyz, *, repeats: int) -> dict:
     def features_of(c):
         return jax.jit(lambda x: candidates(x, config=c).features)
 
-    runs = {f: features_of(config.replace(features=f)) for f in ("vfh", "vfh+shape")}
+    runs = {f: features_of(config.replace(features=f)) for f in ("vfh", "vfh+shape", "points")}
     times = {f: [] for f in runs}
     for _ in range(2):  # two alternating rounds: the machine's load drifts
         for f, fn in runs.items():
             times[f].append(median_ms(fn, xyz, repeats=repeats))
-    return {f"oes_features_{f}": min(t) for f, t in times.items()}
+    rows = runs["points"](xyz)
+    model = init_pointnet(jax.random.key(0), samples=LATTICE_SIDE**2)
+    score = jax.jit(lambda x: model.calibrated(model.decision(x)))
+    return {**{f"oes_features_{f}": min(t) for f, t in times.items()},
+            "oes_points_classifier": median_ms(score, rows, repeats=repeats)}
 
 
 def _bench_cnn(xyz, batch, *, repeats: int) -> dict:

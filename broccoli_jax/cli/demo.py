@@ -50,7 +50,9 @@ def _demo_run(args, preset, work: Path, out: Path) -> None:
         clouds.append(cloud)
         rows.append({"frame": path.stem, **_frame_stats(cloud)})
     t_read = time.perf_counter() - t0
-    t_detect, dets, scores = _demo_detect(clouds, rows, preset.name, realtime=args.realtime)
+    features = "points" if args.classifier == "points" else "vfh"
+    t_detect, dets, scores = _demo_detect(clouds, rows, preset.name, realtime=args.realtime,
+                                          features=features)
     print()
     step = max(1, len(rows) // 8)
     print(_table(rows[::step], title=f"one frame in {step}, read back from {out / 'frames'}"))
@@ -61,7 +63,8 @@ def _demo_run(args, preset, work: Path, out: Path) -> None:
         {"stage": "synth + write PCD", "total s": t_render, "per frame ms":
          1e3 * t_render / len(rows)},
         {"stage": "read PCD", "total s": t_read, "per frame ms": 1e3 * t_read / len(rows)},
-        {"stage": "detect (OES + SVM" + (", real-time)" if args.realtime else ")"),
+        {"stage": "detect (OES + " + ("point classifier" if features == "points" else "SVM")
+         + (", real-time)" if args.realtime else ")"),
          "total s": t_detect,
          "per frame ms": 1e3 * t_detect / len(rows)},
     ], title="stages (the first frame includes JIT compilation)"))
@@ -83,30 +86,41 @@ def _demo_run(args, preset, work: Path, out: Path) -> None:
                               title=f"default OES detector, {rows[best]['frame']} (green: on a "
                                     "head, red: off, yellow: missed head points)")
     print(f"its detections: {out / Path(png).name}")
-    kind = "OES real-time" if args.realtime else "OES"
+    kind = ("OES real-time" if args.realtime else "OES") + \
+        (" point classifier" if features == "points" else "")
     print(f"\ndefault {kind} model on these {len(rows)} frames (heads of >= 200 points, IoU 0.5, "
           f"score 0.5): precision {scores['precision']:.3f}, recall {scores['recall']:.3f}, "
           f"F1 {scores['f1']:.3f}, AP@0.5 {scores['ap50']:.3f} over {scores['n_gt']} heads")
     _demo_track(clouds, preset, work, out, seed=args.seed, realtime=args.realtime,
-                travel_m=np.asarray(meta["camera_y_m"][:len(clouds)], np.float64))
+                features=features, travel_m=np.asarray(meta["camera_y_m"][:len(clouds)], np.float64))
 
 
-def demo_tracking(clouds, preset, *, seed: int, realtime: bool = False):
+def _demo_detector(preset, *, realtime: bool, features: str):
+    """The shipped OES detector (``realtime``, ``features`` as ``default_model``'s): the
+    SVM with its sphere filter set for ``preset`` (``detector_config_for``), the point
+    classifier with the config it was trained with (the soil filter: nothing to set)."""
+    from broccoli_jax.cnn.detector import default_detector
+    from broccoli_jax.detect import detector_config_for
+
+    detector = default_detector("oes", realtime=realtime, features=features)
+    if features == "points":
+        return detector
+    config = detector_config_for(preset, method="oes")
+    return dataclasses.replace(detector, config=config.realtime() if realtime else config)
+
+
+def demo_tracking(clouds, preset, *, seed: int, realtime: bool = False, features: str = "vfh"):
     """The demo's tracking of ``clouds`` (frames of the synth Preset ``preset``): the
-    default OES detector (``realtime``: the real-time one), its filter set for the
-    preset, on every frame, then the
+    default OES detector (``realtime``: the real-time one; ``features="points"``: the
+    point classifier), its filter set for the preset, on every frame, then the
     particle filter in one compiled scan keyed by ``seed`` (``track.track_sequence``).
     Returns (TrackFrame [F, T, ...] on the host, the detector's measurements [F, ...],
     the TrackerConfig, seconds the run took with its compilation)."""
     import jax
 
-    from broccoli_jax.cnn.detector import default_detector
-    from broccoli_jax.detect import detector_config_for
     from broccoli_jax.track import TrackerConfig, field_velocity_px, track_sequence
 
-    config = detector_config_for(preset, method="oes")
-    detector = dataclasses.replace(default_detector("oes", realtime=realtime),
-                                   config=config.realtime() if realtime else config)
+    detector = _demo_detector(preset, realtime=realtime, features=features)
     tc = TrackerConfig(capacity=16, velocity=field_velocity_px(preset))
     t0 = time.perf_counter()
     frames, meas = track_sequence(jax.random.key(seed), clouds, detector, tc)
@@ -114,7 +128,7 @@ def demo_tracking(clouds, preset, *, seed: int, realtime: bool = False):
 
 
 def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m,
-                realtime: bool = False) -> None:
+                realtime: bool = False, features: str = "vfh") -> None:
     """Tracks the demo's frames (``demo_tracking``) and prints detector-alone against
     tracked figures, MOTA/IDF1, the head count of the tracks and that of the field map
     (tracks merged by place along the row; ``travel_m`` f[F] is the sensor's travel,
@@ -122,7 +136,8 @@ def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m,
     from broccoli_jax.evaluate.tracking import detector_counts, frame_truth, tracking_summary
     from broccoli_jax.plot.tracks import save_track_map_png
 
-    frames, meas, tc, seconds = demo_tracking(clouds, preset, seed=seed, realtime=realtime)
+    frames, meas, tc, seconds = demo_tracking(clouds, preset, seed=seed, realtime=realtime,
+                                              features=features)
     truths = [frame_truth(np.asarray(c.label), min_gt_points=200) for c in clouds]
     det = detector_counts(meas, truths)
     s = tracking_summary(frames, truths, min_hits=tc.min_hits, travel_m=travel_m,
@@ -144,24 +159,22 @@ def _demo_track(clouds, preset, work: Path, out: Path, *, seed: int, travel_m,
     print(f"map of the tracked heads along the row: {out / Path(png).name}")
 
 
-def _demo_detect(clouds, rows, preset, *, realtime: bool = False):
-    """Runs the default OES detector (``realtime``: the real-time one) on every frame;
-    adds per-frame counts to ``rows``.
+def _demo_detect(clouds, rows, preset, *, realtime: bool = False, features: str = "vfh"):
+    """Runs the default OES detector (``_demo_detector``) on every frame; adds per-frame
+    counts to ``rows``.
 
     Returns (seconds, the detections of each frame, the evaluation summary).
     """
     import jax
 
-    from broccoli_jax.detect import default_model, detect, detector_config_for
     from broccoli_jax.evaluate import evaluate_frames, summary
 
-    model, _ = default_model("oes", realtime=realtime)
-    config = detector_config_for(preset, method="oes")
-    config = config.realtime() if realtime else config
+    detector = _demo_detector(preset, realtime=realtime, features=features)
+    model, config = detector.model, detector.config
     dets = []
     t0 = time.perf_counter()
     for cloud, row in zip(clouds, rows, strict=True):
-        det = jax.device_get(detect(cloud, model, config))
+        det = jax.device_get(detector.detect(cloud))
         dets.append(det)
         head = np.asarray(cloud.label) > 0
         pos = np.flatnonzero(det.positive)
@@ -181,5 +194,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--realtime", action="store_true",
                    help="the real-time detector (every 2nd row and column)")
+    s.add_argument("--classifier", choices=("svm", "points"), default="svm",
+                   help="the shipped SVM on VFH (the thesis's) or point classifier; "
+                   "default svm")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)

@@ -67,8 +67,8 @@ def _method_name(config) -> str:
 
 def _features_note(config, sep: str) -> str:
     """``sep`` + the feature set when it is not the thesis's VFH alone, else ''."""
-    return sep + "VFH + size and shape features" \
-        if getattr(config, "features", "vfh") == "vfh+shape" else ""
+    return {"vfh+shape": sep + "VFH + size and shape features",
+            "points": sep + "a point classifier"}.get(getattr(config, "features", "vfh"), "")
 
 
 def _detector(args):
@@ -82,9 +82,15 @@ def _detector(args):
             raise ModelError("--method cnn needs --model: train one with `broccoli-jax train "
                              "--method cnn FRAMES --out MODEL`")
         realtime = getattr(args, "realtime", False)
-        detector = default_detector(args.method or "oes", realtime=realtime)
-        source = f"default {detector.method}{' real-time' if realtime else ''} model"
+        points = getattr(args, "classifier", "svm") == "points"
+        detector = default_detector(args.method or "oes", realtime=realtime,
+                                    features="points" if points else "vfh")
+        source = (f"default {detector.method}{' real-time' if realtime else ''}"
+                  f"{' point classifier' if points else ''} model")
     else:
+        if getattr(args, "classifier", "svm") != "svm":
+            raise ValueError("--classifier picks a shipped model; --model gives one (its "
+                             "file records its classifier): pass one or the other")
         detector = load_detector(args.model)
         source = str(args.model)
         if args.method is not None and args.method != detector.method:
@@ -181,8 +187,7 @@ def cmd_train(args) -> int:
     check_output_file(args.out, example="model.npz")  # before the training
     if args.method == "cnn":
         return cmd_train_cnn(args)
-    from broccoli_jax.classify import save_model
-    from broccoli_jax.detect import DetectorConfig, train_detector
+    from broccoli_jax.detect import DetectorConfig, save_classifier, train_detector
 
     config = _overrides(DetectorConfig().with_method(args.method or "oes"), args)
     config = config.replace(features=args.features)
@@ -193,20 +198,21 @@ def cmd_train(args) -> int:
     try:
         model = train_detector(frames.clouds(), config=config, scheme=_scheme(args),
                                grid_search=args.grid_search, C=args.C, gamma=args.gamma,
-                               positive_iou=args.positive_iou, progress=not args.quiet,
-                               source=" ".join(str(p) for p in args.inputs))
+                               positive_iou=args.positive_iou, steps=args.steps,
+                               progress=not args.quiet, source=" ".join(str(p) for p in args.inputs))
     except ValueError as e:
         if frames.read and not frames.labelled:
             raise ValueError(f"none of the {frames.read} frames read carries instance "
                              "labels (a label field with ids > 0): train needs labelled "
                              "frames") from None
         raise ValueError(f"training failed: {e}") from None
-    path = save_model(args.out, model)
+    path = save_classifier(args.out, model)
     m = model.meta
+    fitted = (f"a point classifier, {m['steps']} steps" if config.features == "points" else
+              f"{m['n_support']} support vectors, C = {m['C']:.4g}, gamma = {m['gamma']:.4g}")
     print(f"trained a {config.method} model{_features_note(config, ' with ')} on "
           f"{m['n_train']} segments ({m['n_positive']} broccoli) from {frames.summary()}: "
-          f"{m['n_support']} support vectors, C = "
-          f"{m['C']:.4g}, gamma = {m['gamma']:.4g}, in {time.perf_counter() - t0:.1f} s")
+          f"{fitted}, in {time.perf_counter() - t0:.1f} s")
     print(f"model written to {path}")
     return 0
 
@@ -420,6 +426,10 @@ def _common(s, *, model: bool):
     if model:
         s.add_argument("--model", default=None,
                        help="model file from `train` (default: the shipped model)")
+        s.add_argument("--classifier", choices=("svm", "points"), default="svm",
+                       help="without --model: the shipped SVM on VFH (the thesis's), or "
+                       "the shipped point classifier (OES; better across fields, "
+                       "docs/results/out_of_range.md); default svm")
         s.add_argument("--threshold", type=probability, default=None,
                        help="score threshold for a detection (default: the model's, 0.5)")
         s.add_argument("--tta", action="store_true",
@@ -450,9 +460,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--gamma", type=positive, default=0.410847)
     s.add_argument("--positive-iou", type=probability, default=0.5,
                    help="a segment is broccoli when it overlaps a head by this IoU")
-    s.add_argument("--features", choices=("vfh", "vfh+shape"), default="vfh",
-                   help="what the SVM reads per segment: the thesis's 263 VFH bins, or "
-                   "those and 6 size/shape numbers (past the thesis); default vfh")
+    s.add_argument("--features", choices=("vfh", "vfh+shape", "points"), default="vfh",
+                   help="what the classifier reads per segment: the thesis's 263 VFH bins "
+                   "(an SVM), those and 6 size/shape numbers (an SVM), or 'points': a "
+                   "lattice of the segment's points and those 6 numbers (a point "
+                   "classifier, flax; past the thesis); default vfh")
+    s.add_argument("--steps", type=positive_int, default=2000,
+                   help="training steps of the point classifier (--features points; "
+                   "256 segments a step); default 2000")
     g = s.add_argument_group("--method cnn")
     g.add_argument("--epochs", type=positive_int, default=400, help="most epochs (default 400)")
     g.add_argument("--width", type=positive_int, default=8,

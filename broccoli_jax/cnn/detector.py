@@ -10,6 +10,7 @@ import jax
 from flax import struct
 
 from broccoli_jax.classify.mlp import MLP_FORMAT, MLPModel, load_mlp
+from broccoli_jax.classify.pointnet import POINTNET_FORMAT, PointNetModel, load_pointnet
 from broccoli_jax.classify.svm import MODEL_FORMAT, ModelError, SVMModel, load_model, read_model_file
 from broccoli_jax.cnn.infer import (
     CNN_FORMAT,
@@ -70,8 +71,10 @@ class CNNDetector(DetectorMixin):
         return _cnn_observe(cloud, self.config)
 
 
-_DETECTORS = {SVMModel: Detector, MLPModel: Detector, CNNModel: CNNDetector}
-_CONFIGS = {SVMModel: DetectorConfig, MLPModel: DetectorConfig, CNNModel: CNNDetectorConfig}
+_DETECTORS = {SVMModel: Detector, MLPModel: Detector, PointNetModel: Detector,
+              CNNModel: CNNDetector}
+_CONFIGS = {SVMModel: DetectorConfig, MLPModel: DetectorConfig, PointNetModel: DetectorConfig,
+            CNNModel: CNNDetectorConfig}
 
 
 def as_detector(model, config=None):
@@ -95,11 +98,12 @@ def _trained_config(model):
     return _CONFIGS[type(model)]() if d is None else _CONFIGS[type(model)].from_dict(d)
 
 
-_LOADERS = {MODEL_FORMAT: load_model, MLP_FORMAT: load_mlp, CNN_FORMAT: load_cnn}
+_LOADERS = {MODEL_FORMAT: load_model, MLP_FORMAT: load_mlp, POINTNET_FORMAT: load_pointnet,
+            CNN_FORMAT: load_cnn}
 
 
 def load_detector(path):
-    """The detector a model file holds (SVM, MLP head or CNN), with the config it was
+    """The detector a model file holds (SVM, MLP head, point classifier or CNN), with the config it was
     trained with. Raises ModelError naming the file when it is not a model of ours."""
     path = Path(path)
     _, meta = read_model_file(path)
@@ -109,10 +113,12 @@ def load_detector(path):
     return as_detector(loader(path))
 
 
-def default_detector(method: str = "oes", *, realtime: bool = False) -> Detector:
+def default_detector(method: str = "oes", *, realtime: bool = False,
+                     features: str = "vfh") -> Detector:
     """The shipped detector for ``method`` (``detect.default_model``) as one object;
-    ``realtime``: the one on the decimated grid."""
-    model, config = default_model(method, realtime=realtime)
+    ``realtime``: the one on the decimated grid; ``features="points"``: the point
+    classifier's."""
+    model, config = default_model(method, realtime=realtime, features=features)
     return Detector(model=model, config=config).check()
 
 

@@ -27,9 +27,14 @@ from broccoli_jax.detect.pipeline import (
 from broccoli_jax.detect.size import fibonacci_directions, segment_sizes
 from broccoli_jax.detect.training import (
     DEFAULT_MODELS,
+    POINTS_MODELS,
+    POINTS_REALTIME_MODELS,
     REALTIME_MODELS,
     default_model,
+    fit_classifier,
+    save_classifier,
     segment_samples,
+    shipped_model_name,
     train_detector,
     training_set,
 )
@@ -39,6 +44,8 @@ __all__ = [
     "Candidates", "Detector", "DetectorConfig", "Detections", "candidates", "default_model", "detect",
     "detect_unchecked", "full_grid_detections", "full_grid_labels", "observed_surface",
     "detector_config_for", "feature_count", "feature_layout", "fibonacci_directions",
+    "fit_classifier", "save_classifier", "shipped_model_name", "POINTS_MODELS",
+    "POINTS_REALTIME_MODELS",
     "score_candidates", "segment_samples", "segment_sizes", "train_detector", "training_set",
     "vfh_features",
 ]

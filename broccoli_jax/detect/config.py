@@ -25,7 +25,7 @@ METHOD_DEFAULTS = {
 }
 
 
-FEATURE_SETS = ("vfh", "vfh+shape")
+FEATURE_SETS = ("vfh", "vfh+shape", "points")
 
 # ``DetectorConfig.realtime(2)``'s scaling, chosen by how many synthetic heads some
 # segment matches at IoU 0.5: a segment may bridge neighbours 1.5 times as far apart as
@@ -55,7 +55,9 @@ class DetectorConfig(SurfaceConfig):
         differentiable histogram (``describe.vfh``), e.g. for ``classify.mlp``.
       features: what the classifier reads per segment: "vfh", the thesis's 263 VFH
         bins, or "vfh+shape", those and ``describe.segment_shape``'s 6 numbers (size
-        and principal spreads; past the thesis: VFH is blind to scale).
+        and principal spreads; past the thesis: VFH is blind to scale), or "points",
+        ``describe.segment_lattice``'s samples of the segment's points and the 6 shape
+        numbers, for ``classify.PointNetModel``.
     """
 
     cluster: ClusterConfig = METHOD_DEFAULTS["oes"]

@@ -12,7 +12,7 @@ values traced), with:
 - ``with_config(**changes)``: the same model with its config edited;
 - ``method``, ``capacity`` (rows K of Detections) and ``meta``.
 
-``Detector`` (an SVM or MLP head on VFH features) is here; ``cnn.CNNDetector`` has the
+``Detector`` (an SVM or MLP head on VFH features, or a point classifier) is here; ``cnn.CNNDetector`` has the
 same methods. Tracking, evaluation and the command line take either.
 """
 
@@ -75,8 +75,9 @@ class DetectorMixin:
 
 @struct.dataclass
 class Detector(DetectorMixin):
-    """The chapter-3 detector (thesis Fig. 3.4): a segment classifier (``SVMModel``, or
-    ``classify.MLPModel``) and the ``DetectorConfig`` it was trained with.
+    """The chapter-3 detector (thesis Fig. 3.4): a segment classifier (``SVMModel``,
+    ``classify.MLPModel`` or ``classify.PointNetModel``) and the ``DetectorConfig`` it
+    was trained with.
 
     ``Detector(model, config).detect(cloud)`` equals ``detect(cloud, model, config)``.
     """

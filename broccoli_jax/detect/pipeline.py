@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from broccoli_jax.classify.svm import ModelError, SVMModel
+from broccoli_jax.describe.lattice import LATTICE_LAYOUT, lattice_size, segment_lattice
 from broccoli_jax.describe.shape import SHAPE_FEATURES, SHAPE_LAYOUT, segment_shape
 from broccoli_jax.describe.vfh import BLOCKS, vfh
 from broccoli_jax.detect.config import DetectorConfig
@@ -42,11 +43,15 @@ FEATURE_LAYOUT = "vfh308 blocks f1,f2,f3,viewpoint / 100 (263)"
 
 def feature_count(config) -> int:
     """Features per segment that ``config.features`` gives the classifier."""
+    if config.features == "points":
+        return lattice_size() + SHAPE_FEATURES
     return FEATURES + (SHAPE_FEATURES if config.features == "vfh+shape" else 0)
 
 
 def feature_layout(config) -> str:
     """The feature layout a model trained with ``config`` records."""
+    if config.features == "points":
+        return LATTICE_LAYOUT + " + " + SHAPE_LAYOUT
     return FEATURE_LAYOUT + (" + " + SHAPE_LAYOUT if config.features == "vfh+shape" else "")
 
 
@@ -69,7 +74,7 @@ class Candidates:
     normals: jnp.ndarray  # f32[h, w, 3]
     curvature: jnp.ndarray  # f32[h, w]
     segments: Segments
-    features: jnp.ndarray  # f32[K, 263], or f32[K, 269] with the shape block
+    features: jnp.ndarray  # f32[K, 263], f32[K, 269] with the shape block, or the lattice
 
 
 @struct.dataclass
@@ -289,10 +294,17 @@ def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidate
     label = cluster_labels(xyz, surf.normals, surf.curvature, edges, config=cc)
     seg = segment_table(label, xyz, capacity=cc.capacity, min_size=cc.min_size,
                         max_size=cc.max_size)
-    sig = vfh(xyz, surf.normals, seg.label, capacity=cc.capacity, viewpoint=config.viewpoint,
-              temperature=config.vfh_temperature)
-    feats = vfh_features(sig)
-    if config.features == "vfh+shape":
+    if config.features == "points":
+        # Read from the frame's full grid: a decimated detector's segments then read as
+        # the full grid's (``describe.lattice``).
+        feats = segment_lattice(_xyz(cloud), seg.label, seg.bbox_px, seg.centroid,
+                                capacity=cc.capacity, decimate=config.decimate
+                                ).reshape(cc.capacity, -1)
+    else:
+        feats = vfh_features(vfh(xyz, surf.normals, seg.label, capacity=cc.capacity,
+                                 viewpoint=config.viewpoint,
+                                 temperature=config.vfh_temperature))
+    if config.features in ("points", "vfh+shape"):
         feats = jnp.concatenate(
             [feats, segment_shape(xyz, seg.label, seg.centroid, capacity=cc.capacity)], -1)
     return Candidates(xyz=xyz, normals=surf.normals, curvature=surf.curvature, segments=seg,
@@ -301,8 +313,8 @@ def candidates(cloud, *, config: DetectorConfig = DetectorConfig()) -> Candidate
 
 def score_candidates(cand: Candidates, model: SVMModel, *,
                      config: DetectorConfig = DetectorConfig()) -> Detections:
-    """Scores the candidates with a segment classifier (an SVMModel or an MLPModel:
-    anything with ``decision`` and ``calibrated``) and measures their size."""
+    """Scores the candidates with a segment classifier (an SVMModel, MLPModel or
+    PointNetModel: anything with ``decision`` and ``calibrated``) and measures their size."""
     seg = cand.segments
     dec = model.decision(cand.features)
     score = model.calibrated(dec)

@@ -13,13 +13,28 @@ import jax.numpy as jnp
 import numpy as np
 
 from broccoli_jax._version import __version__
-from broccoli_jax.classify.svm import THESIS_C, THESIS_GAMMA, SVMModel, fit_svm, load_model
+from broccoli_jax.classify.pointnet import (
+    PointNetModel,
+    fit_pointnet,
+    load_pointnet,
+    save_pointnet,
+)
+from broccoli_jax.classify.svm import (
+    THESIS_C,
+    THESIS_GAMMA,
+    SVMModel,
+    fit_svm,
+    load_model,
+    save_model,
+)
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import candidates, feature_layout, full_grid_labels
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
-__all__ = ["segment_samples", "training_set", "train_detector", "default_model",
+__all__ = ["segment_samples", "training_set", "train_detector", "fit_classifier",
+           "save_classifier", "default_model", "shipped_model_name", "POINTS_MODELS",
+           "POINTS_REALTIME_MODELS",
            "DEFAULT_MODELS", "REALTIME_MODELS"]
 
 
@@ -62,37 +77,71 @@ def training_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorCo
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(fr)
 
 
+def fit_classifier(x, y, *, features: str = "vfh", C: float = THESIS_C,
+                   gamma: float = THESIS_GAMMA, grid_search: bool = False, seed: int = 0,
+                   steps: int = 2000, meta: dict | None = None):
+    """The segment classifier of a feature set, fitted on samples x f[N, F], y {0, 1}[N]:
+    the RBF SVM (``C``, ``gamma``, ``grid_search``) on VFH features, the point
+    classifier (``classify.fit_pointnet`` for ``steps``, its other defaults; ``seed``
+    its key) on ``features="points"``."""
+    if features == "points":
+        return fit_pointnet(jax.random.key(seed), x, y, steps=steps, meta=meta)
+    return fit_svm(x, y, C=C, gamma=gamma, grid_search=grid_search, seed=seed, meta=meta)
+
+
+def save_classifier(path, model):
+    """Writes a segment classifier (``fit_classifier``'s) to its model file."""
+    return save_pointnet(path, model) if isinstance(model, PointNetModel) \
+        else save_model(path, model)
+
+
 def train_detector(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorConfig(),
                    scheme: InstanceScheme = InstanceScheme(), C: float = THESIS_C,
                    gamma: float = THESIS_GAMMA, grid_search: bool = False,
-                   positive_iou: float = 0.5, progress: bool = False,
-                   source: str = "") -> SVMModel:
-    """Fits the SVM on the candidates of labelled frames; the model remembers the
-    detector config, the instance scheme and the feature layout it was trained with."""
+                   positive_iou: float = 0.5, seed: int = 0, steps: int = 2000,
+                   progress: bool = False, source: str = "") -> SVMModel | PointNetModel:
+    """Fits the segment classifier of ``config.features`` (``fit_classifier``) on the
+    candidates of labelled frames; the model remembers the detector config, the
+    instance scheme and the feature layout it was trained with."""
     x, y, _ = training_set(frames, config=config, scheme=scheme, positive_iou=positive_iou,
                            progress=progress)
     meta = {"method": config.method, "detector_config": config.to_dict(),
             "feature_layout": feature_layout(config), "positive_iou": positive_iou,
             "instance_scheme": {"first": scheme.first, "divisor": scheme.divisor},
             "library_version": __version__, "trained_on": source}
-    return fit_svm(x, y, C=C, gamma=gamma, grid_search=grid_search, meta=meta)
+    return fit_classifier(x, y, features=config.features, C=C, gamma=gamma,
+                          grid_search=grid_search, seed=seed, steps=steps, meta=meta)
 
 
 DEFAULT_MODELS = {m: f"{m}.npz" for m in ("fec", "eac", "orgs", "oes")}
 # Trained with ``DetectorConfig.realtime()`` (``--realtime``): the model carries it.
 REALTIME_MODELS = {"oes": "oes_realtime.npz"}
+# Point classifiers (``features="points"``), on the full and the decimated grid.
+POINTS_MODELS = {"oes": "oes_points.npz"}
+POINTS_REALTIME_MODELS = {"oes": "oes_points_realtime.npz"}
 
 
-def default_model(method: str = "oes", *, realtime: bool = False
-                  ) -> tuple[SVMModel, DetectorConfig]:
+def shipped_model_name(method: str, *, realtime: bool = False, features: str = "vfh") -> str:
+    """The file name under ``detect/models`` of a shipped model
+    (``scripts/train_default_models.py`` writes them)."""
+    points = features == "points"
+    models = {(False, False): DEFAULT_MODELS, (True, False): REALTIME_MODELS,
+              (False, True): POINTS_MODELS, (True, True): POINTS_REALTIME_MODELS}[realtime, points]
+    if features not in ("vfh", "points") or method not in models:
+        raise ValueError(f"no shipped model for {method!r} with features={features!r}"
+                         + (" and realtime" if realtime else "") + "; shipped: "
+                         f"{sorted(models)} (features {'points' if points else 'vfh'})")
+    return models[method]
+
+
+def default_model(method: str = "oes", *, realtime: bool = False, features: str = "vfh"
+                  ) -> tuple[SVMModel | PointNetModel, DetectorConfig]:
     """The shipped model for ``method`` (trained on the synthetic presets by
     ``scripts/train_default_models.py``) and the detector config it was trained with;
-    ``realtime``: the one trained on the decimated grid (``DetectorConfig.realtime``)."""
-    models = REALTIME_MODELS if realtime else DEFAULT_MODELS
-    if method not in models:
-        raise ValueError(f"method must be one of {tuple(models)}"
-                         + (" with realtime" if realtime else "") + f", got {method!r}")
-    path = resources.files("broccoli_jax.detect") / "models" / models[method]
+    ``realtime``: the one trained on the decimated grid (``DetectorConfig.realtime``);
+    ``features="points"``: the point classifier, else the SVM on VFH."""
+    name = shipped_model_name(method, realtime=realtime, features=features)
+    path = resources.files("broccoli_jax.detect") / "models" / name
     with resources.as_file(path) as p:
-        model = load_model(p, method=method)
+        model = load_pointnet(p) if features == "points" else load_model(p, method=method)
     return model, DetectorConfig.from_dict(model.meta["detector_config"])

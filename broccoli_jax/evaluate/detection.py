@@ -35,7 +35,7 @@ from broccoli_jax.types import Cloud
 
 __all__ = ["run_detector", "evaluate_frame", "evaluate_frames", "sharded_batches",
            "frames_program", "CandidateSet", "candidate_set", "score_candidates_set",
-           "scores_record"]
+           "scores_record", "candidate_scores"]
 
 
 def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = InstanceScheme(),
@@ -290,10 +290,16 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
 
 
 @jax.jit
-def _score_and_match(model, features, valid, iou):
-    from broccoli_jax.classify.svm import svm_score
+def candidate_scores(model, features):
+    """f32[F, K] calibrated scores of a segment classifier on features f32[F, K, D],
+    frame by frame, a few at a time: a point classifier's per-sample codes of every
+    frame at once would take gigabytes."""
+    return jax.lax.map(lambda f: model.calibrated(model.decision(f)), features, batch_size=8)
 
-    score = svm_score(model, features)
+
+@jax.jit
+def _score_and_match(model, features, valid, iou):
+    score = candidate_scores(model, features)
     tp = jax.vmap(match_greedy)(iou, score, valid)
     return score, tp
 
@@ -310,7 +316,8 @@ def scores_record(cset: CandidateSet, score) -> DetectionRecord:
 
 
 def score_candidates_set(cset: CandidateSet, model: SVMModel) -> DetectionRecord:
-    """Scores a CandidateSet with ``model`` and matches it: a DetectionRecord (no mIoU:
+    """Scores a CandidateSet with ``model`` (any segment classifier: ``decision`` and
+    ``calibrated``) and matches it: a DetectionRecord (no mIoU:
     its semantic counts are zero)."""
     score, tp = jax.device_get(_score_and_match(model, cset.features, cset.valid, cset.iou))
     keep = cset.valid & ~cset.ignored

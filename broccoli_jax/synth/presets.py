@@ -12,7 +12,7 @@ import dataclasses
 
 from broccoli_jax.types import KINECT_V2, Intrinsics
 
-__all__ = ["FieldPreset", "PRESETS", "get_preset"]
+__all__ = ["FieldPreset", "OUT_OF_RANGE", "PRESETS", "get_preset"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,9 +82,30 @@ PRESETS: dict[str, FieldPreset] = {
 }
 
 
+def _outside(base: str, name: str, **changes) -> FieldPreset:
+    return PRESETS[base].replace(name=name, **changes)
+
+
+# Fields for testing only, each with one thing outside the ranges the three presets
+# above span (distance 0.75-0.81 m, heads 8-17 cm, 7-14 leaves, 0.35-1.1 leaves over a
+# head, 1.5 mm noise, tilt 0-4 deg; the middle of a changed range lies outside): no model
+# should be trained on them.
+OUT_OF_RANGE: dict[str, FieldPreset] = {p.name: p for p in (
+    _outside("uk1", "high", distance=0.87, soil_depth=0.98),  # camera 12 cm higher
+    _outside("uk1", "low", distance=0.66, soil_depth=0.77),  # 9 cm lower
+    _outside("uk1", "small", head_diameter=(0.06, 0.09), immature_diameter=(0.03, 0.05)),
+    _outside("uk1", "large", head_diameter=(0.17, 0.22)),
+    _outside("spain", "dense", leaves_per_plant=(15, 20), over_head_leaves=2.0),
+    _outside("uk1", "noisy", depth_noise=0.003, dropout_blobs=14.0, flying_fraction=0.6),
+    _outside("uk1", "tilted", tilt_deg=12.0),
+)}
+
+
 def get_preset(name: str) -> FieldPreset:
-    """The preset called ``name`` (``uk1``, ``uk2`` or ``spain``)."""
+    """The preset called ``name``: ``uk1``, ``uk2``, ``spain``, or one of the test-only
+    ``OUT_OF_RANGE`` fields."""
     try:
-        return PRESETS[name]
+        return PRESETS[name] if name in PRESETS else OUT_OF_RANGE[name]
     except KeyError:
-        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}") from None
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)} or, "
+                         f"for testing, {sorted(OUT_OF_RANGE)}") from None

@@ -209,3 +209,25 @@ def test_filter_check_reports_what_the_soil_filter_cut():
     # With a sphere too, a segment reaching either cut touches.
     kept2, touching = filter_check(xyz, det, config.replace(filter_radius=0.5))
     assert kept2 < kept and touching[0]
+
+
+@pytest.mark.slow
+def test_a_point_classifier_scores_the_lattice_its_config_makes(uk1_frames, oes_config):
+    from broccoli_jax.classify import ModelError, fit_pointnet
+    from broccoli_jax.detect import Detector, feature_count
+
+    config = oes_config.replace(features="points")
+    x, y, _ = training_set(uk1_frames[:4], config=config)
+    assert x.shape[1] == feature_count(config) == 12 * 12 * 8 + 6
+    model = fit_pointnet(jax.random.key(0), x, y, steps=100,
+                         meta={"method": "oes", "detector_config": config.to_dict()})
+    cloud = uk1_frames[8]
+    det = jax.device_get(Detector(model, config).check().detect(cloud))
+    cand = candidates(cloud, config=config)
+    want = np.asarray(model.calibrated(model.decision(cand.features)))
+    v = det.valid
+    assert v.sum() > 3
+    np.testing.assert_allclose(det.score[v], want[v], rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(det.positive, v & (det.score >= config.score_threshold))
+    with pytest.raises(ModelError, match="1158 features"):
+        Detector(model, oes_config).check()
