@@ -41,10 +41,13 @@ experiments: $(STAMP)
 	$(PY).table_3_2 --frames $(FRAMES)
 	$(PY).table_3_2 --frames $(FRAMES) --methods oes fec --features vfh+shape
 	$(PY).table_3_2 --frames $(FRAMES) --methods oes --realtime
+	$(PY).table_3_2 --frames $(FRAMES) --methods oes --features points
+	$(PY).table_3_2 --frames $(FRAMES) --methods oes --features points --realtime
 	$(PY).table_3_3 --frames $(FRAMES)
 	$(PY).table_3_3 --frames $(FRAMES) --methods oes fec --features vfh+shape
 	$(PY).classifier_ceiling
 	$(PY).soil_filter
+	$(PY).out_of_range
 	$(PY).fig_3_15
 	$(PY).table_4 --frames $(FRAMES) --minutes $(CNN_MINUTES)
 	$(PY).cnn_pooled --frames $(FRAMES) --minutes $(CNN_MINUTES) --tta
@@ -58,6 +61,8 @@ experiments: $(STAMP)
 	$(PY).table_5 --frames $(FRAMES) --methods oes --features vfh+shape
 	$(PY).table_5 --frames $(FRAMES) --methods oes --features vfh+shape --reid-frames 20
 	$(PY).table_5 --frames $(FRAMES) --methods oes --realtime
+	$(PY).table_5 --frames $(FRAMES) --methods oes --features points
+	$(PY).table_5 --frames $(FRAMES) --methods oes --features points --realtime
 	$(PY).fig_5_5 --frames $(FRAMES)
 	$(PY).tracker_speed
 	$(PY).fit_tracker

@@ -169,18 +169,24 @@ def hyperparameters(method: str, *, features: str = "vfh") -> tuple[float, float
             raise ValueError(f"no C and gamma for {method} on vfh+shape features: run the "
                              "grid search in SHAPE_HYPERPARAMETERS' comment")
         return SHAPE_HYPERPARAMETERS[method]
+    # The point classifier has neither; the VFH model's are returned and not read.
     meta = default_model(method)[0].meta
     return float(meta["C"]), float(meta["gamma"])
 
 
 def fit(cset, *, C: float, gamma: float, seed: int = 0):
-    """The thesis's SVM on a CandidateSet's samples (positive: IoU >= 0.5 with a head)."""
-    from broccoli_jax.classify import fit_svm
+    """The segment classifier of a CandidateSet's features on its samples (positive:
+    IoU >= 0.5 with a head): the thesis's SVM with C and gamma on VFH features, the
+    point classifier on ``features="points"``'s (``detect.fit_classifier``; they are
+    told apart by their width)."""
+    from broccoli_jax.detect import DetectorConfig, feature_count, fit_classifier
 
     keep = cset.valid & ~cset.ignored
     x = cset.features[keep]
     y = (cset.iou.max(-1)[keep] >= 0.5).astype(int)
-    return fit_svm(x, y, C=C, gamma=gamma, seed=seed, meta={"method": cset.method})
+    points = x.shape[-1] == feature_count(DetectorConfig(features="points"))
+    return fit_classifier(x, y, features="points" if points else "vfh", C=C, gamma=gamma,
+                          seed=seed, meta={"method": cset.method})
 
 
 def split(n: int, *, train: float = 0.75, seed: int = SPLIT_SEED):
@@ -235,10 +241,11 @@ def measurements(cset, idx, model, *, config=None):
     import jax.numpy as jnp
 
     from broccoli_jax.detect import DetectorConfig
+    from broccoli_jax.evaluate.detection import candidate_scores
     from broccoli_jax.track import Measurements
 
     config = DetectorConfig() if config is None else config
-    score = np.asarray(model.calibrated(model.decision(jnp.asarray(cset.features[idx]))))
+    score = np.asarray(candidate_scores(model, jnp.asarray(cset.features[idx])))
     nan = np.full(score.shape, np.nan, np.float32)
     # The cached candidates carry the Detections fields the tracker reads.
     det = types.SimpleNamespace(bbox_px=cset.bbox[idx], centroid=cset.centroid[idx],

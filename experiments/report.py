@@ -24,10 +24,23 @@ def publish(out: Path, name: str, text: str, results) -> None:
     print(text)
 
 
+def feature_note(features: str) -> str:
+    """A report's sentence on a detector's ``DetectorConfig.features`` past the thesis's
+    VFH ('' for VFH)."""
+    return {"vfh+shape": " Features: VFH and the segment's size and shape "
+            "(describe.segment_shape; past the thesis, which classifies VFH alone).",
+            "points": " Classifier: a PointNet on a 12 x 12 lattice of each segment's "
+            "points read from the full grid, their normals and relief (describe."
+            "segment_lattice), and its size and shape (classify.PointNetModel, trained "
+            "with augmentation of roll, tilt, size, noise and missing points), in place of "
+            "VFH and the SVM; past the thesis."}.get(features, "")
+
+
 def feature_suffix(features: str) -> str:
     """What an experiment appends to its output names for ``DetectorConfig.features``:
-    "" for the thesis's VFH, "_shape" with the size and shape block."""
-    return "_shape" if features == "vfh+shape" else ""
+    "" for the thesis's VFH, "_shape" with the size and shape block, "_points" for the
+    point classifier."""
+    return {"vfh+shape": "_shape", "points": "_points"}.get(features, "")
 
 
 def save_figure(fig, out: Path, name: str, *, dpi: int = 120) -> Path:
@@ -82,21 +95,17 @@ def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
     ``options``: a parser (``add_help=False``) of an experiment's own options, listed in
     ``--help`` with the rest and passed to ``run`` as keywords (their ``dest`` names)."""
 
-    from experiments.protocol import METHODS, RESULTS
+    from experiments.protocol import METHODS
 
-    ap = argparse.ArgumentParser(description=doc.splitlines()[0],
-                                 parents=[options] if options is not None else [])
-    ap.add_argument("--frames", type=int, default=300, help="frames per preset (thesis: 300)")
+    ap = _parser(doc, options, frames=300, help="frames per preset (thesis: 300)")
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
-    ap.add_argument("--out", type=Path, default=RESULTS)
-    ap.add_argument("--no-cache", action="store_true")
-    ap.add_argument("--quiet", action="store_true")
     if features:
         from broccoli_jax.detect import FEATURE_SETS
 
         ap.add_argument("--features", choices=FEATURE_SETS, default="vfh",
-                        help="the classifier's features: the thesis's VFH, or VFH and the "
-                        "segment's size and shape (writes the table as NAME_shape)")
+                        help="the classifier's features: the thesis's VFH, VFH and the "
+                        "segment's size and shape (writes the table as NAME_shape), or "
+                        "'points', the point classifier (NAME_points)")
     if realtime:
         ap.add_argument("--realtime", action="store_true",
                         help="the real-time detector (DetectorConfig.realtime: every 2nd "
@@ -105,8 +114,36 @@ def synthetic_main(doc: str, run, argv=None, *, features: bool = False,
     extra = {"features": args.features} if features else {}
     if realtime:
         extra["realtime"] = args.realtime
-    if options is not None:
-        extra.update({k: getattr(args, k) for k in vars(options.parse_args([]))})
+    extra.update(_own(args, options))
     run(args.frames, args.methods, args.out, cache=not args.no_cache, progress=not args.quiet,
         **extra)
     return 0
+
+
+def field_main(doc: str, run, argv=None, *, frames: int,
+               options: argparse.ArgumentParser | None = None) -> int:
+    """The command line of an experiment on fields of its own (no ``--methods``):
+    ``--frames`` (default ``frames``), ``--out``, ``--no-cache``, ``--quiet`` and
+    ``options``' own, passed to ``run(frames, out, cache=, progress=, **own)``."""
+    ap = _parser(doc, options, frames=frames, help="frames per field")
+    args = ap.parse_args(argv)
+    run(args.frames, args.out, cache=not args.no_cache, progress=not args.quiet,
+        **_own(args, options))
+    return 0
+
+
+def _parser(doc: str, options, *, frames: int, help: str) -> argparse.ArgumentParser:
+    from experiments.protocol import RESULTS
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0],
+                                 parents=[options] if options is not None else [])
+    ap.add_argument("--frames", type=int, default=frames, help=help)
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def _own(args, options) -> dict:
+    return {} if options is None else {k: getattr(args, k)
+                                       for k in vars(options.parse_args([]))}

@@ -95,17 +95,10 @@ def run(frames: int, out: Path, *, cache: bool = True, progress: bool = True,
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=100, help="frames per field")
-    ap.add_argument("--shift", type=float, default=0.05, help="camera shift, metres")
-    ap.add_argument("--margin", type=float, default=0.03, help="soil filter margin, metres")
-    ap.add_argument("--out", type=Path, default=protocol.RESULTS)
-    ap.add_argument("--no-cache", action="store_true")
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    run(args.frames, args.out, cache=not args.no_cache, progress=not args.quiet,
-        shift=args.shift, margin=args.margin)
-    return 0
+    own = argparse.ArgumentParser(add_help=False)
+    own.add_argument("--shift", type=float, default=0.05, help="camera shift, metres")
+    own.add_argument("--margin", type=float, default=0.03, help="soil filter margin, metres")
+    return report.field_main(__doc__, run, argv, frames=100, options=own)
 
 
 if __name__ == "__main__":

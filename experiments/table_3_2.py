@@ -3,10 +3,11 @@ Spain v Spain, Spain v UK (UK = uk1 + uk2; 75/25 split on the same set, 100%/100
 across sets), at confidence 0.5 and IoU 0.5, with the thesis's numbers beside ours.
 
     python -m experiments.table_3_2 [--frames 300] [--methods oes fec eac orgs]
-        [--features vfh+shape] [--realtime]
+        [--features vfh+shape|points] [--realtime]
 
 ``--features vfh+shape`` (past the thesis) adds the segment size and shape block to
-VFH and writes ``table_3_2_shape``; ``--realtime`` runs the real-time detector
+VFH and writes ``table_3_2_shape``; ``--features points``, the point classifier in place
+of VFH and the SVM, ``table_3_2_points``; ``--realtime`` runs the real-time detector
 (``DetectorConfig.realtime``, every 2nd row and column) and writes
 ``table_3_2_realtime``.
 """
@@ -47,14 +48,14 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                      v["n_gt"]])
     suffix = report.feature_suffix(features)
     text = report.header("Table 3.2: precision, recall, F1 (synthetic fields)"
-                         + (", VFH + shape features" if suffix else "")
+                         + {"vfh+shape": ", VFH + shape features",
+                            "points": ", point classifier"}.get(features, "")
                          + (", real-time detector" if realtime else ""))
     text += (f"\n{frames} frames per synthetic preset (seeds {protocol.SEEDS}); confidence 0.5, "
              f"IoU 0.5; ground-truth heads of >= {protocol.MIN_GT_POINTS} visible points. "
              "Ours on synthetic fields, the thesis's on the real UK/Spain sets: a "
              "stand-in, not the same data."
-             + (" Features: VFH and the segment's size and shape (describe.segment_shape; "
-                "past the thesis, which classifies VFH alone)." if suffix else "")
+             + report.feature_note(features)
              + (" The real-time detector: every 2nd row and column (DetectorConfig."
                 "realtime), its labels carried back to the full grid." if realtime else "")
              + "\n\n")

@@ -7,7 +7,7 @@ Same set: the SVM is trained on the first 75% of the sequence and tracks the las
 and tracks all of the other. Boxes are scored per frame at IoU >= 0.5 (§5.6.2).
 
     python -m experiments.table_5 [--frames 300] [--methods oes fec eac orgs]
-        [--reid-frames N] [--features vfh+shape] [--realtime]
+        [--reid-frames N] [--features vfh+shape|points] [--realtime]
 
 ``--realtime``: the real-time detector (``DetectorConfig.realtime``) and its
 observations; writes ``table_5..._realtime``.
@@ -110,7 +110,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
         text += (f"\nAverage PF F1 / gain: ours {report.pct(np.mean(f1s))} / "
                  f"{100 * np.mean(gains):+.1f}; thesis {np.mean(ref_f1):.1f} / "
                  f"{np.mean(ref_gain):+.1f}. PF improves F1 in "
-                 f"{sum(g > 0 for g in gains)} of 9 protocol.combinations.\n\n")
+                 f"{sum(g > 0 for g in gains)} of 9 combinations.\n\n")
         rows = []
         for test in protocol.SETS:
             for train in protocol.SETS:
@@ -136,8 +136,7 @@ def run(frames: int, methods, out: Path, *, cache: bool = True, progress: bool =
                  "settings as above.\n")
     suffix = report.feature_suffix(features)
     if suffix:
-        text += (f"\nDetector features: {features} (VFH and the segment's size and shape; "
-                 "past the thesis).\n")
+        text += "\n" + report.feature_note(features).strip() + "\n"
     if realtime:
         text += ("\nDetector: the real-time one (every 2nd row and column, "
                  "DetectorConfig.realtime), and the tracker's observations from its grid.\n")
