@@ -23,7 +23,7 @@ def stage_times(method: str, cloud, *, repeats: int) -> dict:
     from broccoli_jax.geometry import normals, sphere_filter
     from broccoli_jax.segment import cluster_labels, organized_edges, segment_table
 
-    model, _ = default_model(method)
+    model, _ = default_model(method, features="vfh")
     config = detector_config_for("uk1", method=method)
     cc = config.cluster
     xyz = sphere_filter(cloud.xyz, config.filter_radius)

@@ -46,7 +46,7 @@ def track_preset(preset: str, frames: int, *, seed: int, progress: bool, size: s
     key = jax.random.key(seed)
     field = make_field(key, get_preset(preset), frames=frames)
     clouds = list(iter_sequence(key, preset, field=field, progress=progress))
-    model, _ = default_model("oes")
+    model, _ = default_model("oes", features="vfh")
     det_cfg = detector_config_for(preset, method="oes")
     cfg = protocol.tracker_config(preset)
     rows, per_frame = [], []

@@ -28,8 +28,7 @@ def mosd_config(method: str, *, support_plane: float | None = None):
     base = DetectorConfig().with_method(method).cluster
     cluster = ClusterConfig(method=method, angle_deg=base.angle_deg, curvature=base.curvature,
                             capacity=base.capacity)
-    return DetectorConfig(filter_radius=FILTER_RADIUS, support_plane=support_plane,
-                          cluster=cluster)
+    return DetectorConfig.thesis(FILTER_RADIUS, support_plane=support_plane, cluster=cluster)
 
 
 def cnn_result(sets, *, minutes: float, width: int = 8, out: Path, progress: bool = True,

@@ -32,7 +32,7 @@ def detections(preset, frames: int, *, progress: bool):
     from broccoli_jax.synth import iter_sequence
     from broccoli_jax.track import detect_and_observe, stack_frames
 
-    model, _ = default_model("oes")
+    model, _ = default_model("oes", features="vfh")
     cfg = detector_config_for(preset)
     obs, meas, truths = [], [], []
     for c in tqdm(iter_sequence(jax.random.key(protocol.SEEDS[preset.name]), preset,

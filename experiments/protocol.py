@@ -170,7 +170,7 @@ def hyperparameters(method: str, *, features: str = "vfh") -> tuple[float, float
                              "grid search in SHAPE_HYPERPARAMETERS' comment")
         return SHAPE_HYPERPARAMETERS[method]
     # The point classifier has neither; the VFH model's are returned and not read.
-    meta = default_model(method)[0].meta
+    meta = default_model(method, features="vfh")[0].meta
     return float(meta["C"]), float(meta["gamma"])
 
 

@@ -73,7 +73,7 @@ def appearance_distances(preset: str, frames: int = 80, *, progress: bool) -> di
     from broccoli_jax.track import detect_and_observe
     from broccoli_jax.track.likelihood import window_features
 
-    model, _ = default_model("oes")
+    model, _ = default_model("oes", features="vfh")
     cfg = detector_config_for(preset)
     rec = []
     for f, c in enumerate(iter_sequence(jax.random.key(1000), preset, frames=frames,

@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     from broccoli_jax.track import TrackerConfig, detect_and_observe
 
     batch = TrackerConfig.window_batch if args.window_batch is None else args.window_batch
-    model, cfg = default_model("oes")
+    model, cfg = default_model("oes", features="vfh")
     cloud = next(iter_sequence(jax.random.key(0), "uk1", frames=1))
     obs, meas = jax.device_get(detect_and_observe(cloud.xyz, model, cfg))
     grid = {}

@@ -39,7 +39,7 @@ def program(name: str, xyz):
     from broccoli_jax.geometry import normals
 
     if name == "detector":
-        model, cfg = default_model("oes")
+        model, cfg = default_model("oes", features="vfh")
         return jax.jit(lambda x: detect(x, model, cfg)), (xyz,)
     if name == "chain":
         return kernel_stages()["chain"], (xyz,)
@@ -51,7 +51,7 @@ def program(name: str, xyz):
         from broccoli_jax.evaluate.timing import step_program
         from broccoli_jax.track import TrackerConfig, detect_and_observe
 
-        model, cfg = default_model("oes")
+        model, cfg = default_model("oes", features="vfh")
         return step_program(*detect_and_observe(xyz, model, cfg),
                             config=TrackerConfig(capacity=8, particles=100))
     return jax.jit(lambda x: normals(x).normals), (xyz,)

@@ -129,7 +129,7 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
         (bad / f.name).write_bytes(f.read_bytes())
     (bad / "frame_000002.pcd").write_bytes(frames[2].read_bytes()[:3000])
     model = tmp_path / "m.npz"
-    assert main(["train", str(bad), "--out", str(model), "--quiet"]) == 0
+    assert main(["train", str(bad), "--features", "vfh", "--out", str(model), "--quiet"]) == 0
     out = capsys.readouterr()
     assert "frame_000002.pcd" in out.err and "5 frames read, 1 unreadable and skipped" in out.out
     assert model.is_file()
@@ -191,6 +191,21 @@ def test_train_detect_evaluate(labelled_folder, tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_train_says_so_and_fails_when_the_model_finds_nothing(labelled_folder, tmp_path,
+                                                               capsys, monkeypatch):
+    from broccoli_jax.detect import training
+
+    monkeypatch.setattr(training, "training_fit",
+                        lambda *a: {"train_recall": 0.0, "train_precision": 0.0})
+    model = tmp_path / "m.npz"
+    assert main(["train", str(labelled_folder), "--features", "vfh", "--out", str(model),
+                 "--quiet"]) == 1
+    out = capsys.readouterr()
+    assert "recall 0.000" in out.out and "error: the model scores none of the" in out.err
+    assert "it finds no broccoli" in out.err
+
+
+@pytest.mark.slow
 def test_train_with_shape_features_and_detect_with_them(labelled_folder, tmp_path, capsys):
     from broccoli_jax.classify import load_model
 
@@ -214,12 +229,12 @@ def test_train_a_point_classifier_and_detect_with_it(labelled_folder, tmp_path, 
     from broccoli_jax.cnn import load_detector
 
     model = tmp_path / "points.npz"
-    assert main(["train", str(labelled_folder), "--features", "points", "--steps", "30",
+    assert main(["train", str(labelled_folder), "--features", "points", "--steps", "300",
                  "--out", str(model), "--quiet"]) == 0
     assert "with a point classifier on" in capsys.readouterr().out
     det = load_detector(model)
     assert isinstance(det.model, PointNetModel) and det.config.features == "points"
-    assert det.model.meta["steps"] == 30
+    assert det.model.meta["steps"] == 300 and det.model.meta["train_recall"] > 0
     out = tmp_path / "det"
     assert main(["detect", str(labelled_folder / "frame_000001.pcd"), "--model", str(model),
                  "--out", str(out), "--quiet"]) == 0
@@ -363,7 +378,7 @@ def test_realtime_train_detect_and_track(labelled_folder, tmp_path, capsys):
 
     model = tmp_path / "rt.npz"
     assert main(["train", str(labelled_folder), "--out", str(model), "--realtime",
-                 "--quiet"]) == 0
+                 "--features", "vfh", "--quiet"]) == 0
     assert load_model(model).meta["detector_config"]["decimate"] == 2
     capsys.readouterr()
     assert main(["detect", str(labelled_folder), "--model", str(model), "--out",
@@ -374,7 +389,8 @@ def test_realtime_train_detect_and_track(labelled_folder, tmp_path, capsys):
     lab = np.load(sorted((tmp_path / "det").glob("*.labels.npy"))[0], allow_pickle=False)
     assert lab.shape == (424, 512)
     full = tmp_path / "full.npz"
-    assert main(["train", str(labelled_folder), "--out", str(full), "--quiet"]) == 0
+    assert main(["train", str(labelled_folder), "--out", str(full), "--features", "vfh",
+                 "--quiet"]) == 0
     capsys.readouterr()
     assert main(["detect", str(labelled_folder), "--model", str(full), "--realtime",
                  "--out", str(tmp_path / "refused"), "--quiet"]) == 2
@@ -382,7 +398,7 @@ def test_realtime_train_detect_and_track(labelled_folder, tmp_path, capsys):
     assert not (tmp_path / "refused").exists()
     assert main(["track", str(labelled_folder), "--realtime", "--out", str(tmp_path / "trk"),
                  "--detect-every", "2", "--quiet"]) == 0
-    assert "default oes real-time model" in capsys.readouterr().out
+    assert "default oes real-time point classifier model" in capsys.readouterr().out
     assert (tmp_path / "trk" / "tracks.jsonl").read_text().strip()
 
 

@@ -44,7 +44,7 @@ def _svm(config, seed):
                                                              "seed": seed})
 
 
-CONFIG = DetectorConfig(filter_radius=0.84, support_plane=0.01, vfh_temperature=0.5)
+CONFIG = DetectorConfig.thesis(0.84, support_plane=0.01, vfh_temperature=0.5)
 CNN = CNNDetectorConfig(cnn=CNNConfig(width=2, encoder_convs=(1, 1, 1), decoder_convs=1),
                         min_points=20, smoothing_size=4.0, filter_radius=0.84,
                         support_plane=0.01)

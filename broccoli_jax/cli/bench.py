@@ -169,7 +169,7 @@ def _bench_stream(args) -> int:
     from broccoli_jax.track import OnlineTracker, TrackerConfig, field_velocity_px
 
     preset = get_preset("uk1")
-    online = OnlineTracker(jax.random.key(args.seed), default_detector("oes"),
+    online = OnlineTracker(jax.random.key(args.seed), default_detector("oes", features="vfh"),
                            config=TrackerConfig(capacity=16,
                                                 velocity=field_velocity_px(preset)),
                            detect_every=args.detect_every)
@@ -206,7 +206,7 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
     if "realtime" in methods:
         out.update(_bench_realtime(xyz, batch, repeats=repeats))
     for method in (m for m in methods if m not in ("cnn", "track", "shape", "realtime")):
-        model, config = default_model(method)
+        model, config = default_model(method, features="vfh")
         one = functools.partial(detect, model=model, config=config)
         out[f"detect_{method}"] = median_ms(one, xyz, repeats=repeats)
         if method == "oes":
@@ -229,7 +229,7 @@ def _bench_realtime(xyz, batch, *, repeats: int) -> dict:
     from broccoli_jax.evaluate.timing import batch_fps, median_ms, stream_times
     from broccoli_jax.track import OnlineTracker, TrackerConfig
 
-    rt = default_detector("oes", realtime=True)
+    rt = default_detector("oes", realtime=True, features="vfh")
     rt_points = default_detector("oes", realtime=True, features="points")
     out = {"detect_realtime": median_ms(rt.detect, xyz, repeats=repeats),
            "detect_realtime_vmap_fps": batch_fps(rt.detect, batch,
@@ -237,7 +237,7 @@ def _bench_realtime(xyz, batch, *, repeats: int) -> dict:
            "detect_points": median_ms(default_detector("oes", features="points").detect, xyz,
                                       repeats=repeats),
            "detect_realtime_points": median_ms(rt_points.detect, xyz, repeats=repeats)}
-    for name, det in (("track_realtime", rt), ("track_every2", default_detector("oes")),
+    for name, det in (("track_realtime", rt), ("track_every2", default_detector("oes", features="vfh")),
                       ("track_realtime_points", rt_points)):
         online = OnlineTracker(jax.random.key(0), det, detect_every=2,
                                config=TrackerConfig(capacity=8, particles=100))
@@ -259,7 +259,7 @@ def _bench_shape(xyz, *, repeats: int) -> dict:
     from broccoli_jax.detect import candidates, default_model
     from broccoli_jax.evaluate.timing import median_ms
 
-    config = default_model("oes")[1]
+    config = default_model("oes", features="vfh")[1]
 
     def features_of(c):
         return jax.jit(lambda x: candidates(x, config=c).features)
@@ -310,7 +310,7 @@ def _bench_track(xyz, *, repeats: int) -> dict:
     from broccoli_jax.evaluate.timing import tracker_times
     from broccoli_jax.track import TrackerConfig, detect_and_observe
 
-    model, config = default_model("oes")
+    model, config = default_model("oes", features="vfh")
     obs, meas = detect_and_observe(xyz, model, config)
     t = tracker_times(obs, meas, config=TrackerConfig(capacity=8, particles=100),
                       repeats=repeats)

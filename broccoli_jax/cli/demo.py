@@ -194,8 +194,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--realtime", action="store_true",
                    help="the real-time detector (every 2nd row and column)")
-    s.add_argument("--classifier", choices=("svm", "points"), default="svm",
-                   help="the shipped SVM on VFH (the thesis's) or point classifier; "
-                   "default svm")
+    s.add_argument("--classifier", choices=("svm", "points"), default="points",
+                   help="the shipped point classifier (the default) or the SVM on VFH "
+                   "with the sphere filter set for the preset (the thesis's)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)

@@ -45,6 +45,8 @@ def _overrides(config, args):
     changes = {}
     if getattr(args, "filter_radius", None) is not None:
         changes["filter_radius"] = None if args.filter_radius <= 0 else args.filter_radius
+        if changes["filter_radius"] is not None and getattr(args, "soil_margin", None) is None:
+            changes["soil_margin"] = None  # the sphere in place of the soil filter
     if getattr(args, "support_plane", None) is not None:
         changes["support_plane"] = None if args.support_plane <= 0 else args.support_plane
     if getattr(args, "soil_margin", None) is not None:
@@ -71,6 +73,15 @@ def _features_note(config, sep: str) -> str:
             "points": sep + "a point classifier"}.get(getattr(config, "features", "vfh"), "")
 
 
+def _classifier(args) -> str:
+    """The shipped classifier a command without --model uses: --classifier, else the
+    point classifier where one is shipped (OES), else the SVM."""
+    chosen = getattr(args, "classifier", None)
+    if chosen is None:
+        return "points" if (args.method or "oes") == "oes" else "svm"
+    return chosen
+
+
 def _detector(args):
     """(the detector ``--model`` holds, or the shipped one, with the command's option
     overrides; a text naming where it came from)."""
@@ -82,13 +93,13 @@ def _detector(args):
             raise ModelError("--method cnn needs --model: train one with `broccoli-jax train "
                              "--method cnn FRAMES --out MODEL`")
         realtime = getattr(args, "realtime", False)
-        points = getattr(args, "classifier", "svm") == "points"
+        points = _classifier(args) == "points"
         detector = default_detector(args.method or "oes", realtime=realtime,
                                     features="points" if points else "vfh")
         source = (f"default {detector.method}{' real-time' if realtime else ''}"
                   f"{' point classifier' if points else ''} model")
     else:
-        if getattr(args, "classifier", "svm") != "svm":
+        if getattr(args, "classifier", None) is not None:
             raise ValueError("--classifier picks a shipped model; --model gives one (its "
                              "file records its classifier): pass one or the other")
         detector = load_detector(args.model)
@@ -212,8 +223,17 @@ def cmd_train(args) -> int:
               f"{m['n_support']} support vectors, C = {m['C']:.4g}, gamma = {m['gamma']:.4g}")
     print(f"trained a {config.method} model{_features_note(config, ' with ')} on "
           f"{m['n_train']} segments ({m['n_positive']} broccoli) from {frames.summary()}: "
-          f"{fitted}, in {time.perf_counter() - t0:.1f} s")
+          f"{fitted}, in {time.perf_counter() - t0:.1f} s; on its training segments "
+          f"recall {m['train_recall']:.3f}, precision {m['train_precision']:.3f}")
     print(f"model written to {path}")
+    if m["n_positive"] and not m["train_recall"] > 0:
+        print(f"error: the model scores none of the {m['n_positive']} broccoli segments it "
+              f"was trained on at or above the threshold ({config.score_threshold:g}): it "
+              "finds no broccoli. Train on more labelled frames"
+              + (", longer (--steps)" if config.features == "points" else "")
+              + ", or check the labels (--first-instance-label, --instance-divisor)",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -410,15 +430,15 @@ def _common(s, *, model: bool):
     s.add_argument("--method", choices=("fec", "eac", "orgs", "oes", "cnn"), default=None,
                    help="clustering, or cnn for the learned detector (default: the "
                    "model's; oes for train)")
-    s.add_argument("--filter-radius", type=nonnegative, default=None,
-                   help="sphere filter radius in metres (0 = off; default: the model's, "
-                   "0.84 for train)")
+    s.add_argument("--filter-radius", type=nonnegative, default=None, metavar="R",
+                   help="the thesis's sphere filter: drop the points farther than R "
+                   "metres, in place of the soil filter unless --soil-margin is given too "
+                   "(0 = no sphere; default: the model's; none for train)")
     s.add_argument("--soil-margin", type=nonnegative, default=None, metavar="MARGIN",
                    help="find each frame's soil (a plane through its farthest points) and "
                    "drop it and the points within MARGIN metres above it; follows the "
                    "camera's height and tilt, no radius to set (0 = off; default: the "
-                   "model's, off for train; with --filter-radius 0 it replaces the sphere; "
-                   "not in the thesis)")
+                   "model's; 0.03 for train; not in the thesis)")
     s.add_argument("--support-plane", type=nonnegative, default=None, metavar="MARGIN",
                    help="fit the frame's dominant plane (a table) and drop the points "
                    "within MARGIN metres above it and all beyond it (0 = off; default: "
@@ -426,10 +446,11 @@ def _common(s, *, model: bool):
     if model:
         s.add_argument("--model", default=None,
                        help="model file from `train` (default: the shipped model)")
-        s.add_argument("--classifier", choices=("svm", "points"), default="svm",
-                       help="without --model: the shipped SVM on VFH (the thesis's), or "
-                       "the shipped point classifier (OES; better across fields, "
-                       "docs/results/out_of_range.md); default svm")
+        s.add_argument("--classifier", choices=("svm", "points"), default=None,
+                       help="without --model: the shipped point classifier (OES; better "
+                       "across fields, docs/results/out_of_range.md), or the shipped SVM "
+                       "on VFH with the sphere filter (the thesis's); default points for "
+                       "OES, svm for the other clusterings")
         s.add_argument("--threshold", type=probability, default=None,
                        help="score threshold for a detection (default: the model's, 0.5)")
         s.add_argument("--tta", action="store_true",
@@ -460,11 +481,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--gamma", type=positive, default=0.410847)
     s.add_argument("--positive-iou", type=probability, default=0.5,
                    help="a segment is broccoli when it overlaps a head by this IoU")
-    s.add_argument("--features", choices=("vfh", "vfh+shape", "points"), default="vfh",
-                   help="what the classifier reads per segment: the thesis's 263 VFH bins "
-                   "(an SVM), those and 6 size/shape numbers (an SVM), or 'points': a "
-                   "lattice of the segment's points and those 6 numbers (a point "
-                   "classifier, flax; past the thesis); default vfh")
+    s.add_argument("--features", choices=("vfh", "vfh+shape", "points"), default="points",
+                   help="what the classifier reads per segment: 'points', a lattice of "
+                   "the segment's points and 6 size/shape numbers (a point classifier, "
+                   "flax; past the thesis; the default), the thesis's 263 VFH bins (an "
+                   "SVM), or those and the 6 numbers (an SVM)")
     s.add_argument("--steps", type=positive_int, default=2000,
                    help="training steps of the point classifier (--features points; "
                    "256 segments a step); default 2000")

@@ -114,10 +114,10 @@ def load_detector(path):
 
 
 def default_detector(method: str = "oes", *, realtime: bool = False,
-                     features: str = "vfh") -> Detector:
+                     features: str | None = None) -> Detector:
     """The shipped detector for ``method`` (``detect.default_model``) as one object;
-    ``realtime``: the one on the decimated grid; ``features="points"``: the point
-    classifier's."""
+    ``realtime``: the one on the decimated grid; ``features``: "points" (the point
+    classifier; the default for OES) or "vfh" (the thesis's SVM)."""
     model, config = default_model(method, realtime=realtime, features=features)
     return Detector(model=model, config=config).check()
 

@@ -10,7 +10,7 @@ from broccoli_jax.segment.clusterings import METHODS, ClusterConfig
 from broccoli_jax.types import config_dataclass, is_concrete, static
 
 __all__ = ["DetectorConfig", "FEATURE_SETS", "METHOD_DEFAULTS", "REALTIME_DISTANCE",
-           "REALTIME_SIZE", "detector_config_for"]
+           "REALTIME_SIZE", "SOIL_MARGIN", "THESIS_RADIUS", "detector_config_for"]
 
 # Per-clustering parameters tuned on the synthetic fields (the thesis prints none but
 # FEC's). FEC and OES use 7 mm between neighbours rather than PCL's 1 cm / 5 cm: at
@@ -33,6 +33,12 @@ FEATURE_SETS = ("vfh", "vfh+shape", "points")
 # 0.7 of a quarter (a decimated segment loses more of its rim; at a quarter, small
 # heads fell below the limit). docs/performance.md measures the detector it gives.
 REALTIME_DISTANCE = 1.5
+
+# The soil filter's default cut above each frame's soil (metres), as
+# docs/results/soil_filter.md and the shipped point classifiers measured it; the
+# thesis's sphere radius for the fields it was set for.
+SOIL_MARGIN = 0.03
+THESIS_RADIUS = 0.84
 REALTIME_SIZE = 0.7
 
 
@@ -47,7 +53,15 @@ class DetectorConfig(SurfaceConfig):
     score_threshold=0.6)`` runs the compiled detector again, and ``jax.vmap`` over a
     value is one program.
 
+    The defaults are the best recipe measured on the synthetic fields: the soil filter
+    (``soil_margin``, no sphere: docs/results/soil_filter.md) rather than the thesis's
+    fixed radius, which drops the crop when the camera sits higher than it was set for.
+    ``DetectorConfig.thesis()`` is the thesis's detector (sphere filter, no soil
+    filter), as the tables that reproduce it use.
+
     Attributes:
+      filter_radius, soil_margin: ``SurfaceConfig``'s; by default no sphere and a
+        0.03 m cut above each frame's soil.
       cluster: the clustering and its size limits; its ``capacity`` is the number of
         candidate rows K in Detections.
       score_threshold: calibrated score at or above which a segment is a detection.
@@ -60,6 +74,8 @@ class DetectorConfig(SurfaceConfig):
         numbers, for ``classify.PointNetModel``.
     """
 
+    filter_radius: float | None = None
+    soil_margin: float | None = SOIL_MARGIN
     cluster: ClusterConfig = METHOD_DEFAULTS["oes"]
     score_threshold: float = 0.5
     vfh_temperature: float | None = None
@@ -82,6 +98,12 @@ class DetectorConfig(SurfaceConfig):
     def capacity(self) -> int:
         """Candidate rows K of Detections."""
         return self.cluster.capacity
+
+    @classmethod
+    def thesis(cls, filter_radius: float = THESIS_RADIUS, **changes) -> DetectorConfig:
+        """The thesis's detector: its sphere filter (``filter_radius``, no soil filter),
+        VFH features, OES at ``METHOD_DEFAULTS``; ``changes`` as the constructor's."""
+        return cls(**{"filter_radius": filter_radius, "soil_margin": None, **changes})
 
     def with_method(self, method: str) -> DetectorConfig:
         """The same detector with another clustering, at that clustering's defaults."""
@@ -122,7 +144,8 @@ class DetectorConfig(SurfaceConfig):
 
     @classmethod
     def from_dict(cls, d: dict) -> DetectorConfig:
-        d = dict(d)
+        # A file written before the soil filter existed had none: it keeps its sphere.
+        d = {"soil_margin": None, **d}
         d["cluster"] = ClusterConfig(**d["cluster"])
         d["viewpoint"] = tuple(d.get("viewpoint", (0.0, 0.0, 0.0)))
         names = {f.name for f in dataclasses.fields(cls)}
@@ -133,10 +156,11 @@ class DetectorConfig(SurfaceConfig):
 
 
 def detector_config_for(preset, *, method: str = "oes") -> DetectorConfig:
-    """The detector for a synthetic preset (or its name): the sphere filter set 2 cm
-    short of the preset's soil, as the thesis sets its filter per dataset."""
+    """The thesis's detector for a synthetic preset (or its name): its sphere filter
+    set 2 cm short of the preset's soil, as the thesis sets its filter per dataset, and
+    no soil filter."""
     from broccoli_jax.synth.presets import get_preset
 
     if isinstance(preset, str):
         preset = get_preset(preset)
-    return DetectorConfig(filter_radius=round(preset.soil_depth - 0.02, 3)).with_method(method)
+    return DetectorConfig.thesis(round(preset.soil_depth - 0.02, 3)).with_method(method)

@@ -4,7 +4,9 @@ by IoU >= 0.5 (the same overlap that makes a detection a true positive)."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
 from collections.abc import Iterable
 from importlib import resources
 
@@ -109,8 +111,23 @@ def train_detector(frames: Iterable[Cloud], *, config: DetectorConfig = Detector
             "feature_layout": feature_layout(config), "positive_iou": positive_iou,
             "instance_scheme": {"first": scheme.first, "divisor": scheme.divisor},
             "library_version": __version__, "trained_on": source}
-    return fit_classifier(x, y, features=config.features, C=C, gamma=gamma,
-                          grid_search=grid_search, seed=seed, steps=steps, meta=meta)
+    model = fit_classifier(x, y, features=config.features, C=C, gamma=gamma,
+                           grid_search=grid_search, seed=seed, steps=steps, meta=meta)
+    return dataclasses.replace(model, info=json.dumps(
+        {**model.meta, **training_fit(model, x, y, config.score_threshold)}, sort_keys=True))
+
+
+def training_fit(model, x, y, threshold: float) -> dict:
+    """How a classifier scores its own training segments x f[N, F], y {0, 1}[N] at the
+    detector's ``threshold``: ``train_recall`` (share of the broccoli segments found)
+    and ``train_precision``; a recall of 0 is a model that finds nothing."""
+    x = np.asarray(x, np.float32)
+    score = np.concatenate([np.asarray(model.calibrated(model.decision(jnp.asarray(x[i:i + 1024]))))
+                            for i in range(0, len(x), 1024)] or [np.zeros(0)])
+    found, y = score >= threshold, np.asarray(y) > 0
+    hits = int((found & y).sum())
+    return {"train_recall": hits / max(1, int(y.sum())),
+            "train_precision": hits / max(1, int(found.sum()))}
 
 
 DEFAULT_MODELS = {m: f"{m}.npz" for m in ("fec", "eac", "orgs", "oes")}
@@ -121,9 +138,20 @@ POINTS_MODELS = {"oes": "oes_points.npz"}
 POINTS_REALTIME_MODELS = {"oes": "oes_points_realtime.npz"}
 
 
-def shipped_model_name(method: str, *, realtime: bool = False, features: str = "vfh") -> str:
+def shipped_features(method: str, features: str | None = None) -> str:
+    """``features``, or where it is None the best shipped classifier for ``method``:
+    the point classifier where one is shipped (OES), else the SVM on VFH."""
+    if features is not None:
+        return features
+    return "points" if method in POINTS_MODELS else "vfh"
+
+
+def shipped_model_name(method: str, *, realtime: bool = False,
+                       features: str | None = None) -> str:
     """The file name under ``detect/models`` of a shipped model
-    (``scripts/train_default_models.py`` writes them)."""
+    (``scripts/train_default_models.py`` writes them); ``features`` as
+    ``shipped_features``."""
+    features = shipped_features(method, features)
     points = features == "points"
     models = {(False, False): DEFAULT_MODELS, (True, False): REALTIME_MODELS,
               (False, True): POINTS_MODELS, (True, True): POINTS_REALTIME_MODELS}[realtime, points]
@@ -134,12 +162,15 @@ def shipped_model_name(method: str, *, realtime: bool = False, features: str = "
     return models[method]
 
 
-def default_model(method: str = "oes", *, realtime: bool = False, features: str = "vfh"
+def default_model(method: str = "oes", *, realtime: bool = False, features: str | None = None
                   ) -> tuple[SVMModel | PointNetModel, DetectorConfig]:
     """The shipped model for ``method`` (trained on the synthetic presets by
     ``scripts/train_default_models.py``) and the detector config it was trained with;
-    ``realtime``: the one trained on the decimated grid (``DetectorConfig.realtime``);
-    ``features="points"``: the point classifier, else the SVM on VFH."""
+    ``realtime``: the one trained on the decimated grid (``DetectorConfig.realtime``).
+    ``features``: "points", the point classifier with the soil filter (the default for
+    OES, the only clustering it is shipped for), or "vfh", the thesis's SVM on VFH with
+    its sphere filter (the default for the others)."""
+    features = shipped_features(method, features)
     name = shipped_model_name(method, realtime=realtime, features=features)
     path = resources.files("broccoli_jax.detect") / "models" / name
     with resources.as_file(path) as p:

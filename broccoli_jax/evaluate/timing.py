@@ -184,7 +184,7 @@ def compile_times(xyz, *, method: str = "oes") -> dict:
     from broccoli_jax.detect import default_model, detect
     from broccoli_jax.evaluate.compiles import count_compiles
 
-    model, config = default_model(method)
+    model, config = default_model(method, features="vfh")
     # Another model of the same shapes: other values, other metadata (as a refit on
     # the same number of support vectors gives).
     other = dataclasses.replace(model, dual=model.dual[::-1], info=json.dumps(

@@ -76,7 +76,7 @@ def test_refuses_pickles_svm_files_and_mismatched_weights(tmp_path):
     from broccoli_jax.classify import save_model
     from broccoli_jax.detect import default_model
 
-    svm = save_model(tmp_path / "svm.npz", default_model("oes")[0])
+    svm = save_model(tmp_path / "svm.npz", default_model("oes", features="vfh")[0])
     with pytest.raises(ModelError, match="not a CNN"):
         load_cnn(svm)
     wide = _model(TINY.replace(cnn=CNNConfig(width=3, encoder_convs=(1, 1, 1),

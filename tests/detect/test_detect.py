@@ -111,7 +111,7 @@ def test_training_labels_are_iou_with_a_head(uk1_frames, oes_config):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["oes", "fec", "eac", "orgs"])
 def test_default_models_load_and_detect(method, uk1_frames):
-    model, config = default_model(method)
+    model, config = default_model(method, features="vfh")
     assert config.method == method and isinstance(config, DetectorConfig)
     assert model.meta["trained_on"].startswith("synthetic")
     det = detect(uk1_frames[9], model, config)
@@ -179,10 +179,10 @@ def test_filter_check_reports_what_the_sphere_filter_cut():
     xyz = np.stack([np.zeros_like(z), np.zeros_like(z), z], -1)
     seg = np.array([[1, 1, 0, 2, 0]] * 4, np.int32)
     det = types.SimpleNamespace(segments=seg, valid=np.array([True, True, False]))
-    kept, touching = filter_check(xyz, det, DetectorConfig(filter_radius=0.84))
+    kept, touching = filter_check(xyz, det, DetectorConfig.thesis(0.84))
     assert kept == pytest.approx(15 / 19)  # the 0.9 m column is beyond it
     assert touching.tolist() == [False, True, False]
-    kept, touching = filter_check(xyz, det, DetectorConfig(filter_radius=None))
+    kept, touching = filter_check(xyz, det, DetectorConfig.thesis(None))
     assert kept == 1.0 and not touching.any()
 
 
@@ -231,3 +231,22 @@ def test_a_point_classifier_scores_the_lattice_its_config_makes(uk1_frames, oes_
     np.testing.assert_array_equal(det.positive, v & (det.score >= config.score_threshold))
     with pytest.raises(ModelError, match="1158 features"):
         Detector(model, oes_config).check()
+
+
+def test_training_fit_counts_the_training_segments_a_model_finds():
+    from broccoli_jax.classify import fit_svm
+    from broccoli_jax.detect.training import training_fit
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(-1, 0.3, (40, 3)), rng.normal(1, 0.3, (40, 3))])
+    y = np.repeat([0, 1], 40)
+    model = fit_svm(x, y, C=1.0, gamma=0.5)
+    score = np.asarray(model.calibrated(model.decision(x)))
+    for threshold in (0.3, 0.5, 0.9):
+        found = score >= threshold
+        want = (found & (y == 1)).sum()
+        fit = training_fit(model, x, y, threshold)
+        assert fit["train_recall"] == pytest.approx(want / 40)
+        assert fit["train_precision"] == pytest.approx(want / max(1, found.sum()))
+    assert training_fit(model, x, y, 0.5)["train_recall"] > 0.9
+    assert training_fit(model, x, y, 1.0)["train_recall"] == 0.0

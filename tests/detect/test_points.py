@@ -16,11 +16,33 @@ def test_shipped_names_and_refusals():
     assert shipped_model_name("oes", features="points") == "oes_points.npz"
     assert shipped_model_name("oes", features="points", realtime=True) == \
         "oes_points_realtime.npz"
-    assert shipped_model_name("fec") == "fec.npz"
     with pytest.raises(ValueError, match="no shipped model for 'fec' with features='points'"):
         shipped_model_name("fec", features="points")
     with pytest.raises(ValueError, match="vfh\\+shape"):
         default_model("oes", features="vfh+shape")
+
+
+def test_the_defaults_are_the_point_classifier_and_the_soil_filter():
+    from broccoli_jax.detect import DetectorConfig, detector_config_for
+    from broccoli_jax.detect.config import SOIL_MARGIN, THESIS_RADIUS
+
+    # OES, the only clustering a point classifier is shipped for, gets it by default;
+    # the others keep the thesis's SVM.
+    assert shipped_model_name("oes") == "oes_points.npz"
+    assert shipped_model_name("oes", features="vfh") == "oes.npz"
+    assert shipped_model_name("fec") == "fec.npz"
+    model, config = default_model()
+    assert isinstance(model, PointNetModel) and config == default_model(features="points")[1]
+    assert default_detector().config == config
+    assert (config.filter_radius, config.soil_margin) == (None, SOIL_MARGIN)
+    base = DetectorConfig()
+    assert (base.filter_radius, base.soil_margin) == (None, SOIL_MARGIN)
+    thesis = DetectorConfig.thesis()
+    assert (thesis.filter_radius, thesis.soil_margin, thesis.features) == (THESIS_RADIUS, None, "vfh")
+    assert detector_config_for("spain") == DetectorConfig.thesis(0.89)
+    # The thesis's SVM keeps its sphere: its file predates the soil filter.
+    _, svm = default_model("oes", features="vfh")
+    assert (svm.filter_radius, svm.soil_margin, svm.features) == (THESIS_RADIUS, None, "vfh")
 
 
 @pytest.mark.parametrize("realtime", [False, True])

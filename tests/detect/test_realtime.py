@@ -50,8 +50,8 @@ def frame():
 
 def test_the_shipped_realtime_model_detects_on_the_full_grid(frame):
     assert "oes" in REALTIME_MODELS
-    det = default_detector("oes", realtime=True)
-    assert det.config.decimate == 2 and default_model("oes", realtime=True)[1] == det.config
+    det = default_detector("oes", realtime=True, features="vfh")
+    assert det.config.decimate == 2 and default_model("oes", realtime=True, features="vfh")[1] == det.config
     d = jax.device_get(det.detect(frame))
     h, w = frame.xyz.shape[:2]
     assert d.segments.shape == (h, w)
@@ -68,7 +68,7 @@ def test_the_shipped_realtime_model_detects_on_the_full_grid(frame):
 
 
 def test_candidates_are_on_the_working_grid_and_their_labels_come_back(frame):
-    cfg = default_model("oes", realtime=True)[1]
+    cfg = default_model("oes", realtime=True, features="vfh")[1]
     cand = candidates(frame, config=cfg)
     h, w = frame.xyz.shape[:2]
     assert cand.xyz.shape[:2] == cand.segments.label.shape == (-(-h // 2), -(-w // 2))
@@ -84,8 +84,8 @@ def test_a_full_grid_model_is_not_a_realtime_one():
     from broccoli_jax.classify import ModelError
     from broccoli_jax.cnn.detector import Detector
 
-    model, _ = default_model("oes")
-    rt_model, _ = default_model("oes", realtime=True)
+    model, _ = default_model("oes", features="vfh")
+    rt_model, _ = default_model("oes", realtime=True, features="vfh")
     assert rt_model.meta["detector_config"]["decimate"] == 2
     assert model.meta["detector_config"].get("decimate", 1) == 1
     with pytest.raises(ValueError, match="realtime"):

@@ -146,7 +146,7 @@ def test_detector_option_removes_the_table(test_data):
     from broccoli_jax.detect.pipeline import filtered_surface
 
     xyz = read_pcd(test_data / "mosd" / "test30.pcd").xyz
-    config = DetectorConfig(filter_radius=1.2, support_plane=0.01)
+    config = DetectorConfig.thesis(1.2, support_plane=0.01)
     assert DetectorConfig.from_dict(config.to_dict()) == config
     out, _ = filtered_surface(xyz, config=config)
     base, _ = filtered_surface(xyz, config=config.replace(support_plane=None))
