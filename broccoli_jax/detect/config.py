@@ -33,13 +33,13 @@ FEATURE_SETS = ("vfh", "vfh+shape", "points")
 # 0.7 of a quarter (a decimated segment loses more of its rim; at a quarter, small
 # heads fell below the limit). docs/performance.md measures the detector it gives.
 REALTIME_DISTANCE = 1.5
+REALTIME_SIZE = 0.7
 
 # The soil filter's default cut above each frame's soil (metres), as
 # docs/results/soil_filter.md and the shipped point classifiers measured it; the
 # thesis's sphere radius for the fields it was set for.
 SOIL_MARGIN = 0.03
 THESIS_RADIUS = 0.84
-REALTIME_SIZE = 0.7
 
 
 @config_dataclass
