@@ -279,7 +279,7 @@ def _bench_shape(xyz, *, repeats: int) -> dict:
 def _bench_cnn(xyz, batch, *, repeats: int) -> dict:
     """The CNN detector at the CPU width (8): network alone and whole detector (normals,
     network, instances), and the detector's frames/s over ``batch`` under ``vmap`` and
-    in turn (``lax.map``). Random weights: the time does not depend on them, except
+    in turn (``batch_fps``). Random weights: the time does not depend on them, except
     through the number of instances (here: whatever a random network finds)."""
     import json as _json
 

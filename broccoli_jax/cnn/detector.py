@@ -16,9 +16,8 @@ from broccoli_jax.cnn.infer import (
     CNN_FORMAT,
     CNNDetectorConfig,
     CNNModel,
-    broccoli_probability,
+    cnn_detect_and_observe,
     cnn_detect_unchecked,
-    instances,
     load_cnn,
     surface_input,
 )
@@ -29,14 +28,6 @@ from broccoli_jax.detect.training import default_model
 
 __all__ = ["CNNDetector", "as_detector", "load_detector", "default_detector", "run_detector",
            "run_detector_unchecked"]
-
-
-@jax.jit
-def _cnn_detect_and_observe(cloud, model, config):
-    xyz, nrm, x = surface_input(cloud, config=config)
-    prob = jax.numpy.where(jax.numpy.isfinite(xyz).all(-1),
-                           broccoli_probability(model, x, config=config), 0.0)
-    return instances(prob, xyz, nrm, config=config), xyz, nrm
 
 
 @jax.jit
@@ -65,7 +56,7 @@ class CNNDetector(DetectorMixin):
         return cnn_detect_unchecked(cloud, self.model, self.config)
 
     def detect_and_observe(self, cloud):
-        return _cnn_detect_and_observe(cloud, self.model, self.config)
+        return cnn_detect_and_observe(cloud, self.model, self.config)
 
     def observe(self, cloud):
         return _cnn_observe(cloud, self.config)

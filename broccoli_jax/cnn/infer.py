@@ -220,14 +220,20 @@ def cnn_detect(cloud, model: CNNModel, config: CNNDetectorConfig | None = None) 
     return cnn_detect_unchecked(cloud, model, model.config if config is None else config)
 
 
-@jax.jit
 def cnn_detect_unchecked(cloud, model: CNNModel, config: CNNDetectorConfig) -> Detections:
     """``cnn_detect`` with the config given (compiled programs do not read a model's
     metadata)."""
+    return cnn_detect_and_observe(cloud, model, config)[0]
+
+
+@jax.jit
+def cnn_detect_and_observe(cloud, model: CNNModel, config: CNNDetectorConfig):
+    """(Detections, filtered xyz f32[H, W, 3], normals f32[H, W, 3]) of one frame: one
+    program for detecting and for tracking (which reads the points and normals)."""
     xyz, nrm, x = surface_input(_xyz(cloud), config=config)
     prob = jnp.where(jnp.isfinite(xyz).all(-1), broccoli_probability(model, x, config=config),
                      0.0)
-    return instances(prob, xyz, nrm, config=config)
+    return instances(prob, xyz, nrm, config=config), xyz, nrm
 
 
 def save_cnn(path, model: CNNModel) -> Path:

@@ -19,6 +19,7 @@ same methods. Tracking, evaluation and the command line take either.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 from flax import struct
@@ -27,27 +28,33 @@ from broccoli_jax.classify.svm import SVMModel
 from broccoli_jax.detect.config import DetectorConfig
 from broccoli_jax.detect.pipeline import (
     Detections,
-    candidates,
+    _xyz,
     check_cloud,
     check_model,
     detect_unchecked,
-    full_grid_detections,
+    frame_candidates,
     observed_surface,
-    score_candidates,
+    scored,
 )
 from broccoli_jax.geometry.grid import to_full_grid
 
 __all__ = ["Detector", "DetectorMixin"]
 
 
-@jax.jit
 def _detect_and_observe(cloud, model, config):
-    cand = candidates(cloud, config=config)
-    det = full_grid_detections(score_candidates(cand, model, config=config), cloud,
-                               config=config)
-    xyz, nrm = (to_full_grid(x, det.segments.shape, config.decimate)
-                for x in (cand.xyz, cand.normals))
-    return det, xyz, nrm
+    # The detector's own two programs, and the filtered points and normals it computed
+    # on the way, so tracking compiles no detector of its own.
+    xyz = _xyz(cloud)
+    cand = frame_candidates(xyz, config)
+    det = scored(cand, xyz, model, config)
+    if config.decimate == 1:
+        return det, cand.xyz, cand.normals
+    return det, *_on_full_grid(cand.xyz, cand.normals, det.segments.shape, config.decimate)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _on_full_grid(xyz, nrm, shape, factor):
+    return to_full_grid(xyz, shape, factor), to_full_grid(nrm, shape, factor)
 
 
 @jax.jit

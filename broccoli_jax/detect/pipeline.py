@@ -32,7 +32,8 @@ from broccoli_jax.types import Cloud, shape_repr
 __all__ = ["Detections", "Candidates", "filtered_surface", "observed_surface",
            "full_grid_labels", "full_grid_detections", "label_boxes", "filter_check", "FEATURES",
            "FEATURE_LAYOUT", "vfh_features", "feature_count", "feature_layout", "candidates",
-           "check_model", "detect", "detect_unchecked", "score_candidates"]
+           "check_model", "detect", "detect_unchecked", "score_candidates", "frame_candidates",
+           "scored"]
 
 # The thesis's 263 used VFH bins (f1, f2, f3, viewpoint; the distance block is off),
 # each block divided by 100 so it sums to 1 (PCL fills each block to 100).
@@ -348,16 +349,37 @@ def check_model(model: SVMModel, config: DetectorConfig) -> None:
 
 
 @jax.jit
+def _candidates(xyz, config: DetectorConfig) -> Candidates:
+    return candidates(xyz, config=config)
+
+
+def frame_candidates(cloud, config: DetectorConfig) -> Candidates:
+    """``candidates`` of one frame as one compiled program per frame shape and static
+    setting, whatever the model: detection, training and the candidate caches run the
+    same program, and a new model or a classifier of another kind compiles only its
+    scoring (``scored``). Under ``jax.vmap`` on CPU the frames go in turn (faster
+    there than batched), as ``evaluate.frames_program`` takes them."""
+    xyz = _xyz(cloud)
+    if isinstance(xyz, jax.core.Tracer):
+        return in_turn_on_cpu(_candidates)(xyz, config)
+    return _candidates(xyz, config)
+
+
+@jax.jit
+def scored(cand: Candidates, cloud, model: SVMModel, config: DetectorConfig) -> Detections:
+    """The detector's last stages on ``frame_candidates``: the classifier's scores and
+    the segments' sizes, on the frame's full grid."""
+    return full_grid_detections(score_candidates(cand, model, config=config), _xyz(cloud),
+                                config=config)
+
+
 def detect_unchecked(cloud, model: SVMModel, config: DetectorConfig) -> Detections:
     """``detect`` without ``check_model``: for compiled programs (batch evaluation,
     tracking) whose caller checked the model outside them, since a compiled program
-    does not see a model's metadata."""
-    # Under vmap on CPU, the frames in turn (faster there than batched), as
-    # ``evaluate.frames_program`` takes them. Only the candidates: a vmap over a
-    # value the candidates do not read (the score threshold) batches only what reads it.
-    cand = in_turn_on_cpu(lambda cloud, config: candidates(cloud, config=config))(cloud, config)
-    return full_grid_detections(score_candidates(cand, model, config=config), cloud,
-                                config=config)
+    does not see a model's metadata. Two programs (``frame_candidates``, ``scored``);
+    inside a ``jit`` or ``vmap`` they are one."""
+    xyz = _xyz(cloud)
+    return scored(frame_candidates(xyz, config), xyz, model, config)
 
 
 def detect(cloud, model: SVMModel, config: DetectorConfig = DetectorConfig()) -> Detections:

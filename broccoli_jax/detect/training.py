@@ -30,7 +30,7 @@ from broccoli_jax.classify.svm import (
     save_model,
 )
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.pipeline import candidates, feature_layout, full_grid_labels
+from broccoli_jax.detect.pipeline import feature_layout, frame_candidates, full_grid_labels
 from broccoli_jax.segment.overlap import InstanceScheme, ground_truth_overlap
 from broccoli_jax.types import Cloud
 
@@ -40,19 +40,24 @@ __all__ = ["segment_samples", "training_set", "train_detector", "fit_classifier"
            "DEFAULT_MODELS", "REALTIME_MODELS"]
 
 
-@functools.partial(jax.jit, static_argnames=("scheme",))
 def segment_samples(cloud: Cloud, *, config: DetectorConfig = DetectorConfig(),
                     scheme: InstanceScheme = InstanceScheme()):
-    """Features of one labelled frame's candidates and their best IoU with a head.
+    """Features of one labelled frame's candidates and their best IoU with a head: the
+    detector's own candidates program (``frame_candidates``), then the overlap.
 
     Returns:
       (features f32[K, 263], valid bool[K], best_iou f32[K]).
     """
-    cand = candidates(cloud, config=config)
-    label = full_grid_labels(cand.segments.label, cloud, config=config)
-    iou, _, _, _ = ground_truth_overlap(label, cand.segments.valid, cloud.label,
+    cand = frame_candidates(cloud.xyz, config)
+    return cand.features, cand.segments.valid, _best_iou(cand.segments, cloud, config, scheme)
+
+
+@functools.partial(jax.jit, static_argnums=(3,))
+def _best_iou(segments, cloud, config, scheme):
+    label = full_grid_labels(segments.label, cloud, config=config)
+    iou, _, _, _ = ground_truth_overlap(label, segments.valid, cloud.label,
                                         capacity=config.cluster.capacity, scheme=scheme)
-    return cand.features, cand.segments.valid, jnp.max(iou, axis=1)
+    return jnp.max(iou, axis=1)
 
 
 def training_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorConfig(),

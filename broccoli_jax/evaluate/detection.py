@@ -2,12 +2,12 @@
 
 Frames come in batches, and each batch is split over every device JAX sees (a 1-D
 ``jax.sharding.Mesh`` over the batch axis, ``jax.shard_map``), so several GPUs or
-hosts each take a share; on one CPU it is one device and the same program. On each
-device its frames go through ``jax.vmap`` ``parallel`` at a time, in a ``lax.map``
-over the rest: all at once on an accelerator, one at a time on a CPU, where the
-batched forms of the detector's gathers, scatters and while loops cost more than the
-frames they batch (``frames_program`` says by how much).
-"""
+hosts each take a share. On each device its frames go through ``jax.vmap``
+``parallel`` at a time, in a ``lax.map`` over the rest: all at once on an accelerator,
+one at a time on a CPU, where the batched forms of the detector's gathers, scatters and
+while loops cost more than the frames they batch (``frames_program`` says by how much).
+On one CPU device the frames go in turn through the detector's own per-frame programs
+(``detect.frame_candidates``), the ones ``detect`` and training compiled."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from broccoli_jax.classify.svm import SVMModel
 from broccoli_jax.cnn.detector import as_detector, run_detector, run_detector_unchecked
 from broccoli_jax.detect.config import DetectorConfig
-from broccoli_jax.detect.pipeline import candidates, full_grid_labels, label_boxes
+from broccoli_jax.detect.pipeline import frame_candidates, full_grid_labels, label_boxes
 from broccoli_jax.evaluate.metrics import (
     DetectionRecord,
     match_greedy,
@@ -47,6 +47,10 @@ def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = Inst
     semantic i32[2, 2], ignored bool[K] (see ``ground_truth_overlap``).
     """
     det = model.detect(cloud) if config is None else run_detector_unchecked(cloud, model, config)
+    return _match_frame(det, cloud, scheme=scheme, min_gt_points=min_gt_points)
+
+
+def _match_frame(det, cloud, *, scheme, min_gt_points):
     k = det.valid.shape[0]
     iou, ignored, n_gt, gt = ground_truth_overlap(det.segments, det.valid, cloud.label,
                                                   capacity=k, scheme=scheme,
@@ -57,6 +61,24 @@ def evaluate_frame(cloud: Cloud, model, *, config, scheme: InstanceScheme = Inst
     sem = semantic_counts(pred_mask, gt > 0, finite)
     return {"score": det.score, "valid": det.valid, "tp": tp, "n_gt": n_gt, "semantic": sem,
             "ignored": ignored}
+
+
+_matched = jax.jit(_match_frame, static_argnames=("scheme", "min_gt_points"))
+
+
+def _in_turn(parallel) -> bool:
+    """Whether a batch runs as the frames in turn through the detector's own per-frame
+    programs: on one CPU device, one frame at a time. A batch program there would run
+    the same frames in the same order, and compile the whole detector again."""
+    return parallel in (None, 1) and len(jax.devices()) == 1 and jax.default_backend() == "cpu"
+
+
+def _progress(frames, progress, total, desc):
+    if not progress:
+        return frames
+    from tqdm.auto import tqdm
+
+    return tqdm(frames, desc=desc, unit="frame", total=total)
 
 
 def _mesh():
@@ -161,17 +183,29 @@ def evaluate_frames(frames: Iterable[Cloud], model, *,
         of them on an accelerator, one at a time on a CPU).
     """
     detector = as_detector(model, config)
-    fn = _batched(scheme, min_gt_points, parallel)
     scores, tps, n_gt, sem = [], [], 0, np.zeros((2, 2), np.int64)
-    for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
-                                         desc=f"evaluate ({detector.method})"):
-        out = jax.device_get(fn(stacked, detector))
-        for i in range(real):
-            keep = out["valid"][i] & ~out["ignored"][i]
-            scores.append(out["score"][i][keep])
-            tps.append(out["tp"][i][:, keep])
-            n_gt += int(out["n_gt"][i])
-            sem += out["semantic"][i]
+
+    def add(out, i):
+        nonlocal n_gt, sem
+        keep = out["valid"][i] & ~out["ignored"][i]
+        scores.append(out["score"][i][keep])
+        tps.append(out["tp"][i][:, keep])
+        n_gt += int(out["n_gt"][i])
+        sem = sem + out["semantic"][i]
+
+    desc = f"evaluate ({detector.method})"
+    if _in_turn(parallel):
+        for cloud in _progress(frames, progress, total, desc):
+            out = _matched(detector.detect(cloud), cloud, scheme=scheme,
+                           min_gt_points=min_gt_points)
+            add(jax.tree.map(lambda a: np.asarray(a)[None], jax.device_get(out)), 0)
+    else:
+        fn = _batched(scheme, min_gt_points, parallel)
+        for stacked, real in sharded_batches(frames, batch=batch, progress=progress,
+                                             total=total, desc=desc):
+            out = jax.device_get(fn(stacked, detector))
+            for i in range(real):
+                add(out, i)
     if not scores:
         raise ValueError("no frames to evaluate")
     return DetectionRecord(score=np.concatenate(scores),
@@ -251,15 +285,22 @@ class CandidateSet:
 
 
 def _frame_candidates(cloud, *, config, scheme, min_gt_points):
-    cand = candidates(cloud, config=config)
-    valid = cand.segments.valid
-    label = full_grid_labels(cand.segments.label, cloud, config=config)
-    iou, ignored, n_gt, _ = ground_truth_overlap(label, valid, cloud.label,
+    cand = frame_candidates(cloud.xyz, config)
+    return (cand.features, cand.segments.valid,
+            *_candidate_overlap(cand.segments, cloud, config, scheme=scheme,
+                                min_gt_points=min_gt_points),
+            cand.segments.centroid)
+
+
+@functools.partial(jax.jit, static_argnames=("scheme", "min_gt_points"))
+def _candidate_overlap(seg, cloud, config, *, scheme, min_gt_points):
+    """(iou, ignored, n_gt, full-grid boxes) of one frame's candidate segments."""
+    label = full_grid_labels(seg.label, cloud, config=config)
+    iou, ignored, n_gt, _ = ground_truth_overlap(label, seg.valid, cloud.label,
                                                  capacity=config.cluster.capacity,
                                                  scheme=scheme, min_gt_points=min_gt_points)
-    box = cand.segments.bbox_px if config.decimate == 1 else \
-        label_boxes(label, config.cluster.capacity)[1]
-    return cand.features, valid, iou, ignored, n_gt, box, cand.segments.centroid
+    box = seg.bbox_px if config.decimate == 1 else label_boxes(label, config.cluster.capacity)[1]
+    return iou, ignored, n_gt, box
 
 
 @functools.lru_cache(maxsize=8)
@@ -277,11 +318,18 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
                   desc: str | None = None, parallel: int | None = None) -> CandidateSet:
     """Segments labelled frames (compiled, in batches sharded over devices; ``parallel``
     as for ``evaluate_frames``)."""
-    fn = _batched_candidates(scheme, min_gt_points, parallel)
     parts = []
-    for stacked, real in sharded_batches(frames, batch=batch, progress=progress, total=total,
-                                         desc=desc or f"segment ({config.method})"):
-        parts.append([o[:real] for o in jax.device_get(fn(stacked, config))])
+    desc = desc or f"segment ({config.method})"
+    if _in_turn(parallel):
+        for cloud in _progress(frames, progress, total, desc):
+            out = jax.device_get(_frame_candidates(cloud, config=config, scheme=scheme,
+                                                   min_gt_points=min_gt_points))
+            parts.append([np.asarray(o)[None] for o in out])
+    else:
+        fn = _batched_candidates(scheme, min_gt_points, parallel)
+        for stacked, real in sharded_batches(frames, batch=batch, progress=progress,
+                                             total=total, desc=desc):
+            parts.append([o[:real] for o in jax.device_get(fn(stacked, config))])
     if not parts:
         raise ValueError("no frames")
     cols = [np.concatenate([p[i] for p in parts]) for i in range(7)]

@@ -26,14 +26,17 @@ def median_ms(fn, *args, repeats: int = 7, warmup: int = 2) -> float:
 
 def batch_fps(one, batch, *, repeats: int = 3) -> dict:
     """Frames per second of ``one`` (a frame -> pytree) over the frames stacked in
-    ``batch``: {"vmap": under ``jax.vmap``, "map": in turn in one compiled loop, the
-    batch evaluation's CPU form (``frames_program(one, parallel=1)``)}."""
-    from broccoli_jax.evaluate.detection import frames_program
-
+    ``batch``: {"vmap": under ``jax.vmap``, "map": the frames in turn through ``one``'s
+    own per-frame programs, the batch evaluation's form on one CPU device
+    (``evaluate.evaluate_frames``)}."""
     n = jax.tree.leaves(batch)[0].shape[0]
+    frames = [jax.tree.map(lambda a, i=i: a[i], batch) for i in range(n)]
+
+    def in_turn(_):
+        return [one(f) for f in frames]
+
     return {name: 1e3 * n / median_ms(fn, batch, repeats=repeats)
-            for name, fn in (("vmap", jax.jit(jax.vmap(one))),
-                             ("map", frames_program(one, parallel=1)))}
+            for name, fn in (("vmap", jax.jit(jax.vmap(one))), ("map", in_turn))}
 
 
 def kernel_stages(*, radius: float = 1.5, capacity: int = 32):

@@ -7,7 +7,6 @@ the filter reads, and a streaming loop for folders too long to stack in memory.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Iterable, Iterator
 
 import jax
@@ -39,13 +38,16 @@ def detect_and_observe(cloud, model, config=None, *, size: str = "bbox"
     return _detect_and_observe(cloud, as_detector(model, config), size=size)
 
 
-@functools.partial(jax.jit, static_argnames=("size",))
 def _detect_and_observe(cloud, detector, *, size):
+    # The detector's own programs (``detect_and_observe``), then the measurements: a
+    # tracker compiles no detector of its own.
     det, xyz, nrm = detector.detect_and_observe(cloud)
-    return Observation(xyz=xyz, normals=nrm), Measurements.from_detections(det, size=size)
+    return Observation(xyz=xyz, normals=nrm), _measurements(det, size=size)
 
 
-@jax.jit
+_measurements = jax.jit(Measurements.from_detections, static_argnames=("size",))
+
+
 def _observe(cloud, detector):
     xyz, nrm = detector.observe(cloud)
     return Observation(xyz=xyz, normals=nrm)

@@ -66,7 +66,7 @@ def test_vmap_equals_frame_by_frame_and_compiles_once(uk1_frames, small_model, o
     @jax.jit
     @chex.assert_max_traces(n=1)
     def run(xyz, model):
-        return detect_unchecked.__wrapped__(xyz, model, oes_config)
+        return detect_unchecked(xyz, model, oes_config)
 
     one = [jax.device_get(run(uk1_frames[i].xyz, small_model)) for i in (6, 7)]
     one.append(jax.device_get(run(uk1_frames[8].xyz, small_model)))  # no retrace
