@@ -148,8 +148,9 @@ def augment(key, pts, shape, aug: Augment):
 
 
 @functools.partial(jax.jit, static_argnames=("widths", "head", "steps", "batch"))
-def _train(key, x, y, mean, scale, aug, *, widths, head, steps, batch, learning_rate,
+def _train(key, x, y, n, mean, scale, aug, *, widths, head, steps, batch, learning_rate,
            weight_decay):
+    # x, y: the n samples, then padding to a bucket size the minibatches never draw.
     samples = (x.shape[-1] - SHAPE_FEATURES) // LATTICE_CHANNELS
     module = _PointNet(widths, head)
     k_init, k_steps = jax.random.split(key)
@@ -164,7 +165,7 @@ def _train(key, x, y, mean, scale, aug, *, widths, head, steps, batch, learning_
     def step(carry, k):
         p, s = carry
         ki, ka = jax.random.split(k)
-        idx = jax.random.randint(ki, (batch,), 0, len(y))
+        idx = jax.random.randint(ki, (batch,), 0, n)
         pts, shape = _split(x[idx], samples)
         pts, shape = jax.vmap(augment, in_axes=(0, 0, 0, None))(
             jax.random.split(ka, batch), pts, shape, aug)
@@ -182,7 +183,7 @@ def init_pointnet(key, *, samples: int, widths: tuple[int, ...] = (32, 64, 128),
     """A point classifier with random weights for ``samples`` lattice samples (e.g. to
     time it), its shape numbers unscaled."""
     pts = jnp.zeros((1, samples, LATTICE_CHANNELS), jnp.float32)
-    params = _PointNet(tuple(widths), tuple(head)).init(
+    params = jax.jit(_PointNet(tuple(widths), tuple(head)).init)(
         key, pts, jnp.zeros((1, SHAPE_FEATURES), jnp.float32))["params"]
     return PointNetModel(params=params, mean=jnp.zeros(SHAPE_FEATURES),
                          scale=jnp.ones(SHAPE_FEATURES), samples=samples, widths=tuple(widths),
@@ -219,7 +220,11 @@ def fit_pointnet(key, x, y, *, widths: tuple[int, ...] = (32, 64, 128),
     shape = x[:, samples * LATTICE_CHANNELS:]
     mean = shape.mean(0)
     scale = shape.std(0) + 1e-3
-    params, losses = _train(key, jnp.asarray(x), jnp.asarray(y, jnp.float32),
+    # Rows padded to a power of two: a training set of another size runs the same
+    # compiled training program.
+    pad = (1 << max(8, (len(x) - 1).bit_length())) - len(x)
+    params, losses = _train(key, jnp.asarray(np.pad(x, ((0, pad), (0, 0)))),
+                            jnp.asarray(np.pad(y, (0, pad)), jnp.float32), jnp.int32(len(x)),
                             jnp.asarray(mean), jnp.asarray(scale), aug, widths=tuple(widths),
                             head=tuple(head), steps=steps, batch=batch,
                             learning_rate=learning_rate, weight_decay=weight_decay)

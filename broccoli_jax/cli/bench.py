@@ -256,13 +256,13 @@ def _bench_shape(xyz, *, repeats: int) -> dict:
 
     from broccoli_jax.classify.pointnet import init_pointnet
     from broccoli_jax.describe.lattice import LATTICE_SIDE
-    from broccoli_jax.detect import candidates, default_model
+    from broccoli_jax.detect import default_model, frame_candidates
     from broccoli_jax.evaluate.timing import median_ms
 
     config = default_model("oes", features="vfh")[1]
 
     def features_of(c):
-        return jax.jit(lambda x: candidates(x, config=c).features)
+        return lambda x: frame_candidates(x, c).features  # the detector's own program
 
     runs = {f: features_of(config.replace(features=f)) for f in ("vfh", "vfh+shape", "points")}
     times = {f: [] for f in runs}
@@ -291,7 +291,7 @@ def _bench_cnn(xyz, batch, *, repeats: int) -> dict:
     from broccoli_jax.evaluate.timing import batch_fps, median_ms
 
     config = CNNDetectorConfig(cnn=CNNConfig(width=8))
-    params = SegNet(config.cnn).init(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
+    params = jax.jit(SegNet(config.cnn).init)(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
     model = CNNModel(params=params, info=_json.dumps({"detector_config": config.to_dict()}))
     x = jnp.zeros(np.shape(xyz)[:2] + (6,), jnp.float32)
     net = jax.jit(lambda p, x: logits(p, x, cnn=config.cnn))

@@ -466,7 +466,10 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     optimizer = _optimizer(tc.learning_rate)
     run = _run_meta(key, config, tc, train, val, weights, source)
     key, k_init = jax.random.split(key)
-    init = SegNet(config.cnn, batch_norm=tc.batch_norm).init(k_init, jnp.zeros((1, 16, 16, 6)))
+    # One program for the whole initialisation: eagerly, each layer's initialiser
+    # compiles on its own.
+    init = jax.jit(SegNet(config.cnn, batch_norm=tc.batch_norm).init)(
+        k_init, jnp.zeros((1, 16, 16, 6)))
     params = {"params": init["params"]}
     stats = init.get("batch_stats")  # None without batch_norm
     # "params" are what Adam trains; "best_params" are the plain network's (BN folded).
