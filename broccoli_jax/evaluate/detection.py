@@ -177,7 +177,9 @@ def evaluate_frames(frames: Iterable[Cloud], model, *,
         ``config`` (None: the one the model records; ``cnn.as_detector``). The
         detector is an argument of the compiled program: another model of the same
         shapes, or an edited value, runs it again without compiling.
-      batch: frames per compiled call, rounded up to a multiple of the device count.
+      batch: frames per compiled call, rounded up to a multiple of the device count
+        (on one CPU device the frames go one at a time through the detector's own
+        programs: ``batch`` is unused there).
       min_gt_points: instances with fewer visible points are not counted.
       parallel: frames vmapped together on each device (``frames_program``; None: all
         of them on an accelerator, one at a time on a CPU).
@@ -316,8 +318,8 @@ def candidate_set(frames: Iterable[Cloud], *, config: DetectorConfig = DetectorC
                   scheme: InstanceScheme = InstanceScheme(), min_gt_points: int = 1,
                   batch: int = 4, progress: bool = False, total: int | None = None,
                   desc: str | None = None, parallel: int | None = None) -> CandidateSet:
-    """Segments labelled frames (compiled, in batches sharded over devices; ``parallel``
-    as for ``evaluate_frames``)."""
+    """Segments labelled frames (compiled, in batches sharded over devices; ``batch``
+    and ``parallel`` as for ``evaluate_frames``)."""
     parts = []
     desc = desc or f"segment ({config.method})"
     if _in_turn(parallel):
