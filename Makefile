@@ -4,6 +4,9 @@ VENV   := .venv
 STAMP  := $(VENV)/.installed
 BIN    := $(VENV)/bin
 OUT    ?= results/demo
+# Test workers (pytest-xdist). Compiling is most of the suite's time and one XLA
+# compile keeps one core busy, so two workers use a 2-core machine's second core.
+JOBS   ?= 2
 
 .PHONY: demo test check lint bench experiments install clean
 
@@ -17,12 +20,12 @@ demo: $(STAMP)
 
 # The fast tier: units, properties, PCL agreement, the CLI and API on tiny frames.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" -n $(JOBS) --dist worksteal
 
 # Everything: the fast tier, the experiments' small settings, the notebooks, the
 # README's tours run as written. What CI runs.
 check: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
 lint: $(STAMP)
 	$(BIN)/ruff check broccoli_jax tests experiments scripts

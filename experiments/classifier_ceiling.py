@@ -21,7 +21,7 @@ P / R / F1 at confidence 0.5 and IoU 0.5, the experiments' own matching:
 
 It reads the OES candidate sets ``experiments.table_3_2`` caches (run it with and
 without ``--features vfh+shape`` first); nothing is re-segmented. At the thesis's 300
-frames a preset it took 13 minutes here (2026-12-21), most of it fitting SVMs.
+frames a preset it takes about 13 minutes on 2 CPU cores, most of it fitting SVMs.
 """
 
 from __future__ import annotations

@@ -19,16 +19,17 @@ _XLA_CACHE = None  # the run's own compilation cache folder, removed at the end
 
 def pytest_configure(config):
     """One persistent XLA compilation cache for the whole run, in a fresh temporary
-    folder (so no run depends on an earlier one), shared with the processes the tests
-    start (notebook kernels) through the environment.
+    folder (so no run depends on an earlier one), shared through the environment with
+    the processes the run starts: pytest-xdist's workers (``make check`` runs two) and
+    notebook kernels.
 
     The suite compiles the same programs again and again: the autouse fixture below
-    drops the in-memory caches after every module, and notebooks and experiments
-    compile the detector and tracker their own modules already compiled. Compiling
-    dominates their time on CPU: tests/test_experiments.py::test_tracker_speed_small
-    took 156 s with an empty cache and 53 s with a warm one (2026-12-16, this 2-core
-    machine). A cache hit skips only XLA's compilation; tracing still runs, so the
-    compiles-once (trace-count) tests see every trace. A folder already named in
+    drops the in-memory caches after every module, each worker compiles what the other
+    already compiled, and notebooks and experiments compile the detector and tracker
+    their own modules already compiled. Compiling dominates their time on CPU:
+    tests/test_experiments.py::test_tracker_speed_small took 156 s with an empty cache
+    and 53 s with a warm one on 2 CPU cores. A cache hit skips only XLA's compilation;
+    tracing still runs, so the compiles-once (trace-count) tests see every trace. A folder already named in
     JAX_COMPILATION_CACHE_DIR is used as it is; JAX_COMPILATION_CACHE_DIR= (empty)
     turns the cache off."""
     global _XLA_CACHE
@@ -111,7 +112,7 @@ def _release_compiled_programs():
 @pytest.fixture(autouse=True)
 def _release_when_maps_run_short():
     """Drops them after any test that leaves the process holding more than half of
-    vm.max_map_count maps. One module can run out on its own: on 2026-12-20
+    vm.max_map_count maps. One module can run out on its own:
     tests/test_experiments.py reached 64,280 maps at its 23rd test (every experiment
     compiles its own detector, tracker and CNN) and the process aborted in JAX's
     compilation-cache write (``put_executable_and_time``) of test_motion3d_small,

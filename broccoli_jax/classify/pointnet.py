@@ -178,13 +178,19 @@ def _train(key, x, y, n, mean, scale, aug, *, widths, head, steps, batch, learni
     return params, losses
 
 
+@functools.partial(jax.jit, static_argnames=("widths", "head"))
+def _init(key, pts, shape, *, widths, head):
+    # One program: eagerly each layer's initialiser compiles on its own.
+    return _PointNet(widths, head).init(key, pts, shape)
+
+
 def init_pointnet(key, *, samples: int, widths: tuple[int, ...] = (32, 64, 128),
                   head: tuple[int, ...] = (64,)) -> PointNetModel:
     """A point classifier with random weights for ``samples`` lattice samples (e.g. to
     time it), its shape numbers unscaled."""
     pts = jnp.zeros((1, samples, LATTICE_CHANNELS), jnp.float32)
-    params = jax.jit(_PointNet(tuple(widths), tuple(head)).init)(
-        key, pts, jnp.zeros((1, SHAPE_FEATURES), jnp.float32))["params"]
+    params = _init(key, pts, jnp.zeros((1, SHAPE_FEATURES), jnp.float32),
+                   widths=tuple(widths), head=tuple(head))["params"]
     return PointNetModel(params=params, mean=jnp.zeros(SHAPE_FEATURES),
                          scale=jnp.ones(SHAPE_FEATURES), samples=samples, widths=tuple(widths),
                          head=tuple(head), info="{}")

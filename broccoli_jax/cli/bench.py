@@ -286,12 +286,13 @@ def _bench_cnn(xyz, batch, *, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from broccoli_jax.cnn import CNNConfig, CNNDetectorConfig, CNNModel, SegNet, cnn_detect
+    from broccoli_jax.cnn import CNNConfig, CNNDetectorConfig, CNNModel, cnn_detect
     from broccoli_jax.cnn.infer import logits
+    from broccoli_jax.cnn.model import init_segnet
     from broccoli_jax.evaluate.timing import batch_fps, median_ms
 
     config = CNNDetectorConfig(cnn=CNNConfig(width=8))
-    params = jax.jit(SegNet(config.cnn).init)(jax.random.key(0), jnp.zeros((1, 16, 16, 6)))
+    params = init_segnet(jax.random.key(0), cnn=config.cnn)
     model = CNNModel(params=params, info=_json.dumps({"detector_config": config.to_dict()}))
     x = jnp.zeros(np.shape(xyz)[:2] + (6,), jnp.float32)
     net = jax.jit(lambda p, x: logits(p, x, cnn=config.cnn))

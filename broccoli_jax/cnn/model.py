@@ -21,6 +21,8 @@ never holds a normalisation layer and inference costs what it did.
 
 from __future__ import annotations
 
+import functools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -28,7 +30,7 @@ import jax.numpy as jnp
 from broccoli_jax.types import config_dataclass, static
 
 __all__ = ["CNNConfig", "SegNet", "max_pool_with_indices", "max_unpool", "cnn_input",
-           "pad_to_multiple", "apply_padded", "fold_batch_norm", "BN_EPSILON"]
+           "pad_to_multiple", "apply_padded", "fold_batch_norm", "init_segnet", "BN_EPSILON"]
 
 CLASSES = 2
 # He initialisation: with flax's default (LeCun) every ReLU layer halves the signal's
@@ -184,6 +186,15 @@ class SegNet(nn.Module):
                 ch = cfg.channels(max(level - 1, 0) if last else level)
                 x = conv_relu(x, ch, f"dec{level}_{i}")
         return nn.Conv(CLASSES, (1, 1), name="classify")(x)
+
+
+@functools.partial(jax.jit, static_argnames=("cnn", "batch_norm"))
+def init_segnet(key, *, cnn: CNNConfig, batch_norm: bool = False) -> dict:
+    """Random variables of ``SegNet(cnn, batch_norm=...)`` ({"params"}, plus
+    {"batch_stats"} with batch norm), as one program: eagerly each layer's
+    initialiser compiles on its own, and a ``jax.jit`` of a new module's ``init`` is a
+    new function to trace at every call."""
+    return SegNet(cnn, batch_norm=batch_norm).init(key, jnp.zeros((1, 16, 16, 6)))
 
 
 def fold_batch_norm(variables) -> dict:

@@ -48,7 +48,7 @@ from flax import serialization
 
 from broccoli_jax.cnn.augment import augment
 from broccoli_jax.cnn.infer import CNNDetectorConfig, CNNModel, logits, surface_input
-from broccoli_jax.cnn.model import SegNet, apply_padded, cnn_input, fold_batch_norm
+from broccoli_jax.cnn.model import SegNet, apply_padded, cnn_input, fold_batch_norm, init_segnet
 from broccoli_jax.io.atomic import atomic_write
 from broccoli_jax.segment.overlap import GT_CAPACITY, InstanceScheme, instance_map
 from broccoli_jax.types import Cloud
@@ -466,10 +466,7 @@ def train_cnn(key, train: TrainingData, val: TrainingData, *,
     optimizer = _optimizer(tc.learning_rate)
     run = _run_meta(key, config, tc, train, val, weights, source)
     key, k_init = jax.random.split(key)
-    # One program for the whole initialisation: eagerly, each layer's initialiser
-    # compiles on its own.
-    init = jax.jit(SegNet(config.cnn, batch_norm=tc.batch_norm).init)(
-        k_init, jnp.zeros((1, 16, 16, 6)))
+    init = init_segnet(k_init, cnn=config.cnn, batch_norm=tc.batch_norm)
     params = {"params": init["params"]}
     stats = init.get("batch_stats")  # None without batch_norm
     # "params" are what Adam trains; "best_params" are the plain network's (BN folded).

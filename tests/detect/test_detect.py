@@ -77,8 +77,8 @@ def test_vmap_equals_frame_by_frame_and_compiles_once(uk1_frames, small_model, o
         # Inside a vmap XLA's CPU backend fuses the pair features differently and can
         # round one of them the other way, moving a point to the neighbouring bin: in one
         # segment of frame 7 (3,810 points) a point's share of f3 (3.7e-4 of the feature
-        # row) moved between bins 103 and 104 and the score by 1.1e-5 (2026-12-18; the
-        # normals were equal bit for bit).
+        # row) moved between bins 103 and 104 and the score by 1.1e-5 (the normals were
+        # equal bit for bit).
         np.testing.assert_allclose(one[i].score, both.score[i], atol=1e-4)
 
 

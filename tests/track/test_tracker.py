@@ -188,7 +188,7 @@ def test_report_score_reports_a_track_once_a_confident_detection_confirms_it(mov
 def test_config_round_trips_and_reads_the_old_chunk_field():
     cfg = TrackerConfig(capacity=4, particles=50, velocity=(3.0, 0.0), window_batch=200)
     assert TrackerConfig.from_dict(cfg.to_dict()) == cfg
-    # Written before window_batch: a batch counted in tracks (results JSON of 2026-12-17).
+    # Written before window_batch: a batch counted in tracks (older results JSON).
     old = {k: v for k, v in cfg.to_dict().items() if k != "window_batch"}
     assert TrackerConfig.from_dict({**old, "chunk": 3}).window_batch == 150
     assert TrackerConfig.from_dict({**old, "chunk": None}).window_batch is None
