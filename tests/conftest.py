@@ -39,6 +39,15 @@ def pytest_configure(config):
         _XLA_CACHE = tempfile.mkdtemp(prefix="broccoli-jax-tests-xla-")
         os.environ["JAX_COMPILATION_CACHE_DIR"] = _XLA_CACHE
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+    # The tests compile far more than they compute (small frames, few repeats), and
+    # XLA's CPU backend spends much of a compile in LLVM's optimiser: at LLVM's level 1
+    # tests/test_cli.py::test_demo_runs_every_stage ran in 52 s against 64 s at the
+    # default. Not level 0 (41 s): there a batch-norm CNN's training loss turned NaN
+    # (tests/cnn/test_train.py), so level 0 does not compute what users run.
+    # Benchmarks and users keep XLA's default; an XLA_FLAGS that names a level keeps it.
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=1".strip()
     import jax
 
     jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"] or None)

@@ -93,7 +93,8 @@ def test_two_host_devices_give_the_same_numbers(setup, tmp_path):
     frames, config, model = setup
     want = summary(evaluate_frames(frames, model, config=config, batch=3))
     path = save_model(tmp_path / "m.npz", model)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(),
                JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", _CHILD, str(path)], env=env,
                          capture_output=True, text=True, timeout=600)
