@@ -72,8 +72,27 @@ def test_console_script_installed():
     assert "synth" in res.stdout and "show" in res.stdout and "demo" in res.stdout
 
 
+# The bench's method groups as separate tests, so that the run's two workers can share
+# them; each key must be reported for both frames. The kernel stages come with any.
+_BENCH_STAGES = ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters",
+                 "oes_clusters", "vfh_all_clusters", "chain", "chain_vmap_fps")
+_BENCH_GROUPS = {
+    "oes+shape": (["oes", "shape"], (
+        "detect_oes", "detect_oes_vmap_fps", "detect_oes_map_fps", "oes_features_vfh",
+        "oes_features_vfh+shape", "oes_features_points", "oes_points_classifier")),
+    "cnn+track": (["cnn", "track"], (
+        "cnn_w8_network", "detect_cnn_w8", "detect_cnn_w8_vmap_fps", "detect_cnn_w8_map_fps",
+        "track_step_8x100", "track_filter_8x100", "track_filter_loop_8x100",
+        "track_loop_ratio")),
+    "realtime": (["realtime"], (
+        "detect_realtime", "detect_realtime_vmap_fps", "track_realtime", "track_every2",
+        "detect_points", "detect_realtime_points", "track_realtime_points")),
+}
+
+
 @pytest.mark.slow
-def test_bench_small_frame(tmp_path, test_data, capsys):
+@pytest.mark.parametrize("group", list(_BENCH_GROUPS))
+def test_bench_small_frame(group, tmp_path, test_data, capsys):
     import json
 
     from broccoli_jax import Cloud, write_pcd
@@ -87,27 +106,22 @@ def test_bench_small_frame(tmp_path, test_data, capsys):
     write_pcd(other, Cloud.from_xyz(np.asarray(full.xyz)[100:196, 240:368],
                                     np.asarray(full.rgb)[100:196, 240:368]))
     out = tmp_path / "bench.json"
+    methods, keys = _BENCH_GROUPS[group]
+    extra = (["--render", "--render-frames", "2", "--render-repeats", "1", "--presets", "uk2",
+              "--io"] if group == "oes+shape" else [])
     assert main(["bench", str(path), str(other), "--repeats", "1", "--batch", "2",
-                 "--json", str(out),
-                 "--render", "--render-frames", "2", "--render-repeats", "1", "--presets",
-                 "uk2", "--io", "--methods", "oes", "cnn", "track", "shape", "realtime",
-                 "--quiet"]) == 0
+                 "--json", str(out), *extra, "--methods", *methods, "--quiet"]) == 0
     report = json.loads(out.read_text())
     stages = report["128x96"]
-    for key in ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters", "oes_clusters",
-                "vfh_all_clusters", "chain", "chain_vmap_fps", "detect_oes",
-                "detect_oes_vmap_fps", "detect_oes_map_fps", "cnn_w8_network", "detect_cnn_w8",
-                "detect_cnn_w8_vmap_fps", "detect_cnn_w8_map_fps", "track_step_8x100",
-                "track_filter_8x100", "track_filter_loop_8x100", "track_loop_ratio",
-                "oes_features_vfh", "oes_features_vfh+shape", "oes_features_points",
-                "oes_points_classifier", "detect_realtime",
-                "detect_realtime_vmap_fps", "track_realtime", "track_every2", "detect_points",
-                "detect_realtime_points", "track_realtime_points"):
+    for key in _BENCH_STAGES + keys:
         assert stages[key] > 0, key
         per_frame = [stages["frames"][str(p)][key] for p in (path, other)]
         assert stages[key] == pytest.approx(np.median(per_frame), abs=1e-3), key
-    text = capsys.readouterr().out
-    assert "synthetic field rendering" in text and "binary_compressed" in text
+    others = {k for _, ks in _BENCH_GROUPS.values() for k in ks} - set(keys)
+    assert not others & set(stages), others & set(stages)  # only what was asked for
+    if extra:
+        text = capsys.readouterr().out
+        assert "synthetic field rendering" in text and "binary_compressed" in text
 
 
 @pytest.fixture(scope="module")
