@@ -7,7 +7,7 @@ frames on the same set, all of one set against all of the other; precision, reca
 F1 at score 0.5 and IoU 0.5. The SVM keeps the default models' C and gamma.
 
     python -m experiments.soft_head [--frames 300] [--methods oes]
-        [--temperature 0.5]
+        [--temperature 0.5] [--steps 1500]
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--methods", nargs="+", default=["oes"])
     ap.add_argument("--temperature", type=float, default=0.5, help="soft VFH width, bins")
+    ap.add_argument("--steps", type=int, default=1500, help="AdamW steps of each MLP fit")
     ap.add_argument("--out", type=Path, default=protocol.RESULTS)
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--quiet", action="store_true")
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
                     if name == "logistic" and kind == "hard":
                         continue
                     t0 = time.perf_counter()
-                    m = fit_mlp(jax.random.key(0), x, y, hidden=hidden)
+                    m = fit_mlp(jax.random.key(0), x, y, hidden=hidden, steps=args.steps)
                     fit_s[(method, name, kind)] = time.perf_counter() - t0
                     rec = head_record(m, te)
                     res[(method, combo, name.upper() if name == "mlp" else "logistic", kind)] = \
@@ -100,7 +101,7 @@ def main(argv=None) -> int:
     text = report.header("A differentiable detection head against the SVM (Table 3.2 settings)")
     text += (f"\n{args.frames} frames per preset (seeds {protocol.SEEDS}); soft VFH temperature "
              f"{args.temperature} bins; MLP: one hidden layer of {HEADS['mlp'][0]} ReLU units, "
-             "AdamW 1500 full-batch steps (lr 3e-3, cosine decay, weight decay 1e-4) on the "
+             f"AdamW {args.steps} full-batch steps (lr 3e-3, cosine decay, weight decay 1e-4) on the "
              "cross-entropy; logistic: the same with no hidden layer; SVM: the default "
              "models' C and gamma. F1 (%) at score 0.5, IoU 0.5; P / R in the JSON.\n\n")
     for method in args.methods:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -65,7 +66,7 @@ def test_demo_runs_every_stage(tmp_path, capsys):
 
 
 def test_console_script_installed():
-    exe = __import__("pathlib").Path(sys.executable).with_name("broccoli-jax")
+    exe = Path(sys.executable).with_name("broccoli-jax")
     if not exe.exists():
         pytest.skip("not running from the project's .venv")
     res = subprocess.run([str(exe), "--help"], capture_output=True, text=True, check=True)
@@ -77,7 +78,7 @@ def test_console_script_installed():
 _BENCH_STAGES = ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters",
                  "oes_clusters", "vfh_all_clusters", "chain", "chain_vmap_fps")
 _BENCH_GROUPS = {
-    "oes+shape": (["oes", "shape"], (
+    "kernels+oes+shape": (["kernels", "oes", "shape"], _BENCH_STAGES + (
         "detect_oes", "detect_oes_vmap_fps", "detect_oes_map_fps", "oes_features_vfh",
         "oes_features_vfh+shape", "oes_features_points", "oes_points_classifier")),
     "cnn+track": (["cnn", "track"], (
@@ -108,12 +109,12 @@ def test_bench_small_frame(group, tmp_path, test_data, capsys):
     out = tmp_path / "bench.json"
     methods, keys = _BENCH_GROUPS[group]
     extra = (["--render", "--render-frames", "2", "--render-repeats", "1", "--presets", "uk2",
-              "--io"] if group == "oes+shape" else [])
+              "--io"] if group == "kernels+oes+shape" else [])
     assert main(["bench", str(path), str(other), "--repeats", "1", "--batch", "2",
                  "--json", str(out), *extra, "--methods", *methods, "--quiet"]) == 0
     report = json.loads(out.read_text())
     stages = report["128x96"]
-    for key in _BENCH_STAGES + keys:
+    for key in keys:
         assert stages[key] > 0, key
         per_frame = [stages["frames"][str(p)][key] for p in (path, other)]
         assert stages[key] == pytest.approx(np.median(per_frame), abs=1e-3), key
@@ -402,9 +403,9 @@ def test_realtime_train_detect_and_track(labelled_folder, tmp_path, capsys):
     assert lines and all(0 <= x["bbox"][2] < 424 and 0 <= x["bbox"][3] < 512 for x in lines)
     lab = np.load(sorted((tmp_path / "det").glob("*.labels.npy"))[0], allow_pickle=False)
     assert lab.shape == (424, 512)
-    full = tmp_path / "full.npz"
-    assert main(["train", str(labelled_folder), "--out", str(full), "--features", "vfh",
-                 "--quiet"]) == 0
+    from importlib import resources
+
+    full = resources.files("broccoli_jax.detect") / "models" / "oes.npz"  # shipped, full grid
     capsys.readouterr()
     assert main(["detect", str(labelled_folder), "--model", str(full), "--realtime",
                  "--out", str(tmp_path / "refused"), "--quiet"]) == 2

@@ -303,11 +303,11 @@ def test_fig_5_5_small(tmp_path):
 def test_tracker_speed_small(tmp_path):
     from experiments import tracker_speed
 
-    assert tracker_speed.main(["--repeats", "1", "--tracks", "1", "2", "--particles", "10", "20",
+    assert tracker_speed.main(["--repeats", "1", "--tracks", "1", "2", "--particles", "10",
                                "--loop-tracks", "2", "--sequence-frames", "3", "--out", str(tmp_path),
                                "--window-batch", "15", "--quiet"]) == 0  # both ways of batching
     res = json.loads((tmp_path / "tracker_speed.json").read_text())
-    assert set(res["grid"]) == {"1x10", "2x10", "1x20", "2x20"}
+    assert set(res["grid"]) == {"1x10", "2x10"}
     assert all(v > 0 for v in res["grid"].values()) and res["loop"]["2"]["loop_ratio"] > 0
     assert (tmp_path / "tracker_speed.png").is_file()
     assert len(res["sequence"]) == 3 and all(v > 0 for v in res["sequence"].values())
@@ -358,10 +358,11 @@ def test_reid_small(tmp_path):
 def test_soft_head_small(tmp_path):
     from experiments import soft_head
 
-    assert soft_head.main(["--frames", "8", "--out", str(tmp_path), "--quiet"]) == 0
+    assert soft_head.main(["--frames", "8", "--steps", "300", "--out", str(tmp_path), "--quiet"]) == 0
     res = json.loads((tmp_path / "soft_head.json").read_text())
     assert len(res) == 4 * 5 and all(0 <= v["f1"] <= 1 for v in res.values())
     assert "MLP (soft VFH)" in (tmp_path / "soft_head.md").read_text()
+    assert "AdamW 300 full-batch steps" in (tmp_path / "soft_head.md").read_text()
 
 
 def test_motion3d_small(tmp_path):

@@ -15,11 +15,15 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path):
     nb = nbformat.read(path, as_version=4)
+    # nbclient raises CellExecutionError on the first cell that fails.
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(path.parent)}}).execute()
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-              if o.get("output_type") == "error"]
-    assert not errors
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    # Each notebook is a walk through pictures: one that drew nothing (a figure call
+    # that no longer displays, a backend switched off inline) is broken all the same.
+    figures = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert figures, f"{path.name} displayed no figure"
+    assert all(len(o["data"]["image/png"]) > 1000 for o in figures), path.name
 
 
 def test_there_are_notebooks():

@@ -284,21 +284,28 @@ def test_the_python_tour_runs_as_written():
 
 
 @pytest.mark.slow
-def test_the_command_line_tour_and_the_second_python_block_run(tmp_path):
+def test_the_command_line_tour_and_the_second_python_block_run(tmp_path, monkeypatch, capsys):
     """Every line of the command-line tour as written, in a fresh folder, then the second
-    Python block on what it wrote."""
+    Python block on what it wrote. The first line runs as the installed ``broccoli-jax``
+    program; the others through the same ``main`` in this process, so that the detector,
+    tracker and CNN the lines share are traced once for the whole tour, not once per
+    command."""
+    from broccoli_jax.cli import main
+
     (tour,) = [b for b in _blocks("bash") if "broccoli-jax synth" in b]
-    bin_dir = Path(sys.executable).parent
+    lines = [line.split("#")[0].split() for line in tour.replace("\\\n", " ").splitlines()]
+    lines = [args for args in lines if args]
+    assert all(Path(args[0]).name == "broccoli-jax" for args in lines)
     (tmp_path / "tests").symlink_to(ROOT / "tests")  # the real frame the tour reads
-    for line in tour.replace("\\\n", " ").splitlines():
-        line = line.split("#")[0].strip()
-        if not line:
-            continue
-        args = line.split()
-        args[0] = str(bin_dir / "broccoli-jax")
-        _run(args, tmp_path)
+    _run([str(Path(sys.executable).parent / "broccoli-jax"), *lines[0][1:]], tmp_path)
+    monkeypatch.chdir(tmp_path)
+    for args in lines[1:]:
+        assert main(args[1:]) == 0, " ".join(args)
     assert (tmp_path / "det" / "detections.jsonl").is_file()
     assert (tmp_path / "trk" / "tracks.jsonl").is_file()
+    capsys.readouterr()
     head = "import jax\nimport broccoli_jax as bj\n"  # the first block's imports
-    out = _run([sys.executable, "-c", head + _blocks("python")[1]], tmp_path)
+    exec(compile(head + _blocks("python")[1], "README.md (second Python block)", "exec"),
+         {"__name__": "__readme__"})
+    out = capsys.readouterr().out
     assert "precision" in out or "f1" in out

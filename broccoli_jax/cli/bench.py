@@ -93,12 +93,14 @@ def cmd_bench(args) -> int:
     by_size: dict[str, dict[str, dict]] = {}
     rows = []
     for name, xyz in _bench_frames(args):
-        times = stage_times(xyz, repeats=args.repeats)
         h, w = np.asarray(xyz).shape[:2]
         batch = jnp.stack([jnp.asarray(xyz)] * args.batch)
-        chain = jax.jit(jax.vmap(kernel_stages()["chain"]))
-        ms = median_ms(chain, batch, repeats=max(3, args.repeats // 2))
-        times["chain_vmap_fps"] = 1e3 * args.batch / ms
+        times = {}
+        if "kernels" in args.methods:
+            times = stage_times(xyz, repeats=args.repeats)
+            chain = jax.jit(jax.vmap(kernel_stages()["chain"]))
+            ms = median_ms(chain, batch, repeats=max(3, args.repeats // 2))
+            times["chain_vmap_fps"] = 1e3 * args.batch / ms
         times.update(_bench_detector(xyz, batch, repeats=args.repeats, methods=args.methods))
         by_size.setdefault(f"{w}x{h}", {})[name] = {k: round(v, 3) for k, v in times.items()}
         rows.append({"frame": name, **{k: v for k, v in times.items()}})
@@ -205,7 +207,7 @@ def _bench_detector(xyz, batch, *, repeats: int, methods) -> dict:
         out.update(_bench_shape(xyz, repeats=repeats))
     if "realtime" in methods:
         out.update(_bench_realtime(xyz, batch, repeats=repeats))
-    for method in (m for m in methods if m not in ("cnn", "track", "shape", "realtime")):
+    for method in (m for m in methods if m not in ("kernels", "cnn", "track", "shape", "realtime")):
         model, config = default_model(method, features="vfh")
         one = functools.partial(detect, model=model, config=config)
         out[f"detect_{method}"] = median_ms(one, xyz, repeats=repeats)
@@ -341,9 +343,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--detect-every", type=positive_int, default=2,
                    help="with --stream: the detector's period in frames (default 2)")
     s.add_argument("--methods", nargs="+",
-                   default=["oes", "fec", "eac", "orgs", "cnn", "track", "realtime"],
-                   choices=("oes", "fec", "eac", "orgs", "cnn", "track", "shape", "realtime"),
-                   help="detectors to time (cnn: width 8, random weights), the tracker, "
+                   default=["kernels", "oes", "fec", "eac", "orgs", "cnn", "track", "realtime"],
+                   choices=("kernels", "oes", "fec", "eac", "orgs", "cnn", "track", "shape",
+                            "realtime"),
+                   help="what to time: kernels: the chapter-3 stages one by one and their "
+                   "chain; detectors (cnn: width 8, random weights); the tracker; "
                    "shape: OES's features with and without the size and shape block, and "
                    "realtime: the real-time OES detector and detect-and-track with the "
                    "detector every 2nd frame, real-time and exact")
