@@ -40,14 +40,18 @@ def pytest_configure(config):
         os.environ["JAX_COMPILATION_CACHE_DIR"] = _XLA_CACHE
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
     # The tests compile far more than they compute (small frames, few repeats), and
-    # XLA's CPU backend spends much of a compile in LLVM's optimiser: at LLVM's level 1
-    # tests/test_cli.py::test_demo_runs_every_stage ran in 52 s against 64 s at the
-    # default. Not level 0 (41 s): there a batch-norm CNN's training loss turned NaN
-    # (tests/cnn/test_train.py), so level 0 does not compute what users run.
-    # Benchmarks and users keep XLA's default; an XLA_FLAGS that names a level keeps it.
+    # XLA's CPU backend spends much of a compile in LLVM's optimiser, so the tests
+    # compile at LLVM's level 1 without its expensive passes (vectorisation, unrolling);
+    # docs/performance.md has the timings. Not level 0: there a batch-norm CNN's
+    # training loss turned NaN (tests/cnn/test_train.py), so level 0 does not compute
+    # what users run. Benchmarks and users keep XLA's defaults; an XLA_FLAGS that names
+    # either setting keeps it.
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=1".strip()
+        flags = f"{flags} --xla_backend_optimization_level=1".strip()
+    if "xla_llvm_disable_expensive_passes" not in flags:
+        flags = f"{flags} --xla_llvm_disable_expensive_passes=true"
+    os.environ["XLA_FLAGS"] = flags
     import jax
 
     jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"] or None)

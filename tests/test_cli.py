@@ -238,25 +238,6 @@ def test_train_with_shape_features_and_detect_with_them(labelled_folder, tmp_pat
     assert "(" + str(model) + ", oes, VFH + size and shape features" in capsys.readouterr().out
 
 
-@pytest.mark.slow
-def test_train_a_point_classifier_and_detect_with_it(labelled_folder, tmp_path, capsys):
-    from broccoli_jax.classify import PointNetModel
-    from broccoli_jax.cnn import load_detector
-
-    model = tmp_path / "points.npz"
-    assert main(["train", str(labelled_folder), "--features", "points", "--steps", "300",
-                 "--out", str(model), "--quiet"]) == 0
-    assert "with a point classifier on" in capsys.readouterr().out
-    det = load_detector(model)
-    assert isinstance(det.model, PointNetModel) and det.config.features == "points"
-    assert det.model.meta["steps"] == 300 and det.model.meta["train_recall"] > 0
-    out = tmp_path / "det"
-    assert main(["detect", str(labelled_folder / "frame_000001.pcd"), "--model", str(model),
-                 "--out", str(out), "--quiet"]) == 0
-    assert (out / "frame_000001.labels.npy").is_file()
-    assert "(" + str(model) + ", oes, a point classifier" in capsys.readouterr().out
-
-
 def test_detect_refuses_a_model_of_another_method(labelled_folder, tmp_path, capsys):
     assert main(["detect", str(labelled_folder), "--method", "fec", "--model",
                  str(labelled_folder / "nothing.npz"), "--out", str(tmp_path / "o")]) == 2

@@ -299,8 +299,22 @@ def test_the_command_line_tour_and_the_second_python_block_run(tmp_path, monkeyp
     (tmp_path / "tests").symlink_to(ROOT / "tests")  # the real frame the tour reads
     _run([str(Path(sys.executable).parent / "broccoli-jax"), *lines[0][1:]], tmp_path)
     monkeypatch.chdir(tmp_path)
+    said = {}  # what each line printed, by the line without the program
     for args in lines[1:]:
         assert main(args[1:]) == 0, " ".join(args)
+        said[" ".join(args[1:])] = capsys.readouterr().out
+    # `train` fits the default classifier, a point classifier, for the steps asked, and
+    # it finds its own training heads; `detect` says which model it ran.
+    from broccoli_jax.classify import PointNetModel
+    from broccoli_jax.cnn import load_detector
+
+    det = load_detector(tmp_path / "model.npz")
+    assert isinstance(det.model, PointNetModel) and det.config.features == "points"
+    assert det.model.meta["steps"] == 500 and det.model.meta["train_recall"] > 0.5
+    (trained,) = [v for k, v in said.items() if k.startswith("train") and "model.npz" in k]
+    (detected,) = [v for k, v in said.items() if k.startswith("detect")]
+    assert "with a point classifier on" in trained
+    assert "(model.npz, oes, a point classifier" in detected
     assert (tmp_path / "det" / "detections.jsonl").is_file()
     assert (tmp_path / "trk" / "tracks.jsonl").is_file()
     capsys.readouterr()
