@@ -45,28 +45,33 @@ def cache_dir(out: Path) -> Path:
 def render(preset: str, frames: int, *, progress: bool = True, seed: int | None = None):
     """``frames`` rendered frames of ``preset``'s field (seed: SEEDS[preset] unless given).
 
-    The same request in one process renders once: experiments run one after another
-    (``make experiments``, the test suite) ask for the same fields again and again, and
-    rendering is numpy work of about half a second a frame. The frames' arrays are made
-    read-only, so that no caller can change what the next one gets."""
+    A request of at most ``_RENDERED_BYTES`` renders once per process: the small runs
+    of several experiments in one process (the test suite) ask for the same fields
+    again and again, and rendering is numpy work of about half a second a frame. The
+    thesis-sized runs are not kept. The frames' arrays are made read-only, so that no
+    caller can change what the next one gets."""
     from broccoli_jax.synth import iter_sequence
 
     seed = SEEDS[preset] if seed is None else seed
     key = (preset, int(frames), int(seed))
-    if key not in _RENDERED:
-        clouds = list(iter_sequence(jax.random.key(seed), preset, frames=frames,
-                                    progress=progress))
+    if key in _RENDERED:
+        return list(_RENDERED[key])
+    clouds = list(iter_sequence(jax.random.key(seed), preset, frames=frames, progress=progress))
+    size = sum(a.nbytes for c in clouds for a in (c.xyz, c.rgb, c.label))
+    if size <= _RENDERED_BYTES:
         for c in clouds:
             for a in (c.xyz, c.rgb, c.label):
                 if isinstance(a, np.ndarray):
                     a.flags.writeable = False
-        while len(_RENDERED) >= 12:  # the oldest goes first
-            _RENDERED.pop(next(iter(_RENDERED)))
         _RENDERED[key] = clouds
-    return list(_RENDERED[key])
+        while sum(a.nbytes for v in _RENDERED.values() for c in v
+                  for a in (c.xyz, c.rgb, c.label)) > _RENDERED_BYTES:
+            _RENDERED.pop(next(iter(_RENDERED)))  # the oldest goes first
+    return list(clouds)
 
 
 _RENDERED: dict[tuple, list] = {}
+_RENDERED_BYTES = 400 * 2**20
 
 
 def cache_digest(fields: dict, frames) -> str:
