@@ -55,7 +55,7 @@ def render(preset: str, frames: int, *, progress: bool = True, seed: int | None 
     seed = SEEDS[preset] if seed is None else seed
     key = (preset, int(frames), int(seed))
     if key in _RENDERED:
-        return list(_RENDERED[key])
+        return list(_RENDERED[key][0])
     clouds = list(iter_sequence(jax.random.key(seed), preset, frames=frames, progress=progress))
     size = sum(a.nbytes for c in clouds for a in (c.xyz, c.rgb, c.label))
     if size <= _RENDERED_BYTES:
@@ -63,14 +63,13 @@ def render(preset: str, frames: int, *, progress: bool = True, seed: int | None 
             for a in (c.xyz, c.rgb, c.label):
                 if isinstance(a, np.ndarray):
                     a.flags.writeable = False
-        _RENDERED[key] = clouds
-        while sum(a.nbytes for v in _RENDERED.values() for c in v
-                  for a in (c.xyz, c.rgb, c.label)) > _RENDERED_BYTES:
+        _RENDERED[key] = (clouds, size)
+        while sum(n for _, n in _RENDERED.values()) > _RENDERED_BYTES:
             _RENDERED.pop(next(iter(_RENDERED)))  # the oldest goes first
     return list(clouds)
 
 
-_RENDERED: dict[tuple, list] = {}
+_RENDERED: dict[tuple, tuple[list, int]] = {}  # (frames, their bytes) by request
 _RENDERED_BYTES = 400 * 2**20
 
 

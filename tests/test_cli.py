@@ -74,7 +74,7 @@ def test_console_script_installed():
 
 
 # The bench's method groups as separate tests, so that the run's two workers can share
-# them; each key must be reported for both frames. The kernel stages come with any.
+# them; each key must be reported for both frames, and no other group's key at all.
 _BENCH_STAGES = ("filter", "support_plane", "normals_covariance", "edges", "fec_clusters",
                  "oes_clusters", "vfh_all_clusters", "chain", "chain_vmap_fps")
 _BENCH_GROUPS = {

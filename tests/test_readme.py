@@ -317,7 +317,6 @@ def test_the_command_line_tour_and_the_second_python_block_run(tmp_path, monkeyp
     assert "(model.npz, oes, a point classifier" in detected
     assert (tmp_path / "det" / "detections.jsonl").is_file()
     assert (tmp_path / "trk" / "tracks.jsonl").is_file()
-    capsys.readouterr()
     head = "import jax\nimport broccoli_jax as bj\n"  # the first block's imports
     exec(compile(head + _blocks("python")[1], "README.md (second Python block)", "exec"),
          {"__name__": "__readme__"})
